@@ -1,0 +1,127 @@
+"""Geometry of objects: the convex hull an object collides with, and signed distances
+and closest surface points of query points against it (batched, numpy).
+
+MuJoCo collides a mesh geom through its convex hull, so distances computed here agree
+with what the simulator and the quality report (mj_geomDistance) see.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from hoidata.errors import MeshError
+
+
+@dataclasses.dataclass(frozen=True)
+class ConvexShape:
+    """A convex polytope in its own (object) frame."""
+
+    triangles: np.ndarray
+    """(F, 3, 3) hull triangles, outward-wound."""
+    plane_normals: np.ndarray
+    """(F, 3) outward unit normals."""
+    plane_offsets: np.ndarray
+    """(F,) offsets b: n . x + b = 0 on the plane, > 0 outside."""
+
+    @classmethod
+    def from_vertices(cls, vertices: np.ndarray) -> ConvexShape:
+        v = np.asarray(vertices, dtype=np.float64)
+        try:
+            hull = ConvexHull(v)
+        except QhullError as exc:
+            raise MeshError(f"the mesh has no 3D convex hull (flat or degenerate): {exc}") from None
+        eq = hull.equations  # outward normals, n.x + b <= 0 inside
+        tris = v[hull.simplices]
+        # Orient every triangle so that its winding agrees with the outward normal.
+        cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+        flip = np.einsum("ij,ij->i", cross, eq[:, :3]) < 0
+        tris[flip] = tris[flip][:, [0, 2, 1]]
+        return cls(triangles=tris, plane_normals=eq[:, :3].copy(), plane_offsets=eq[:, 3].copy())
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (...,) of points (..., 3) to the surface: < 0 inside."""
+        return self.closest_points(points)[1]
+
+    def closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(closest surface points (..., 3), signed distances (...,), outward normals (..., 3)).
+
+        The normal is the unit direction from the surface point to an outside query point,
+        and the face normal for points inside or on the surface."""
+        p = np.asarray(points, dtype=np.float64)
+        batch = p.shape[:-1]
+        q = p.reshape(-1, 3)
+        closest = np.empty_like(q)
+        dist = np.empty(len(q))
+        normal = np.empty_like(q)
+        chunk = max(1, 200_000 // max(1, len(self.triangles)))
+        for start in range(0, len(q), chunk):
+            sl = slice(start, start + chunk)
+            closest[sl], dist[sl], normal[sl] = self._closest_chunk(q[sl])
+        return closest.reshape(*batch, 3), dist.reshape(batch), normal.reshape(*batch, 3)
+
+    def _closest_chunk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        planes = q @ self.plane_normals.T + self.plane_offsets  # (N, F)
+        inside = planes.max(axis=1) <= 0
+        cp = closest_point_on_triangles(q, self.triangles)  # (N, F, 3)
+        d2 = np.sum((cp - q[:, None, :]) ** 2, axis=-1)
+        best = np.argmin(d2, axis=1)
+        rows = np.arange(len(q))
+        closest = cp[rows, best]
+        unsigned = np.sqrt(d2[rows, best])
+        face = np.argmax(planes, axis=1)
+        outward = q - closest
+        norm = np.linalg.norm(outward, axis=1, keepdims=True)
+        normal = np.where(
+            (~inside[:, None]) & (norm > 1e-9), outward / np.maximum(norm, 1e-12), self.plane_normals[face]
+        )
+        # Inside, the nearest face plane gives the exact depth of a convex shape.
+        inside_closest = q - planes[rows, face][:, None] * self.plane_normals[face]
+        closest = np.where(inside[:, None], inside_closest, closest)
+        signed = np.where(inside, planes[rows, face], unsigned)
+        return closest, signed, normal
+
+
+def closest_point_on_triangles(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Closest points (N, F, 3) on each of F triangles (F, 3, 3) to each of N points (N, 3).
+
+    Ericson's region test (Real-Time Collision Detection, 5.1.5), vectorized."""
+    p = points[:, None, :]
+    a, b, c = tris[None, :, 0], tris[None, :, 1], tris[None, :, 2]
+    ab, ac, ap = b - a, c - a, p - a
+    d1 = np.sum(ab * ap, -1)
+    d2 = np.sum(ac * ap, -1)
+    bp = p - b
+    d3 = np.sum(ab * bp, -1)
+    d4 = np.sum(ac * bp, -1)
+    cpt = p - c
+    d5 = np.sum(ab * cpt, -1)
+    d6 = np.sum(ac * cpt, -1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    eps = 1e-18
+    # Face region by default.
+    denom = va + vb + vc
+    v = vb / np.where(np.abs(denom) < eps, eps, denom)
+    w = vc / np.where(np.abs(denom) < eps, eps, denom)
+    out = a + ab * v[..., None] + ac * w[..., None]
+    # Edge BC.
+    t_bc = (d4 - d3) / np.where(np.abs((d4 - d3) + (d5 - d6)) < eps, eps, (d4 - d3) + (d5 - d6))
+    m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+    out = np.where(m[..., None], b + (c - b) * t_bc[..., None], out)
+    # Edge AC.
+    t_ac = d2 / np.where(np.abs(d2 - d6) < eps, eps, d2 - d6)
+    m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    out = np.where(m[..., None], a + ac * t_ac[..., None], out)
+    # Edge AB.
+    t_ab = d1 / np.where(np.abs(d1 - d3) < eps, eps, d1 - d3)
+    m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    out = np.where(m[..., None], a + ab * t_ab[..., None], out)
+    # Vertex regions.
+    out = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, out)
+    out = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, out)
+    out = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, out)
+    return out

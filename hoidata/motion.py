@@ -1,0 +1,224 @@
+"""The robot motion format: a retargeted motion of the robot with its object.
+
+One `.npz` per clip (see docs/formats.md). Arrays are in the world frame, z up, metres,
+quaternions wxyz. `qpos` follows MuJoCo: root position (3), root quaternion wxyz (4),
+then the hinge joints in model order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoidata.atomic import atomic_path
+from hoidata.errors import MotionError
+
+MOTION_FORMAT = "vaic.robot_motion"
+MOTION_FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotMotion:
+    """A robot's motion over T frames, with the object it handles."""
+
+    fps: float
+    """Frame rate, frames per second."""
+    qpos: np.ndarray
+    """(T, 7 + n) MuJoCo generalized positions: root pos, root quat wxyz, joints."""
+    joint_names: tuple[str, ...]
+    """The n hinge joint names, in model order (the columns qpos[:, 7:])."""
+    body_names: tuple[str, ...]
+    """The B robot body names, in MuJoCo body order (world excluded)."""
+    body_pos_w: np.ndarray
+    """(T, B, 3) body frame positions in the world."""
+    body_quat_w: np.ndarray
+    """(T, B, 4) body frame orientations in the world, wxyz."""
+    object_name: str | None = None
+    """Name of the object, or None for a motion without an object."""
+    object_pos_w: np.ndarray | None = None
+    """(T, 3) object frame position in the world."""
+    object_quat_w: np.ndarray | None = None
+    """(T, 4) object frame orientation in the world, wxyz."""
+    object_mesh_vertices: np.ndarray | None = None
+    """(V, 3) object mesh vertices in the object frame (real size)."""
+    object_mesh_faces: np.ndarray | None = None
+    """(F, 3) object mesh triangles."""
+    human_joint_names: tuple[str, ...] = ()
+    """Names of the source skeleton's joints."""
+    human_joint_pos_w: np.ndarray | None = None
+    """(T, J, 3) the source skeleton as it was recorded (not scaled)."""
+    robot: str = ""
+    """Robot model identifier, e.g. 'menagerie:unitree_g1/g1_mjlab' or an MJCF path."""
+    source: str = ""
+    """The clip file the motion came from."""
+    settings: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """The settings it was produced with (JSON-serializable)."""
+    extras: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """Further per-frame arrays by name (e.g. contact labels), saved as `extra/<name>`."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.qpos.shape[0])
+
+    @property
+    def has_object(self) -> bool:
+        return self.object_name is not None
+
+    @property
+    def root_pos_w(self) -> np.ndarray:
+        return self.qpos[:, 0:3]
+
+    @property
+    def root_quat_wxyz(self) -> np.ndarray:
+        return self.qpos[:, 3:7]
+
+    @property
+    def joint_pos(self) -> np.ndarray:
+        return self.qpos[:, 7:]
+
+    def validate(self, path: str | Path | None = None) -> None:
+        def fail(field: str, msg: str) -> MotionError:
+            return MotionError(msg, path=path, field=field)
+
+        if not np.isfinite(self.fps) or self.fps <= 0:
+            raise fail("fps", f"expected a positive frame rate, got {self.fps}")
+        if self.qpos.ndim != 2 or self.qpos.shape[1] != 7 + len(self.joint_names):
+            raise fail(
+                "qpos",
+                f"expected shape (T, {7 + len(self.joint_names)}) for {len(self.joint_names)} joints, got {self.qpos.shape}",
+            )
+        t = self.qpos.shape[0]
+        if t < 1:
+            raise fail("qpos", "expected at least one frame")
+        b = len(self.body_names)
+        for name, arr, shape in (
+            ("body_pos_w", self.body_pos_w, (t, b, 3)),
+            ("body_quat_w", self.body_quat_w, (t, b, 4)),
+        ):
+            if arr.shape != shape:
+                raise fail(name, f"expected shape {shape}, got {arr.shape}")
+        for name in ("qpos", "body_pos_w", "body_quat_w"):
+            if not np.isfinite(getattr(self, name)).all():
+                raise fail(name, "expected finite values")
+        if self.object_name is not None:
+            for name, shape in (("object_pos_w", (t, 3)), ("object_quat_w", (t, 4))):
+                arr = getattr(self, name)
+                if arr is None or arr.shape != shape:
+                    raise fail(name, f"expected shape {shape}, got {None if arr is None else arr.shape}")
+        if self.human_joint_pos_w is not None and self.human_joint_pos_w.shape != (
+            t,
+            len(self.human_joint_names),
+            3,
+        ):
+            raise fail(
+                "human_joint_pos_w",
+                f"expected shape ({t}, {len(self.human_joint_names)}, 3), got {self.human_joint_pos_w.shape}",
+            )
+
+    # -- I/O ---------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write the motion as `.npz`, atomically."""
+        path = Path(path)
+        arrays: dict[str, np.ndarray] = {
+            "format": np.array(MOTION_FORMAT),
+            "format_version": np.array(MOTION_FORMAT_VERSION),
+            "fps": np.array(float(self.fps)),
+            "qpos": self.qpos.astype(np.float64),
+            "joint_names": np.array(self.joint_names, dtype=np.str_),
+            "body_names": np.array(self.body_names, dtype=np.str_),
+            "body_pos_w": self.body_pos_w.astype(np.float32),
+            "body_quat_w": self.body_quat_w.astype(np.float32),
+            "robot": np.array(self.robot),
+            "source": np.array(self.source),
+            "settings_json": np.array(json.dumps(self.settings, sort_keys=True)),
+        }
+        if self.object_name is not None:
+            arrays["object_name"] = np.array(self.object_name)
+            arrays["object_pos_w"] = self.object_pos_w.astype(np.float64)
+            arrays["object_quat_w"] = self.object_quat_w.astype(np.float64)
+            if self.object_mesh_vertices is not None:
+                arrays["object_mesh_vertices"] = self.object_mesh_vertices.astype(np.float32)
+                arrays["object_mesh_faces"] = self.object_mesh_faces.astype(np.int32)
+        if self.human_joint_pos_w is not None:
+            arrays["human_joint_names"] = np.array(self.human_joint_names, dtype=np.str_)
+            arrays["human_joint_pos_w"] = self.human_joint_pos_w.astype(np.float32)
+        for key, value in self.extras.items():
+            arrays[f"extra/{key}"] = np.asarray(value)
+        with atomic_path(path, suffix=".npz") as tmp:
+            np.savez_compressed(tmp, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> RobotMotion:
+        """Read a motion `.npz`; a MotionError names the file and field on bad input."""
+        path = Path(path)
+        if not path.is_file():
+            raise MotionError("file not found", path=path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+            raise MotionError(f"not a readable .npz file (truncated?): {exc}", path=path) from None
+        if str(data.get("format", "")) != MOTION_FORMAT:
+            raise MotionError(
+                f"not a vaic robot motion (expected format '{MOTION_FORMAT}', got '{data.get('format', 'none')}')",
+                path=path,
+                field="format",
+            )
+
+        def need(key: str) -> np.ndarray:
+            if key not in data:
+                raise MotionError("missing", path=path, field=key)
+            return data[key]
+
+        def opt(key: str):
+            return data.get(key)
+
+        try:
+            settings = json.loads(str(data.get("settings_json", "{}")))
+        except json.JSONDecodeError:
+            raise MotionError("not valid JSON", path=path, field="settings_json") from None
+        has_obj = "object_name" in data
+        try:
+            motion = cls(
+                fps=float(need("fps")),
+                qpos=need("qpos").astype(np.float64),
+                joint_names=tuple(str(s) for s in need("joint_names")),
+                body_names=tuple(str(s) for s in need("body_names")),
+                body_pos_w=need("body_pos_w").astype(np.float64),
+                body_quat_w=need("body_quat_w").astype(np.float64),
+                object_name=str(data["object_name"]) if has_obj else None,
+                object_pos_w=need("object_pos_w").astype(np.float64) if has_obj else None,
+                object_quat_w=need("object_quat_w").astype(np.float64) if has_obj else None,
+                object_mesh_vertices=None if opt("object_mesh_vertices") is None else data["object_mesh_vertices"].astype(np.float64),
+                object_mesh_faces=opt("object_mesh_faces"),
+                human_joint_names=tuple(str(s) for s in data.get("human_joint_names", ())),
+                human_joint_pos_w=None if opt("human_joint_pos_w") is None else data["human_joint_pos_w"].astype(np.float64),
+                robot=str(data.get("robot", "")),
+                source=str(data.get("source", "")),
+                settings=settings,
+                extras={k[len("extra/"):]: v for k, v in data.items() if k.startswith("extra/")},
+            )
+        except MotionError as exc:
+            raise MotionError(exc.detail, path=path, field=exc.field) from None
+        return motion
+
+
+def is_motion_file(path: str | Path) -> bool:
+    """Whether `path` looks like a vaic motion file (by content, cheaply)."""
+    path = Path(path)
+    if path.suffix != ".npz" or not path.is_file():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return "format" in z.files and str(z["format"]) == MOTION_FORMAT
+    except Exception:
+        return False

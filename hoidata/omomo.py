@@ -1,0 +1,147 @@
+"""Reader of OMOMO sequences in the InterMimic `.pt` layout.
+
+One float tensor (T, 591) per file, z up, metres (see ../shared/data/README.md):
+columns 0:3 pelvis position, 3:7 pelvis orientation (xyzw), 162:318 the 52 SMPL-H joint
+positions, 318:321 object position, 321:325 object orientation (xyzw), 325:591 contact
+fields (unused: contact is derived from geometry). File names are
+`<subject>_<object>_<take>.pt`, e.g. `sub3_largebox_003.pt`.
+"""
+
+from __future__ import annotations
+
+import re
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from hoidata.clip import HOIClip, ObjectTrack
+from hoidata.errors import ClipError
+from hoidata.rotations import xyzw_to_wxyz
+
+OMOMO_FPS = 30.0
+OMOMO_NUM_COLUMNS = 591
+
+SMPLH_JOINT_NAMES: tuple[str, ...] = (
+    "Pelvis", "L_Hip", "L_Knee", "L_Ankle", "L_Toe", "R_Hip", "R_Knee", "R_Ankle", "R_Toe",
+    "Torso", "Spine", "Chest", "Neck", "Head", "L_Thorax", "L_Shoulder", "L_Elbow", "L_Wrist",
+    "L_Index1", "L_Index2", "L_Index3", "L_Middle1", "L_Middle2", "L_Middle3", "L_Pinky1",
+    "L_Pinky2", "L_Pinky3", "L_Ring1", "L_Ring2", "L_Ring3", "L_Thumb1", "L_Thumb2", "L_Thumb3",
+    "R_Thorax", "R_Shoulder", "R_Elbow", "R_Wrist", "R_Index1", "R_Index2", "R_Index3",
+    "R_Middle1", "R_Middle2", "R_Middle3", "R_Pinky1", "R_Pinky2", "R_Pinky3", "R_Ring1",
+    "R_Ring2", "R_Ring3", "R_Thumb1", "R_Thumb2", "R_Thumb3",
+)  # fmt: skip
+
+SMPLH_ROLES: dict[str, str] = {
+    "pelvis": "Pelvis",
+    "left_hip": "L_Hip",
+    "right_hip": "R_Hip",
+    "left_knee": "L_Knee",
+    "right_knee": "R_Knee",
+    "left_ankle": "L_Ankle",
+    "right_ankle": "R_Ankle",
+    "left_toe": "L_Toe",
+    "right_toe": "R_Toe",
+    "left_shoulder": "L_Shoulder",
+    "right_shoulder": "R_Shoulder",
+    "left_elbow": "L_Elbow",
+    "right_elbow": "R_Elbow",
+    "left_wrist": "L_Wrist",
+    "right_wrist": "R_Wrist",
+    "left_hand": "L_Middle1",
+    "right_hand": "R_Middle1",
+    "head": "Head",
+    "neck": "Neck",
+    "spine": "Chest",
+}
+
+_NAME_RE = re.compile(r"^(?P<subject>sub\d+)_(?P<object>[A-Za-z][A-Za-z0-9]*?)(?:_\d+)?$")
+
+COL_JOINTS = slice(162, 318)
+COL_OBJECT_POS = slice(318, 321)
+COL_OBJECT_QUAT_XYZW = slice(321, 325)
+
+
+def parse_omomo_name(stem: str) -> tuple[str | None, str | None]:
+    """(subject, object name) from a file stem like 'sub3_largebox_003'."""
+    m = _NAME_RE.match(stem)
+    if not m:
+        return None, None
+    return m.group("subject"), m.group("object")
+
+
+def _load_tensor(path: Path) -> np.ndarray:
+    import torch
+
+    try:
+        data = torch.load(str(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ClipError("file not found", path=path) from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ClipError(
+            f"not a readable torch tensor file (truncated or not a .pt file?): {msg}", path=path
+        ) from None
+    except Exception as exc:  # weights_only refusal: pickle.UnpicklingError and friends
+        raise ClipError(
+            f"refused to load: the file holds more than tensors ({type(exc).__name__}); "
+            "only plain tensors are read, never arbitrary pickled objects",
+            path=path,
+        ) from None
+    if isinstance(data, dict):
+        tensors = [v for v in data.values() if isinstance(v, torch.Tensor) and v.ndim == 2]
+        if len(tensors) != 1:
+            raise ClipError(
+                f"expected one (T, {OMOMO_NUM_COLUMNS}) tensor, got a dict with keys {sorted(map(str, data))}",
+                path=path,
+            )
+        data = tensors[0]
+    if not isinstance(data, torch.Tensor):
+        raise ClipError(f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {type(data).__name__}", path=path)
+    if data.ndim != 2 or data.shape[1] != OMOMO_NUM_COLUMNS:
+        raise ClipError(
+            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {tuple(data.shape)}", path=path
+        )
+    return data.detach().to(torch.float64).numpy()
+
+
+def read_omomo(
+    path: str | Path,
+    *,
+    fps: float = OMOMO_FPS,
+    subject_height_m: float | None = None,
+    object_name: str | None = None,
+) -> HOIClip:
+    """Read one OMOMO `.pt` sequence into a validated HOIClip (no mesh attached yet).
+
+    The subject and object names come from the file name; pass `object_name` when the
+    file name does not follow `<subject>_<object>_<take>`.
+    """
+    path = Path(path)
+    table = _load_tensor(path)
+    subject, parsed_object = parse_omomo_name(path.stem)
+    name = object_name or parsed_object
+    if name is None:
+        raise ClipError(
+            "cannot tell the object from the file name (expected '<subject>_<object>_<take>.pt', "
+            "e.g. 'sub3_largebox_003.pt'); pass the object name explicitly",
+            path=path,
+        )
+    joints = table[:, COL_JOINTS].reshape(len(table), len(SMPLH_JOINT_NAMES), 3)
+    obj = ObjectTrack(
+        name=name,
+        pos_w=np.ascontiguousarray(table[:, COL_OBJECT_POS]),
+        quat_wxyz=np.ascontiguousarray(xyzw_to_wxyz(table[:, COL_OBJECT_QUAT_XYZW])),
+    )
+    return HOIClip(
+        name=path.stem,
+        fps=float(fps),
+        joint_names=SMPLH_JOINT_NAMES,
+        joint_pos_w=np.ascontiguousarray(joints),
+        roles=dict(SMPLH_ROLES),
+        objects=(obj,),
+        subject=subject,
+        subject_height_m=subject_height_m,
+        source=str(path),
+        source_format="omomo",
+    )

@@ -1,0 +1,1 @@
+"""Retargeting of HOI clips to a humanoid robot."""

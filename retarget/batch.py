@@ -1,0 +1,192 @@
+"""Retarget many clips: expand paths, run clips in parallel processes, write each output
+atomically, keep going past bad clips, and summarize."""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import glob
+import json
+import multiprocessing as mp
+import traceback
+from pathlib import Path
+
+from hoidata.atomic import atomic_open
+from hoidata.errors import ConfigError, VaicError
+from hoidata.motion import is_motion_file
+from hoidata.readers import CLIP_SUFFIXES, ClipOptions, find_spec, load_clip
+from hoidata.robot import RobotSource
+from retarget.config import RetargetConfig
+
+QUALITY_SUFFIX = ".quality.json"
+MOTION_SUFFIX = ".npz"
+
+
+@dataclasses.dataclass(frozen=True)
+class ClipOutcome:
+    """What happened to one input."""
+
+    source: str
+    name: str
+    status: str
+    """'ok', 'skipped' or 'failed'."""
+    quality: dict | None = None
+    error: str | None = None
+    motion_path: str | None = None
+
+
+def expand_inputs(paths: list[str | Path]) -> list[Path]:
+    """Files, folders (searched recursively) and glob patterns -> clip files, sorted and
+    de-duplicated. Folder searches take .pt and .bvh files, and .npz/.npy files that
+    have a skeleton spec and are not vaic motion files."""
+    found: list[Path] = []
+    for raw in paths:
+        text = str(raw)
+        if any(ch in text for ch in "*?["):
+            matches = sorted(Path(p) for p in glob.glob(text, recursive=True))
+            if not matches:
+                raise ConfigError(f"the pattern '{text}' matches no file")
+            for m in matches:
+                found += _from_folder(m) if m.is_dir() else [m]
+            continue
+        p = Path(text)
+        if p.is_dir():
+            found += _from_folder(p)
+        else:
+            found.append(p)  # missing files fail as clips, named in the summary
+    unique: dict[Path, None] = {}
+    for p in found:
+        unique.setdefault(p, None)
+    return list(unique)
+
+
+def _from_folder(folder: Path) -> list[Path]:
+    out = []
+    for p in sorted(folder.rglob("*")):
+        if not p.is_file() or p.name.startswith("."):
+            continue
+        suffix = p.suffix.lower()
+        if suffix in (".pt", ".bvh"):
+            out.append(p)
+        elif suffix in (".npz", ".npy") and not is_motion_file(p) and find_spec(p) is not None:
+            out.append(p)
+    return out
+
+
+def output_paths(out_dir: Path, clip_path: Path) -> tuple[Path, Path]:
+    return out_dir / f"{clip_path.stem}{MOTION_SUFFIX}", out_dir / f"{clip_path.stem}{QUALITY_SUFFIX}"
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchJob:
+    """Everything a worker process needs for one clip (picklable)."""
+
+    clip_path: Path
+    out_dir: Path
+    clip_options: ClipOptions
+    retarget: RetargetConfig
+    robot: RobotSource
+
+
+def run_one(job: BatchJob, progress=None) -> ClipOutcome:
+    """Retarget one clip and write its motion and quality report; never raises."""
+    from retarget.pipeline import retarget_clip
+    from retarget.quality import compute_quality, human_wrist_object_distance
+
+    src = str(job.clip_path)
+    name = job.clip_path.stem
+    try:
+        if job.clip_path.suffix.lower() not in CLIP_SUFFIXES:
+            raise ConfigError(
+                f"{src}: unsupported clip format '{job.clip_path.suffix}'; supported: {', '.join(CLIP_SUFFIXES)}"
+            )
+        clip = load_clip(job.clip_path, job.clip_options)
+        result = retarget_clip(clip, job.retarget, robot=job.robot, progress=progress)
+        wrist_dist = (
+            human_wrist_object_distance(clip) if clip.object is not None and clip.object.has_mesh else None
+        )
+        report = compute_quality(
+            result.scene,
+            result.motion,
+            human_wrist_dist_m=wrist_dist,
+            keypoint_error_m=result.keypoint_error_m,
+        )
+        motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+        result.motion.save(motion_path)
+        quality = report.to_dict()
+        with atomic_open(quality_path) as fh:
+            json.dump({"clip": name, "source": src, **quality}, fh, indent=2, sort_keys=True)
+            fh.write("\n")
+        return ClipOutcome(src, name, "ok", quality=quality, motion_path=str(motion_path))
+    except VaicError as exc:
+        return ClipOutcome(src, name, "failed", error=str(exc))
+    except Exception as exc:  # a bug or an unforeseen input: report it, keep the batch going
+        last = traceback.extract_tb(exc.__traceback__)[-1]
+        return ClipOutcome(
+            src,
+            name,
+            "failed",
+            error=f"{src}: unexpected {type(exc).__name__}: {exc} (at {Path(last.filename).name}:{last.lineno})",
+        )
+
+
+def run_batch(
+    jobs: list[BatchJob],
+    *,
+    workers: int = 1,
+    skip_existing: bool = False,
+    show_progress: bool = True,
+) -> list[ClipOutcome]:
+    """Run jobs (in `workers` processes when > 1), in input order in the result."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    outcomes: dict[int, ClipOutcome] = {}
+    todo: list[tuple[int, BatchJob]] = []
+    for k, job in enumerate(jobs):
+        motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+        if skip_existing and motion_path.is_file() and quality_path.is_file():
+            try:
+                quality = json.loads(quality_path.read_text())
+            except (OSError, json.JSONDecodeError):
+                quality = None
+            if quality is not None:
+                outcomes[k] = ClipOutcome(
+                    str(job.clip_path), job.clip_path.stem, "skipped", quality=quality, motion_path=str(motion_path)
+                )
+                continue
+        todo.append((k, job))
+
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, disable=not show_progress, transient=False) as bar:
+        clips_task = bar.add_task("clips", total=len(jobs), completed=len(outcomes))
+        if workers <= 1:
+            frame_task = bar.add_task("frames", total=1, visible=False)
+            for k, job in todo:
+                bar.update(frame_task, description=job.clip_path.stem, completed=0, visible=True)
+
+                def on_frame(done: int, total: int) -> None:
+                    bar.update(frame_task, completed=done, total=total)
+
+                outcomes[k] = run_one(job, progress=on_frame)
+                bar.advance(clips_task)
+            bar.update(frame_task, visible=False)
+        else:
+            ctx = mp.get_context("spawn")
+            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                futures = {pool.submit(run_one, job): k for k, job in todo}
+                for fut in cf.as_completed(futures):
+                    k = futures[fut]
+                    try:
+                        outcomes[k] = fut.result()
+                    except Exception as exc:  # the worker process died
+                        job = jobs[k]
+                        outcomes[k] = ClipOutcome(
+                            str(job.clip_path), job.clip_path.stem, "failed", error=f"worker died: {exc}"
+                        )
+                    bar.advance(clips_task)
+    return [outcomes[k] for k in range(len(jobs))]

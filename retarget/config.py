@@ -1,0 +1,91 @@
+"""Configuration of the retargeter: typed dataclasses, one docstring per field (these
+docstrings are the CLI's --help)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from hoidata.errors import ConfigError
+
+IK_SOLVERS: tuple[str, ...] = ("daqp", "quadprog", "osqp", "proxqp")
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskWeights:
+    """Costs of the IK tasks (position costs per metre, orientation costs per radian)."""
+
+    pelvis_orientation: float = 2.0
+    """The pelvis frame built from the hips and spine."""
+    torso_orientation: float = 1.0
+    """The torso frame built from the shoulders and pelvis."""
+    hips: float = 2.0
+    """Hip joint positions."""
+    knees: float = 1.0
+    """Knee positions."""
+    feet_position: float = 6.0
+    """Foot sites (soles): height from the human's foot clearance, locked in stance."""
+    feet_orientation: float = 1.0
+    """Feet kept flat, heading from the human's ankle-to-toe direction."""
+    shoulders: float = 0.5
+    """Shoulder positions."""
+    elbows: float = 0.8
+    """Elbow positions."""
+    hands_free: float = 2.0
+    """Wrist and hand points away from the object (scaled human positions)."""
+    hands_contact: float = 8.0
+    """Hand points on the object's surface while the human's hand is on it."""
+    posture: float = 0.02
+    """Pull towards the previous frame's joint angles (smoothness)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RetargetConfig:
+    """How a clip is mapped onto the robot."""
+
+    human_height_m: float | None = None
+    """Body height of the subject; default: height_dict.pkl beside or above the clip,
+    else the estimate from the skeleton's bone lengths."""
+    scale: float | None = None
+    """Uniform human-to-robot scale; default: robot standing height / human height."""
+    ik_solver: str = "daqp"
+    """QP solver for mink (daqp, quadprog, osqp, proxqp)."""
+    ik_iterations: int = 12
+    """Most IK iterations per frame (warm-started from the previous frame)."""
+    ik_tolerance: float = 1e-4
+    """A frame stops iterating when the joint-space step is below this (rad)."""
+    ik_damping: float = 1e-3
+    """Levenberg-Marquardt damping of the IK least squares."""
+    contact_near_m: float = 0.06
+    """A human wrist this close to the object's surface is fully in contact."""
+    contact_far_m: float = 0.15
+    """Beyond this distance the hand follows the scaled human wrist alone (blend between)."""
+    hand_surface_margin_m: float = 0.004
+    """Gap kept between the robot's hand geoms and the object's surface in contact."""
+    stance_height_m: float = 0.03
+    """A human foot whose clearance above its resting height is below this is in stance."""
+    stance_speed_mps: float = 0.25
+    """... and whose horizontal speed is below this."""
+    stance_blend_frames: int = 3
+    """Frames over which a locked stance foot blends in and out of its lock."""
+    object_moving_speed_mps: float = 0.03
+    """The object counts as handled (follows the robot's hands) above this speed ..."""
+    object_lifted_m: float = 0.01
+    """... or when its lowest point is this far above the floor."""
+    floor_clearance_m: float = 0.0
+    """No robot collision geom goes below this height (z) after the floor pass."""
+    weights: TaskWeights = dataclasses.field(default_factory=TaskWeights)
+    """IK task costs."""
+
+    def __post_init__(self) -> None:
+        if self.ik_solver not in IK_SOLVERS:
+            raise ConfigError(
+                f"unknown IK solver '{self.ik_solver}'; valid solvers: {', '.join(IK_SOLVERS)}"
+            )
+        if self.scale is not None and not (0.05 < self.scale < 20):
+            raise ConfigError(f"scale must lie in (0.05, 20), got {self.scale}")
+        if self.ik_iterations < 1:
+            raise ConfigError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
+        if not 0 <= self.contact_near_m < self.contact_far_m:
+            raise ConfigError(
+                f"need 0 <= contact_near_m < contact_far_m, got {self.contact_near_m}, {self.contact_far_m}"
+            )

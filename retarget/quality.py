@@ -1,0 +1,492 @@
+"""The quality report of a retargeted motion, measured on the robot model's collision
+geometry with MuJoCo (definitions in docs/quality.md).
+
+`compute_quality(scene, motion)` replays the motion frame by frame in one `MjData`
+(qpos + the object's mocap pose, `mj_kinematics` + `mj_collision`) and measures ground,
+object and self penetration with `mj_geomDistance` and MuJoCo's contacts, foot drag and
+slip from the foot sites, joint jerk and joint-limit violations from `qpos`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+from rich.table import Table
+from rich.text import Text
+
+from hoidata.clip import HOIClip
+from hoidata.errors import ClipError, MotionError, RobotError
+from hoidata.geometry import ConvexShape
+from hoidata.motion import RobotMotion
+from hoidata.rotations import quat_apply, quat_conj
+from hoidata.scene import Scene
+
+#: A frame "penetrates" when it is deeper than this (ground and object), metres.
+PENETRATION_FRAME_M = 0.01
+#: A foot is near the floor when its collision geoms are within this of it, metres.
+FOOT_NEAR_FLOOR_M = 0.01
+#: A near-floor foot drags when its site moves faster than this horizontally, m/s.
+FOOT_DRAG_SPEED_MPS = 0.3
+#: The human is in contact when both wrists are within this of the object's surface.
+HUMAN_CONTACT_M = 0.10
+#: The robot keeps the contact when both hands are within this of the object's surface.
+ROBOT_CONTACT_M = 0.02
+#: Joint angles are resampled to this rate before the jerk is taken, frames per second.
+JERK_FPS = 30.0
+#: A joint-limit violation counts for the frame count above this, radians.
+LIMIT_TOLERANCE_RAD = 1e-6
+
+#: Robot bodies whose collision geoms make the feet, and the foot sites, per side.
+FOOT_BODIES: tuple[str, str] = ("left_ankle_roll_link", "right_ankle_roll_link")
+FOOT_SITES: tuple[str, str] = ("left_foot", "right_foot")
+SIDES: tuple[str, str] = ("left", "right")
+
+# mj_geomDistance computes distances up to distmax and returns distmax beyond it; these
+# cover every threshold above with room to spare.
+_FLOOR_DISTMAX_M = 0.05
+_OBJECT_DISTMAX_M = 0.05
+# Where the object's mocap body is parked when the motion has none.
+_FAR_AWAY_M = np.array([1.0e3, 1.0e3, -1.0e3])
+
+
+@dataclasses.dataclass(frozen=True)
+class QualityReport:
+    """Quality metrics of one retargeted motion. NaN: undefined (no frames to average
+    over); None: not applicable (no object, no input given)."""
+
+    num_frames: int
+    """Number of frames of the motion."""
+    fps: float
+    """Frame rate of the motion, frames per second."""
+    ground_penetration_max_m: float
+    """Deepest point of any robot collision geom under the floor, over all frames
+    (metres, >= 0)."""
+    ground_penetration_frames_over_1cm: float
+    """Share of frames (0..1) whose ground penetration is deeper than 1 cm."""
+    foot_drag_share: float
+    """Share (0..1) of near-floor frames in which the foot site moves faster than
+    0.3 m/s horizontally, averaged over both feet (NaN if no foot is ever near)."""
+    stance_slip_mps: float
+    """Mean horizontal speed of the foot site over its near-floor frames (m/s), averaged
+    over both feet (NaN if no foot is ever near the floor)."""
+    both_feet_airborne_share: float
+    """Share of frames (0..1) in which neither foot is near the floor (float)."""
+    hand_object_penetration_max_m: float | None
+    """Deepest robot collision geom inside the object's collision shape, over all frames
+    (metres, >= 0); None without an object."""
+    hand_object_penetration_frames_over_1cm: float | None
+    """Share of frames (0..1) whose object penetration is deeper than 1 cm; None without
+    an object."""
+    self_penetration_max_m: float
+    """Deepest contact MuJoCo reports between two robot geoms, over all frames (metres,
+    >= 0)."""
+    contact_kept: float | None
+    """Among the contact frames, the share (0..1) in which both robot hands are within
+    2 cm of the object's surface (penetration included); NaN without contact frames,
+    None without an object or without the human's wrist distances."""
+    contact_frames: int | None
+    """Frames in which both human wrists are within 10 cm of the object's surface; None
+    without an object or without the human's wrist distances."""
+    joint_jerk_mean_radps3: float
+    """Mean absolute third finite difference of the joint angles after resampling to
+    30 fps (rad/s^3); NaN for motions shorter than 4 resampled frames."""
+    joint_limit_violation_max_rad: float
+    """Largest excess of a joint angle over its limit, over frames and joints (rad,
+    >= 0)."""
+    joint_limit_violation_frames: int
+    """Frames in which some joint is past its limit by more than 1e-6 rad."""
+    keypoint_error_mean_m: float | None
+    """Mean of the retargeter's per-keypoint tracking distances (metres); None if not
+    given."""
+    keypoint_error_max_m: float | None
+    """Max of the retargeter's per-keypoint tracking distances (metres); None if not
+    given."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as JSON-safe Python values (NaN and inf become None)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float | np.floating):
+                value = float(value)
+                out[f.name] = value if math.isfinite(value) else None
+            elif isinstance(value, int | np.integer) and not isinstance(value, bool):
+                out[f.name] = int(value)
+            else:
+                out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> QualityReport:
+        """Inverse of `to_dict`: None reads back as NaN for the metrics that are always
+        computed (and for contact_kept when contact_frames is 0), as None elsewhere."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        missing = sorted(names - set(data))
+        if missing:
+            raise ValueError(f"quality report misses fields: {', '.join(missing)}")
+        kwargs: dict[str, Any] = {}
+        for name in names:
+            value = data[name]
+            if name in _INT_FIELDS:
+                kwargs[name] = None if value is None else int(value)
+            elif value is None:
+                kwargs[name] = math.nan if name in _ALWAYS_COMPUTED else None
+            else:
+                kwargs[name] = float(value)
+        if kwargs["contact_kept"] is None and kwargs["contact_frames"] == 0:
+            kwargs["contact_kept"] = math.nan
+        return cls(**kwargs)
+
+
+_INT_FIELDS = frozenset({"num_frames", "contact_frames", "joint_limit_violation_frames"})
+_ALWAYS_COMPUTED = frozenset(
+    {
+        "fps",
+        "ground_penetration_max_m",
+        "ground_penetration_frames_over_1cm",
+        "foot_drag_share",
+        "stance_slip_mps",
+        "both_feet_airborne_share",
+        "self_penetration_max_m",
+        "joint_jerk_mean_radps3",
+        "joint_limit_violation_max_rad",
+    }
+)
+
+
+# -- inputs from the source clip ----------------------------------------------------------
+def human_wrist_object_distance(clip: HOIClip) -> np.ndarray:
+    """(T, 2) signed distance (metres, < 0 inside) of the human's left and right wrist
+    joints to the surface of the object's convex hull, in the source clip."""
+    obj = clip.object
+    if obj is None or not obj.has_mesh:
+        raise ClipError(
+            "expected a clip with an object and its mesh to measure the wrists' distance to it",
+            path=clip.source or None,
+            field="objects",
+        )
+    shape = ConvexShape.from_vertices(obj.mesh_vertices)
+    wrists_w = np.stack([clip.role_pos_w(f"{side}_wrist") for side in SIDES], axis=1)  # (T,2,3)
+    wrists_o = quat_apply(quat_conj(obj.quat_wxyz)[:, None, :], wrists_w - obj.pos_w[:, None, :])
+    return shape.signed_distance(wrists_o)
+
+
+# -- the report ---------------------------------------------------------------------------
+def _body_geoms(scene: Scene, body_name: str) -> np.ndarray:
+    model = scene.model
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name)
+    if body < 0:
+        raise RobotError(
+            f"the robot has no body '{body_name}' (needed for the foot metrics)", field="robot"
+        )
+    geoms = scene.robot_geom_ids[model.geom_bodyid[scene.robot_geom_ids] == body]
+    if len(geoms) == 0:
+        raise RobotError(f"the robot's body '{body_name}' has no collision geoms", field="robot")
+    return geoms
+
+
+def _site_id(scene: Scene, name: str) -> int:
+    site = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_SITE, name)
+    if site < 0:
+        raise RobotError(
+            f"the robot has no site '{name}' (needed for the foot metrics)", field="robot"
+        )
+    return int(site)
+
+
+def _hand_geoms(scene: Scene, side: str) -> np.ndarray:
+    """Collision geoms of the bodies `<side>_...wrist...` (e.g. left_wrist_yaw_link)."""
+    model = scene.model
+    bodies = [
+        b
+        for b in range(model.nbody)
+        if model.body(b).name.startswith(f"{side}_") and "wrist" in model.body(b).name
+    ]
+    geoms = scene.robot_geom_ids[np.isin(model.geom_bodyid[scene.robot_geom_ids], bodies)]
+    if len(geoms) == 0:
+        raise RobotError(
+            f"the robot has no collision geoms on '{side}_*wrist*' bodies (needed for contact kept)",
+            field="robot",
+        )
+    return geoms
+
+
+def _horizontal_speed(pos_w: np.ndarray, fps: float) -> np.ndarray:
+    """(T, ...) horizontal speed of (T, ..., 3) positions by finite differences (central
+    inside, one-sided at the ends)."""
+    if pos_w.shape[0] < 2:
+        return np.zeros(pos_w.shape[:-1])
+    vel = np.gradient(pos_w[..., :2], 1.0 / fps, axis=0)
+    return np.linalg.norm(vel, axis=-1)
+
+
+def joint_jerk(joint_pos: np.ndarray, fps: float, resample_fps: float = JERK_FPS) -> float:
+    """Mean absolute third finite difference (rad/s^3) of (T, n) joint angles after
+    linear resampling in time to `resample_fps`; NaN with fewer than 4 samples."""
+    q = np.asarray(joint_pos, dtype=np.float64)
+    duration = (q.shape[0] - 1) / fps
+    n = int(math.floor(duration * resample_fps + 1e-9)) + 1
+    if n < 4 or q.shape[1] == 0:
+        return math.nan
+    t_src = np.arange(q.shape[0]) / fps
+    t_new = np.arange(n) / resample_fps
+    resampled = np.stack([np.interp(t_new, t_src, q[:, j]) for j in range(q.shape[1])], axis=1)
+    jerk = np.diff(resampled, n=3, axis=0) * resample_fps**3
+    return float(np.mean(np.abs(jerk)))
+
+
+def joint_limit_violation(joint_pos: np.ndarray, joint_range: np.ndarray) -> np.ndarray:
+    """(T, n) excess of each joint angle over its [lo, hi] limits (>= 0)."""
+    lo, hi = joint_range[:, 0], joint_range[:, 1]
+    return np.maximum(np.maximum(lo - joint_pos, joint_pos - hi), 0.0)
+
+
+def _share(mask: np.ndarray) -> float:
+    return float(np.mean(mask)) if mask.size else math.nan
+
+
+def compute_quality(
+    scene: Scene,
+    motion: RobotMotion,
+    *,
+    human_wrist_dist_m: np.ndarray | None = None,
+    keypoint_error_m: np.ndarray | None = None,
+) -> QualityReport:
+    """Measure a motion in `scene` (the robot it was made for, with its object's mesh).
+
+    human_wrist_dist_m: (T, 2) distances of the human's wrists to the object's surface
+    (`human_wrist_object_distance`), for contact kept. keypoint_error_m: (T, K) tracking
+    distances from the retargeter."""
+    model = scene.model
+    t_frames = motion.num_frames
+    if motion.qpos.shape[1] != model.nq:
+        raise MotionError(
+            f"qpos has {motion.qpos.shape[1]} columns but the scene's robot has nq = {model.nq}",
+            field="qpos",
+        )
+    if tuple(motion.joint_names) != tuple(scene.robot.joint_names):
+        raise MotionError(
+            "the motion's joint names differ from the scene robot's; was it made for another robot?",
+            field="joint_names",
+        )
+    with_object = motion.has_object
+    if with_object and scene.object_geom_id is None:
+        raise MotionError(
+            "the motion has an object but the scene has none; build the scene with the "
+            "object's mesh",
+            field="object_name",
+        )
+    if human_wrist_dist_m is not None:
+        human_wrist_dist_m = np.asarray(human_wrist_dist_m, dtype=np.float64)
+        if human_wrist_dist_m.shape != (t_frames, 2):
+            raise ValueError(
+                f"human_wrist_dist_m: expected shape ({t_frames}, 2), got {human_wrist_dist_m.shape}"
+            )
+    if keypoint_error_m is not None:
+        keypoint_error_m = np.asarray(keypoint_error_m, dtype=np.float64)
+        if keypoint_error_m.ndim != 2 or keypoint_error_m.shape[0] != t_frames:
+            raise ValueError(
+                f"keypoint_error_m: expected shape ({t_frames}, K), got {keypoint_error_m.shape}"
+            )
+
+    robot_geoms = [int(g) for g in scene.robot_geom_ids]
+    is_robot_geom = np.zeros(model.ngeom, dtype=bool)
+    is_robot_geom[scene.robot_geom_ids] = True
+    foot_cols = [
+        np.flatnonzero(np.isin(scene.robot_geom_ids, _body_geoms(scene, b))) for b in FOOT_BODIES
+    ]
+    foot_sites = [_site_id(scene, s) for s in FOOT_SITES]
+    want_contact = with_object and human_wrist_dist_m is not None
+    hand_cols = (
+        [np.flatnonzero(np.isin(scene.robot_geom_ids, _hand_geoms(scene, s))) for s in SIDES]
+        if want_contact
+        else []
+    )
+
+    floor = int(scene.floor_geom_id)
+    obj_geom = int(scene.object_geom_id) if with_object else -1
+    floor_dist = np.empty((t_frames, len(robot_geoms)))
+    obj_dist = np.empty((t_frames, len(robot_geoms))) if with_object else None
+    self_depth = np.zeros(t_frames)
+    site_pos = np.empty((t_frames, len(foot_sites), 3))
+
+    data = scene.new_data()
+    if scene.object_mocap_id is not None and not with_object:
+        scene.set_object_pose(data, _FAR_AWAY_M, np.array([1.0, 0.0, 0.0, 0.0]))
+    geom_distance = mujoco.mj_geomDistance
+    for t in range(t_frames):
+        data.qpos[:] = motion.qpos[t]
+        if with_object:
+            scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_collision(model, data)
+        for k, g in enumerate(robot_geoms):
+            floor_dist[t, k] = geom_distance(model, data, g, floor, _FLOOR_DISTMAX_M, None)
+        if obj_dist is not None:
+            for k, g in enumerate(robot_geoms):
+                obj_dist[t, k] = geom_distance(model, data, g, obj_geom, _OBJECT_DISTMAX_M, None)
+        ncon = data.ncon
+        if ncon:
+            con = data.contact[:ncon]
+            robot_pair = is_robot_geom[con.geom1] & is_robot_geom[con.geom2]
+            if robot_pair.any():
+                self_depth[t] = max(0.0, -float(np.min(con.dist[robot_pair])))
+        site_pos[t] = data.site_xpos[foot_sites]
+
+    # Ground.
+    ground_depth = np.maximum(0.0, -floor_dist.min(axis=1))
+    # Feet.
+    near = np.stack(
+        [floor_dist[:, cols].min(axis=1) <= FOOT_NEAR_FLOOR_M for cols in foot_cols], axis=1
+    )
+    speed = _horizontal_speed(site_pos, motion.fps)  # (T, 2)
+    drag, slip = [], []
+    for f in range(len(foot_sites)):
+        if near[:, f].any():
+            drag.append(float(np.mean(speed[near[:, f], f] > FOOT_DRAG_SPEED_MPS)))
+            slip.append(float(np.mean(speed[near[:, f], f])))
+    foot_drag = float(np.mean(drag)) if drag else math.nan
+    stance_slip = float(np.mean(slip)) if slip else math.nan
+    airborne = _share(~near.any(axis=1))
+    # Object.
+    obj_max = obj_share = None
+    contact_kept: float | None = None
+    contact_frames: int | None = None
+    if obj_dist is not None:
+        obj_depth = np.maximum(0.0, -obj_dist.min(axis=1))
+        obj_max = float(obj_depth.max())
+        obj_share = _share(obj_depth > PENETRATION_FRAME_M)
+        if human_wrist_dist_m is not None:
+            human_contact = np.all(human_wrist_dist_m <= HUMAN_CONTACT_M, axis=1)
+            robot_hand = np.stack([obj_dist[:, cols].min(axis=1) for cols in hand_cols], axis=1)
+            robot_contact = np.all(robot_hand <= ROBOT_CONTACT_M, axis=1)
+            contact_frames = int(human_contact.sum())
+            contact_kept = (
+                float(np.mean(robot_contact[human_contact])) if contact_frames else math.nan
+            )
+    # Joints.
+    violation = joint_limit_violation(motion.joint_pos, scene.robot.joint_range)
+    kp_mean = kp_max = None
+    if keypoint_error_m is not None and np.isfinite(keypoint_error_m).any():
+        # NaN marks keypoints not tracked in a frame (e.g. a free wrist while in contact).
+        kp_mean = float(np.nanmean(keypoint_error_m))
+        kp_max = float(np.nanmax(keypoint_error_m))
+
+    return QualityReport(
+        num_frames=t_frames,
+        fps=float(motion.fps),
+        ground_penetration_max_m=float(ground_depth.max()),
+        ground_penetration_frames_over_1cm=_share(ground_depth > PENETRATION_FRAME_M),
+        foot_drag_share=foot_drag,
+        stance_slip_mps=stance_slip,
+        both_feet_airborne_share=airborne,
+        hand_object_penetration_max_m=obj_max,
+        hand_object_penetration_frames_over_1cm=obj_share,
+        self_penetration_max_m=float(self_depth.max()),
+        contact_kept=contact_kept,
+        contact_frames=contact_frames,
+        joint_jerk_mean_radps3=joint_jerk(motion.joint_pos, motion.fps),
+        joint_limit_violation_max_rad=float(violation.max()) if violation.size else 0.0,
+        joint_limit_violation_frames=int(np.sum(np.any(violation > LIMIT_TOLERANCE_RAD, axis=1))),
+        keypoint_error_mean_m=kp_mean,
+        keypoint_error_max_m=kp_max,
+    )
+
+
+# -- targets and the table ----------------------------------------------------------------
+#: Targets a good motion meets: metric -> (comparison, threshold).
+QUALITY_TARGETS: dict[str, tuple[str, float]] = {
+    "ground_penetration_max_m": ("<=", 0.005),
+    "foot_drag_share": ("<=", 0.02),
+    "stance_slip_mps": ("<=", 0.03),
+    "hand_object_penetration_max_m": ("<=", 0.005),
+    "self_penetration_max_m": ("<=", 0.005),
+    "contact_kept": (">=", 0.98),
+}
+
+
+def _meets(value: float, comparison: str, threshold: float) -> bool:
+    if comparison == "<=":
+        return value <= threshold
+    if comparison == ">=":
+        return value >= threshold
+    raise ValueError(f"unknown comparison '{comparison}'")
+
+
+def check_targets(report: QualityReport) -> dict[str, bool]:
+    """Metric -> whether it meets its QUALITY_TARGETS entry. Metrics that do not apply to
+    the motion (None or NaN: no object, no contact frames, feet never near the floor)
+    are left out."""
+    out: dict[str, bool] = {}
+    for name, (comparison, threshold) in QUALITY_TARGETS.items():
+        value = getattr(report, name)
+        if value is None or not math.isfinite(value):
+            continue
+        out[name] = _meets(float(value), comparison, threshold)
+    return out
+
+
+_SHORT_NAMES: dict[str, str] = {
+    "ground_penetration_max_m": "ground",
+    "foot_drag_share": "drag",
+    "stance_slip_mps": "slip",
+    "hand_object_penetration_max_m": "object",
+    "self_penetration_max_m": "self",
+    "contact_kept": "contact",
+}
+
+# (title, field, scale, format) of the table's columns.
+_COLUMNS: tuple[tuple[str, str, float, str], ...] = (
+    ("frames", "num_frames", 1.0, "{:.0f}"),
+    ("floor\npen cm", "ground_penetration_max_m", 100.0, "{:.2f}"),
+    ("foot\ndrag %", "foot_drag_share", 100.0, "{:.1f}"),
+    ("slip\ncm/s", "stance_slip_mps", 100.0, "{:.1f}"),
+    ("air\n%", "both_feet_airborne_share", 100.0, "{:.1f}"),
+    ("obj\npen cm", "hand_object_penetration_max_m", 100.0, "{:.2f}"),
+    ("self\npen cm", "self_penetration_max_m", 100.0, "{:.2f}"),
+    ("contact\nkept %", "contact_kept", 100.0, "{:.1f}"),
+    ("jerk\nrad/s³", "joint_jerk_mean_radps3", 1.0, "{:.0f}"),
+    ("limits\nrad", "joint_limit_violation_max_rad", 1.0, "{:.3f}"),
+    ("keypt\nerr cm", "keypoint_error_mean_m", 100.0, "{:.1f}"),
+)
+
+
+def quality_table(
+    rows: Sequence[tuple[str, QualityReport | str]], title: str = "Retarget quality"
+) -> Table:
+    """A rich table, one row per clip: (clip name, its report or the error message of a
+    clip that failed). Metrics that miss their target are yellow and named in the last
+    column ('targets'); a failed clip shows its error there, in red. Metrics that do not
+    apply show '-'."""
+    table = Table(title=title)
+    table.add_column("clip", no_wrap=True)
+    for heading, *_ in _COLUMNS:
+        table.add_column(heading, justify="right")
+    table.add_column("targets")
+    for name, item in rows:
+        if isinstance(item, str):
+            blanks = [Text("-", style="dim")] * len(_COLUMNS)
+            table.add_row(Text(name, style="red"), *blanks, Text(item, style="red"))
+            continue
+        passed = check_targets(item)
+        cells = []
+        for _, field, scale, fmt in _COLUMNS:
+            value = getattr(item, field)
+            if value is None or (isinstance(value, float) and not math.isfinite(value)):
+                cells.append(Text("-", style="dim"))
+                continue
+            style = "yellow" if passed.get(field) is False else ""
+            cells.append(Text(fmt.format(value * scale), style=style))
+        missed = [_SHORT_NAMES.get(f, f) for f, ok in passed.items() if not ok]
+        verdict = (
+            Text("missed: " + ", ".join(missed), style="yellow")
+            if missed
+            else Text("ok", style="green")
+        )
+        table.add_row(name, *cells, verdict)
+    return table

@@ -1,0 +1,297 @@
+"""From a human clip to per-frame IK targets in the robot's world.
+
+1. Scale: the human is scaled uniformly by s = robot height / human height about the
+   first frame's pelvis ground point (z about the floor).
+2. Object: it keeps its real size. Its lowest point's height is scaled by s, so an
+   object resting on the floor stays on it; while it is handled, its horizontal offset
+   from the pelvis is kept at the human's (unscaled), so that it stays in front of the
+   smaller robot where the hands hold it. The extra offset is held constant while the
+   object rests, so a resting object does not move.
+3. Feet: the sole's height is the human foot's clearance above its resting height,
+   scaled; in stance the foot is locked in place (median position and heading of the
+   stance) and blends in and out of the lock.
+4. Hands: near the object, the robot's hand capsule is laid on the object's surface
+   where the human's wrist and hand are, one capsule radius plus a margin off it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from hoidata.clip import HOIClip
+from hoidata.geometry import ConvexShape
+from hoidata.rotations import (
+    frame_from_axes,
+    mat_to_quat,
+    quat_apply,
+    quat_conj,
+    quat_from_yaw,
+    quat_to_mat,
+)
+from retarget.config import RetargetConfig
+
+SIDES = ("left", "right")
+
+
+@dataclasses.dataclass
+class Targets:
+    """Per-frame targets (T frames) in the robot's world."""
+
+    scale: float
+    origin_xy: np.ndarray
+    """(2,) the point of the floor the human is scaled about."""
+    positions: dict[str, np.ndarray]
+    """Target name -> (T, 3) positions."""
+    position_weights: dict[str, np.ndarray]
+    """Target name -> (T,) cost multipliers in [0, 1]."""
+    orientations: dict[str, np.ndarray]
+    """Target name -> (T, 4) wxyz."""
+    object_pos_w: np.ndarray | None
+    object_quat_w: np.ndarray | None
+    hand_contact_weight: np.ndarray
+    """(T, 2) blend of each hand (left, right) towards its surface target, 0 to 1."""
+    human_wrist_dist_m: np.ndarray | None
+    """(T, 2) the human's wrist distances to the object's surface."""
+    stance: np.ndarray
+    """(T, 2) human foot stance flags (left, right)."""
+    handled: np.ndarray
+    """(T,) frames in which the object is handled (moving or lifted)."""
+
+
+def human_scale(clip: HOIClip, robot_height_m: float, config: RetargetConfig) -> float:
+    if config.scale is not None:
+        return float(config.scale)
+    height = config.human_height_m or clip.subject_height_m or clip.estimated_height_m()
+    return float(robot_height_m / height)
+
+
+def _scale_points(p: np.ndarray, s: float, origin_xy: np.ndarray) -> np.ndarray:
+    out = np.array(p, dtype=np.float64, copy=True)
+    out[..., :2] = origin_xy + s * (out[..., :2] - origin_xy)
+    out[..., 2] *= s
+    return out
+
+
+def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) runs of True."""
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
+
+
+def _drop_short(mask: np.ndarray, min_len: int) -> np.ndarray:
+    """Remove True runs and then False runs shorter than min_len."""
+    out = mask.copy()
+    for a, b in _segments(out):
+        if b - a < min_len:
+            out[a:b] = False
+    for a, b in _segments(~out):
+        if b - a < min_len and a > 0 and b < len(out):
+            out[a:b] = True
+    return out
+
+
+def pelvis_torso_frames(clip: HOIClip) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 4) wxyz orientations of the human pelvis and torso frames (x fwd, y left, z up)."""
+    lhip, rhip = clip.role_pos_w("left_hip"), clip.role_pos_w("right_hip")
+    lsho, rsho = clip.role_pos_w("left_shoulder"), clip.role_pos_w("right_shoulder")
+    hip_mid, sho_mid = 0.5 * (lhip + rhip), 0.5 * (lsho + rsho)
+    spine = clip.role_pos_w("spine") if clip.has_role("spine") else sho_mid
+    pelvis_up = spine - hip_mid
+    pelvis_left = lhip - rhip
+    pelvis_rot = frame_from_axes(np.cross(pelvis_left, pelvis_up), pelvis_up)
+    neck = clip.role_pos_w("neck") if clip.has_role("neck") else sho_mid
+    torso_up = neck - hip_mid
+    torso_left = lsho - rsho
+    torso_rot = frame_from_axes(np.cross(torso_left, torso_up), torso_up)
+    return mat_to_quat(pelvis_rot), mat_to_quat(torso_rot)
+
+
+def _foot_targets(
+    clip: HOIClip, s: float, origin_xy: np.ndarray, cfg: RetargetConfig, sole_offset_m: float
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+    fps = clip.fps
+    positions, orientations = {}, {}
+    stance_all = np.zeros((clip.num_frames, 2), dtype=bool)
+    for k, side in enumerate(SIDES):
+        ankle, toe = clip.role_pos_w(f"{side}_ankle"), clip.role_pos_w(f"{side}_toe")
+        clearance = np.minimum(
+            ankle[:, 2] - np.percentile(ankle[:, 2], 5), toe[:, 2] - np.percentile(toe[:, 2], 5)
+        )
+        clearance = np.maximum(clearance, 0.0)
+        center = 0.5 * (ankle + toe)
+        speed = np.linalg.norm(np.gradient(center[:, :2], axis=0), axis=1) * fps
+        stance = (clearance < cfg.stance_height_m) & (speed < cfg.stance_speed_mps)
+        stance = _drop_short(stance, 3)
+        stance_all[:, k] = stance
+        xy = origin_xy + s * (center[:, :2] - origin_xy)
+        fwd = toe[:, :2] - ankle[:, :2]
+        yaw = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
+        z = s * clearance
+        lock_w = np.zeros(clip.num_frames)
+        locked_xy = xy.copy()
+        locked_yaw = yaw.copy()
+        n_blend = max(cfg.stance_blend_frames, 0)
+        for a, b in _segments(stance):
+            mid_xy = np.median(xy[a:b], axis=0)
+            mid_yaw = float(np.median(yaw[a:b]))
+            lo, hi = max(0, a - n_blend), min(clip.num_frames, b + n_blend)
+            for t in range(lo, hi):
+                w = 1.0 if a <= t < b else 1.0 - (a - t if t < a else t - b + 1) / (n_blend + 1)
+                if w > lock_w[t]:
+                    lock_w[t] = w
+                    locked_xy[t] = mid_xy
+                    locked_yaw[t] = mid_yaw
+            z[a:b] = 0.0
+        xy = lock_w[:, None] * locked_xy + (1 - lock_w[:, None]) * xy
+        yaw = lock_w * locked_yaw + (1 - lock_w) * yaw
+        positions[f"{side}_foot"] = np.column_stack([xy, z + sole_offset_m])
+        orientations[f"{side}_foot"] = quat_from_yaw(yaw)
+    return positions, orientations, stance_all
+
+
+def _object_map(
+    clip: HOIClip, s: float, origin_xy: np.ndarray, cfg: RetargetConfig, shape: ConvexShape
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(object_pos_w (T, 3), object_quat_w (T, 4), handled (T,)) in the robot's world."""
+    obj = clip.object
+    pos, quat = obj.pos_w, obj.quat_wxyz
+    verts_w_z = (quat_to_mat(quat) @ shape.triangles.reshape(-1, 3).T)[:, 2, :]  # (T, V)
+    lowest = pos[:, 2] + verts_w_z.min(axis=1)
+    lift = np.maximum(lowest, 0.0)
+    speed = np.linalg.norm(np.gradient(pos, axis=0), axis=1) * clip.fps
+    handled = (speed > cfg.object_moving_speed_mps) | (lift > cfg.object_lifted_m)
+    handled = _drop_short(handled, 3)
+    pelvis_xy = clip.role_pos_w("pelvis")[:, :2]
+    offset = (1.0 - s) * (pos[:, :2] - pelvis_xy)
+    held = np.zeros_like(offset)
+    segs = _segments(handled)
+    if segs:
+        frames = np.arange(clip.num_frames)
+        inside = np.zeros(clip.num_frames, dtype=bool)
+        for a, b in segs:
+            inside[a:b] = True
+        held[inside] = offset[inside]
+        known = frames[inside]
+        for d in range(2):
+            held[~inside, d] = np.interp(frames[~inside], known, offset[inside, d])
+        held = gaussian_filter1d(held, sigma=max(1.0, clip.fps / 15), axis=0, mode="nearest")
+    out = np.empty_like(pos)
+    out[:, :2] = origin_xy + s * (pos[:, :2] - origin_xy) + held
+    out[:, 2] = pos[:, 2] - (1.0 - s) * lift
+    return out, quat.copy(), handled
+
+
+def _hand_targets(
+    clip: HOIClip,
+    s: float,
+    origin_xy: np.ndarray,
+    cfg: RetargetConfig,
+    shape: ConvexShape | None,
+    obj_pos_r: np.ndarray | None,
+    obj_quat_r: np.ndarray | None,
+    hand_radius_m: float,
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
+    """Targets 'wrist', 'hand_a' (capsule start) and 'hand_b' (capsule end) per side."""
+    out: dict[str, np.ndarray] = {}
+    t = clip.num_frames
+    beta = np.zeros((t, 2))
+    dist = None if shape is None else np.zeros((t, 2))
+    for k, side in enumerate(SIDES):
+        wrist = clip.role_pos_w(f"{side}_wrist")
+        elbow = clip.role_pos_w(f"{side}_elbow")
+        hand = (
+            clip.role_pos_w(f"{side}_hand")
+            if clip.has_role(f"{side}_hand")
+            else wrist + 0.4 * (wrist - elbow)
+        )
+        out[f"{side}_wrist"] = _scale_points(wrist, s, origin_xy)
+        out[f"{side}_hand_free"] = _scale_points(hand, s, origin_xy)
+        if shape is None:
+            continue
+        obj = clip.object
+        inv = quat_conj(obj.quat_wxyz)
+        wrist_o = quat_apply(inv, wrist - obj.pos_w)
+        hand_o = quat_apply(inv, hand - obj.pos_w)
+        sw, dw, nw = shape.closest_points(wrist_o)
+        sh, _, nh = shape.closest_points(hand_o)
+        off = hand_radius_m + cfg.hand_surface_margin_m
+        a_o = sw + nw * off
+        b_o = sh + nh * off
+        out[f"{side}_hand_a"] = obj_pos_r + quat_apply(obj_quat_r, a_o)
+        out[f"{side}_hand_b"] = obj_pos_r + quat_apply(obj_quat_r, b_o)
+        dist[:, k] = dw
+        b = np.clip((cfg.contact_far_m - dw) / (cfg.contact_far_m - cfg.contact_near_m), 0.0, 1.0)
+        beta[:, k] = b * b * (3 - 2 * b)  # smoothstep
+    return out, beta, dist
+
+
+def build_targets(
+    clip: HOIClip,
+    cfg: RetargetConfig,
+    *,
+    robot_height_m: float,
+    sole_offset_m: float,
+    hand_radius_m: float,
+) -> Targets:
+    s = human_scale(clip, robot_height_m, cfg)
+    origin_xy = clip.role_pos_w("pelvis")[0, :2].copy()
+    t = clip.num_frames
+    positions: dict[str, np.ndarray] = {}
+    weights: dict[str, np.ndarray] = {}
+    orientations: dict[str, np.ndarray] = {}
+
+    pelvis_q, torso_q = pelvis_torso_frames(clip)
+    orientations["pelvis"] = pelvis_q
+    orientations["torso"] = torso_q
+    for side in SIDES:
+        for role in ("hip", "knee", "shoulder", "elbow"):
+            positions[f"{side}_{role}"] = _scale_points(clip.role_pos_w(f"{side}_{role}"), s, origin_xy)
+            weights[f"{side}_{role}"] = np.ones(t)
+
+    foot_pos, foot_ori, stance = _foot_targets(clip, s, origin_xy, cfg, sole_offset_m)
+    positions.update(foot_pos)
+    orientations.update(foot_ori)
+    for name in foot_pos:
+        weights[name] = np.ones(t)
+
+    shape = obj_pos = obj_quat = None
+    handled = np.zeros(t, dtype=bool)
+    obj = clip.object
+    if obj is not None and obj.has_mesh:
+        shape = ConvexShape.from_vertices(obj.mesh_vertices)
+        obj_pos, obj_quat, handled = _object_map(clip, s, origin_xy, cfg, shape)
+    hands, beta, dist = _hand_targets(
+        clip, s, origin_xy, cfg, shape, obj_pos, obj_quat, hand_radius_m
+    )
+    for k, side in enumerate(SIDES):
+        positions[f"{side}_wrist"] = hands[f"{side}_wrist"]
+        weights[f"{side}_wrist"] = 1.0 - beta[:, k]
+        free_b = hands[f"{side}_hand_free"]
+        if shape is not None:
+            positions[f"{side}_hand_a"] = hands[f"{side}_hand_a"]
+            weights[f"{side}_hand_a"] = beta[:, k]
+            bk = beta[:, k, None]
+            positions[f"{side}_hand_b"] = bk * hands[f"{side}_hand_b"] + (1 - bk) * free_b
+            weights[f"{side}_hand_b"] = np.ones(t)
+            # Scaled elbows may fall inside the real-size object: let go of them in contact.
+            weights[f"{side}_elbow"] = 1.0 - 0.8 * beta[:, k]
+        else:
+            positions[f"{side}_hand_b"] = free_b
+            weights[f"{side}_hand_b"] = np.ones(t)
+    return Targets(
+        scale=s,
+        origin_xy=origin_xy,
+        positions=positions,
+        position_weights=weights,
+        orientations=orientations,
+        object_pos_w=obj_pos,
+        object_quat_w=obj_quat,
+        hand_contact_weight=beta,
+        human_wrist_dist_m=dist,
+        stance=stance,
+        handled=handled,
+    )

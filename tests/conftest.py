@@ -1,0 +1,31 @@
+"""Shared test setup: the real data in ../shared (read in place, never copied)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+OMOMO_DIR = SHARED / "data" / "omomo"
+OMOMO_CLIP = OMOMO_DIR / "sub3_largebox_003.pt"
+OMOMO_MESH = OMOMO_DIR / "largebox.obj"
+
+os.environ.setdefault("MENAGERIE_ROOT", str(SHARED / "menagerie"))
+
+
+@pytest.fixture(scope="session")
+def omomo_clip():
+    from hoidata.readers import load_clip
+
+    return load_clip(OMOMO_CLIP)
+
+
+@pytest.fixture(scope="session")
+def omomo_retarget(omomo_clip):
+    """The shared clip retargeted once per test session (a few seconds)."""
+    from retarget.pipeline import retarget_clip
+
+    return retarget_clip(omomo_clip)

@@ -1,0 +1,90 @@
+"""The `vaic` command line: help, info, and batch retargeting with a bad clip."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from hoidata.motion import RobotMotion
+from tests.conftest import OMOMO_CLIP, OMOMO_DIR, REPO
+from vaic.cli import main
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "vaic", *args], capture_output=True, text=True, cwd=REPO, timeout=300
+    )
+
+
+def test_help_explains_every_option():
+    top = _run("--help")
+    assert top.returncode == 0 and "retarget" in top.stdout and "info" in top.stdout
+    sub = _run("retarget", "--help")
+    assert sub.returncode == 0
+    for option in ("--out", "--object-mesh", "--objects", "--workers", "--skip-existing", "--robot-xml", "--human-height"):
+        assert option in sub.stdout
+    assert "Clips retargeted in parallel processes" in sub.stdout
+
+
+def test_info_on_a_clip_as_json():
+    proc = _run("info", str(OMOMO_CLIP), "--json")
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert info["frames"] == 196 and info["fps"] == 30.0 and info["objects"][0]["name"] == "largebox"
+
+
+def test_info_on_a_bad_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "sub1_box_001.pt"
+    bad.write_bytes(b"not a tensor")
+    proc = _run("info", str(bad))
+    assert proc.returncode == 2
+    assert "sub1_box_001.pt" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_batch_with_a_bad_clip(tmp_path, capsys):
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    shutil.copy(OMOMO_CLIP, clips / OMOMO_CLIP.name)
+    shutil.copy(OMOMO_DIR / "height_dict.pkl", clips / "height_dict.pkl")
+    data = OMOMO_CLIP.read_bytes()
+    (clips / "sub3_largebox_004.pt").write_bytes(data[: len(data) // 3])
+    out = tmp_path / "out"
+    code = main(["retarget", str(clips), "--out", str(out), "--objects", str(OMOMO_DIR), "--no-progress"])
+    printed = capsys.readouterr().out
+    assert code == 1
+    assert sorted(p.name for p in out.iterdir()) == [
+        "sub3_largebox_003.npz",
+        "sub3_largebox_003.quality.json",
+    ]
+    assert "sub3_largebox_004" in printed and "truncated" in printed
+    assert "1 retargeted, 0 skipped, 1 failed" in printed
+    motion = RobotMotion.load(out / "sub3_largebox_003.npz")
+    assert motion.num_frames == 196 and motion.settings["human_height_m"] == pytest.approx(1.9411, abs=1e-4)
+    quality = json.loads((out / "sub3_largebox_003.quality.json").read_text())
+    assert quality["contact_kept"] >= 0.9 and quality["ground_penetration_max_m"] <= 0.02
+
+    # Resume: the good clip is skipped, the bad one fails again.
+    code = main(["retarget", str(clips), "--out", str(out), "--objects", str(OMOMO_DIR), "--no-progress", "--skip-existing"])
+    printed = capsys.readouterr().out
+    assert code == 1 and "0 retargeted, 1 skipped, 1 failed" in printed
+
+
+@pytest.mark.slow
+def test_parallel_workers_and_globs(tmp_path, capsys):
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for name in ("sub3_largebox_003.pt", "sub3_largebox_005.pt"):
+        shutil.copy(OMOMO_CLIP, clips / name)
+    out = tmp_path / "out"
+    code = main(
+        ["retarget", str(clips / "*.pt"), "--out", str(out), "--object-mesh", str(OMOMO_DIR / "largebox.obj"),
+         "--human-height", "1.94", "--workers", "2", "--no-progress"]
+    )
+    assert code == 0, capsys.readouterr().out
+    assert len(list(out.glob("*.npz"))) == 2 and len(list(out.glob("*.quality.json"))) == 2
+    assert not list(out.glob(".*"))  # no temporary files left
