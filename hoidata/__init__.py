@@ -5,7 +5,7 @@ model, and the package's one exception base class. Nothing here imports from the
 stages above (retarget, commands, sim, policy, eval, web).
 """
 
-from hoidata.clip import ROLES, REQUIRED_ROLES, HOIClip, ObjectTrack
+from hoidata.clip import REQUIRED_ROLES, ROLES, HOIClip, ObjectTrack
 from hoidata.errors import ClipError, MotionError, RobotError, VaicError
 from hoidata.motion import RobotMotion
 

@@ -70,9 +70,7 @@ class ObjectTrack:
     """File the mesh was read from, if any."""
 
     def with_mesh(self, vertices: np.ndarray, faces: np.ndarray, path: str | None) -> ObjectTrack:
-        return dataclasses.replace(
-            self, mesh_vertices=vertices, mesh_faces=faces, mesh_path=path
-        )
+        return dataclasses.replace(self, mesh_vertices=vertices, mesh_faces=faces, mesh_path=path)
 
     @property
     def has_mesh(self) -> bool:
@@ -151,7 +149,9 @@ class HOIClip:
         above the head joint (1.91 m for OMOMO's sub3, whose recorded height is 1.94 m)."""
 
         def bone(a: str, b: str) -> float:
-            return float(np.median(np.linalg.norm(self.role_pos_w(a) - self.role_pos_w(b), axis=-1)))
+            return float(
+                np.median(np.linalg.norm(self.role_pos_w(a) - self.role_pos_w(b), axis=-1))
+            )
 
         legs = 0.5 * sum(
             bone(f"{side}_ankle", f"{side}_knee") + bone(f"{side}_knee", f"{side}_hip")
@@ -238,7 +238,9 @@ def _validate_object(clip: HOIClip, k: int, obj: ObjectTrack, t: int) -> None:
         raise _fail(clip, f"{base}.name", "expected a non-empty object name")
     if not isinstance(obj.pos_w, np.ndarray) or obj.pos_w.shape != (t, 3):
         raise _fail(
-            clip, f"{base}.pos_w", f"expected shape ({t}, 3), got {getattr(obj.pos_w, 'shape', None)}"
+            clip,
+            f"{base}.pos_w",
+            f"expected shape ({t}, 3), got {getattr(obj.pos_w, 'shape', None)}",
         )
     if not isinstance(obj.quat_wxyz, np.ndarray) or obj.quat_wxyz.shape != (t, 4):
         raise _fail(
@@ -279,7 +281,11 @@ def _check_units(clip: HOIClip) -> None:
     if MIN_HEIGHT_M <= height <= MAX_HEIGHT_M:
         return
     hint = ""
-    for unit, symbol, factor in (("centimetres", "cm", 100.0), ("millimetres", "mm", 1000.0), ("inches", "in", 39.37)):
+    for unit, symbol, factor in (
+        ("centimetres", "cm", 100.0),
+        ("millimetres", "mm", 1000.0),
+        ("inches", "in", 39.37),
+    ):
         if MIN_HEIGHT_M <= height / factor <= MAX_HEIGHT_M:
             hint = (
                 f"; it looks {height / factor:.2f} m tall if its unit is {unit}: set the input's "

@@ -29,6 +29,10 @@ class ConvexShape:
     @classmethod
     def from_vertices(cls, vertices: np.ndarray) -> ConvexShape:
         v = np.asarray(vertices, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
+            raise MeshError(f"expected (V >= 4, 3) vertices for a convex hull, got shape {v.shape}")
+        if not np.isfinite(v).all():
+            raise MeshError("mesh vertices hold NaN or inf")
         try:
             hull = ConvexHull(v)
         except QhullError as exc:
@@ -75,7 +79,9 @@ class ConvexShape:
         outward = q - closest
         norm = np.linalg.norm(outward, axis=1, keepdims=True)
         normal = np.where(
-            (~inside[:, None]) & (norm > 1e-9), outward / np.maximum(norm, 1e-12), self.plane_normals[face]
+            (~inside[:, None]) & (norm > 1e-9),
+            outward / np.maximum(norm, 1e-12),
+            self.plane_normals[face],
         )
         # Inside, the nearest face plane gives the exact depth of a convex shape.
         inside_closest = q - planes[rows, face][:, None] * self.plane_normals[face]

@@ -32,7 +32,15 @@ def _numeric_scalar(dtype, data=None):
     return np.frombuffer(data, dtype=dtype)[0]
 
 
+def _latin1_bytes(text, encoding="latin1"):
+    # Pickle protocols 0-2 store a scalar's raw bytes as _codecs.encode(str, 'latin1').
+    if not isinstance(text, str) or encoding != "latin1":
+        raise pickle.UnpicklingError("only latin1-encoded bytes are admitted")
+    return text.encode("latin1")
+
+
 _ADMITTED = {
+    ("_codecs", "encode"): _latin1_bytes,
     ("numpy", "dtype"): _numeric_dtype,
     ("numpy.core.multiarray", "scalar"): _numeric_scalar,
     ("numpy._core.multiarray", "scalar"): _numeric_scalar,
@@ -60,7 +68,9 @@ def read_height_dict(path: str | Path) -> dict[str, float]:
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError) as exc:
         raise ClipError(f"not a pickled dict of names to heights ({exc})", path=path) from None
     if not isinstance(data, dict):
-        raise ClipError(f"expected a dict of names to heights, got {type(data).__name__}", path=path)
+        raise ClipError(
+            f"expected a dict of names to heights, got {type(data).__name__}", path=path
+        )
     out: dict[str, float] = {}
     for key, value in data.items():
         if not isinstance(key, str):
@@ -70,6 +80,8 @@ def read_height_dict(path: str | Path) -> dict[str, float]:
         except (TypeError, ValueError):
             raise ClipError(f"expected a number, got {value!r}", path=path, field=key) from None
         if not np.isfinite(height) or height <= 0:
-            raise ClipError(f"expected a positive height in metres, got {height}", path=path, field=key)
+            raise ClipError(
+                f"expected a positive height in metres, got {height}", path=path, field=key
+            )
         out[key] = height
     return out

@@ -26,7 +26,9 @@ def load_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types on malformed files
-        raise MeshError(f"could not parse the mesh ({type(exc).__name__}: {exc})", path=path) from None
+        raise MeshError(
+            f"could not parse the mesh ({type(exc).__name__}: {exc})", path=path
+        ) from None
     vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int32)
     if len(vertices) < 4 or len(faces) < 4:
@@ -46,7 +48,10 @@ def find_object_mesh(objects_dir: str | Path, object_name: str) -> Path:
         raise MeshError("objects folder not found", path=root)
     candidates = []
     for suffix in MESH_SUFFIXES:
-        candidates += [root / f"{object_name}{suffix}", root / object_name / f"{object_name}{suffix}"]
+        candidates += [
+            root / f"{object_name}{suffix}",
+            root / object_name / f"{object_name}{suffix}",
+        ]
     for c in candidates:
         if c.is_file():
             return c

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -112,7 +111,20 @@ class RobotMotion:
             for name, shape in (("object_pos_w", (t, 3)), ("object_quat_w", (t, 4))):
                 arr = getattr(self, name)
                 if arr is None or arr.shape != shape:
-                    raise fail(name, f"expected shape {shape}, got {None if arr is None else arr.shape}")
+                    raise fail(
+                        name, f"expected shape {shape}, got {None if arr is None else arr.shape}"
+                    )
+        has_v = self.object_mesh_vertices is not None
+        has_f = self.object_mesh_faces is not None
+        if has_v != has_f:
+            missing = "object_mesh_faces" if has_v else "object_mesh_vertices"
+            raise fail(missing, "the object mesh needs both vertices and faces")
+        if has_v:
+            v, f = self.object_mesh_vertices, self.object_mesh_faces
+            if v.ndim != 2 or v.shape[1] != 3:
+                raise fail("object_mesh_vertices", f"expected shape (V, 3), got {v.shape}")
+            if f.ndim != 2 or f.shape[1] != 3 or (f.size and (f.min() < 0 or f.max() >= len(v))):
+                raise fail("object_mesh_faces", f"expected (F, 3) indices into {len(v)} vertices")
         if self.human_joint_pos_w is not None and self.human_joint_pos_w.shape != (
             t,
             len(self.human_joint_names),
@@ -165,8 +177,11 @@ class RobotMotion:
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-            raise MotionError(f"not a readable .npz file (truncated?): {exc}", path=path) from None
+        except Exception as exc:  # zipfile, zlib, OSError, ValueError (pickled arrays), ...
+            raise MotionError(
+                f"not a readable .npz file (truncated or corrupted?): {type(exc).__name__}: {exc}",
+                path=path,
+            ) from None
         if str(data.get("format", "")) != MOTION_FORMAT:
             raise MotionError(
                 f"not a vaic robot motion (expected format '{MOTION_FORMAT}', got '{data.get('format', 'none')}')",
@@ -174,38 +189,61 @@ class RobotMotion:
                 field="format",
             )
 
-        def need(key: str) -> np.ndarray:
+        def field(key: str, convert, *, required: bool = True):
             if key not in data:
-                raise MotionError("missing", path=path, field=key)
-            return data[key]
+                if required:
+                    raise MotionError("missing", path=path, field=key)
+                return None
+            try:
+                return convert(data[key])
+            except (TypeError, ValueError) as exc:
+                raise MotionError(
+                    f"has the wrong type or shape ({data[key].dtype}, {data[key].shape}): {exc}",
+                    path=path,
+                    field=key,
+                ) from None
 
-        def opt(key: str):
-            return data.get(key)
+        def floats(a: np.ndarray) -> np.ndarray:
+            if a.dtype.kind not in "biuf":
+                raise TypeError("expected numbers")
+            return a.astype(np.float64)
 
-        try:
-            settings = json.loads(str(data.get("settings_json", "{}")))
-        except json.JSONDecodeError:
-            raise MotionError("not valid JSON", path=path, field="settings_json") from None
+        def ints(a: np.ndarray) -> np.ndarray:
+            if a.dtype.kind not in "biu":
+                raise TypeError("expected integers")
+            return a.astype(np.int64)
+
+        def names(a: np.ndarray) -> tuple[str, ...]:
+            if a.ndim != 1:
+                raise TypeError("expected a 1-D array of names")
+            return tuple(str(x) for x in a)
+
+        def scalar(a: np.ndarray) -> float:
+            if a.shape != () or a.dtype.kind not in "biuf":
+                raise TypeError("expected a number")
+            return float(a)
+
+        settings = field("settings_json", lambda a: json.loads(str(a)), required=False) or {}
         has_obj = "object_name" in data
         try:
             motion = cls(
-                fps=float(need("fps")),
-                qpos=need("qpos").astype(np.float64),
-                joint_names=tuple(str(s) for s in need("joint_names")),
-                body_names=tuple(str(s) for s in need("body_names")),
-                body_pos_w=need("body_pos_w").astype(np.float64),
-                body_quat_w=need("body_quat_w").astype(np.float64),
+                fps=field("fps", scalar),
+                qpos=field("qpos", floats),
+                joint_names=field("joint_names", names),
+                body_names=field("body_names", names),
+                body_pos_w=field("body_pos_w", floats),
+                body_quat_w=field("body_quat_w", floats),
                 object_name=str(data["object_name"]) if has_obj else None,
-                object_pos_w=need("object_pos_w").astype(np.float64) if has_obj else None,
-                object_quat_w=need("object_quat_w").astype(np.float64) if has_obj else None,
-                object_mesh_vertices=None if opt("object_mesh_vertices") is None else data["object_mesh_vertices"].astype(np.float64),
-                object_mesh_faces=opt("object_mesh_faces"),
-                human_joint_names=tuple(str(s) for s in data.get("human_joint_names", ())),
-                human_joint_pos_w=None if opt("human_joint_pos_w") is None else data["human_joint_pos_w"].astype(np.float64),
+                object_pos_w=field("object_pos_w", floats) if has_obj else None,
+                object_quat_w=field("object_quat_w", floats) if has_obj else None,
+                object_mesh_vertices=field("object_mesh_vertices", floats, required=False),
+                object_mesh_faces=field("object_mesh_faces", ints, required=False),
+                human_joint_names=field("human_joint_names", names, required=False) or (),
+                human_joint_pos_w=field("human_joint_pos_w", floats, required=False),
                 robot=str(data.get("robot", "")),
                 source=str(data.get("source", "")),
                 settings=settings,
-                extras={k[len("extra/"):]: v for k, v in data.items() if k.startswith("extra/")},
+                extras={k[len("extra/") :]: v for k, v in data.items() if k.startswith("extra/")},
             )
         except MotionError as exc:
             raise MotionError(exc.detail, path=path, field=exc.field) from None

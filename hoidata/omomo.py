@@ -97,10 +97,14 @@ def _load_tensor(path: Path) -> np.ndarray:
             )
         data = tensors[0]
     if not isinstance(data, torch.Tensor):
-        raise ClipError(f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {type(data).__name__}", path=path)
+        raise ClipError(
+            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {type(data).__name__}",
+            path=path,
+        )
     if data.ndim != 2 or data.shape[1] != OMOMO_NUM_COLUMNS:
         raise ClipError(
-            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {tuple(data.shape)}", path=path
+            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {tuple(data.shape)}",
+            path=path,
         )
     return data.detach().to(torch.float64).numpy()
 

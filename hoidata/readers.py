@@ -75,7 +75,9 @@ def read_clip_file(path: Path, options: ClipOptions) -> HOIClip:
                 path=path,
             )
         spec = read_skeleton_spec(spec_path)
-        return read_generic(path, spec, units=options.units, up_axis=options.up_axis, fps=options.fps)
+        return read_generic(
+            path, spec, units=options.units, up_axis=options.up_axis, fps=options.fps
+        )
     if suffix == ".bvh":
         from hoidata.bvh import read_bvh
 

@@ -99,7 +99,10 @@ def _check_floating_base(model: mujoco.MjModel, path: Path) -> None:
             "expected a floating-base robot: the first joint must be a free joint", path=path
         )
     for j in range(1, model.njnt):
-        if int(model.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+        if int(model.jnt_type[j]) not in (
+            int(mujoco.mjtJoint.mjJNT_HINGE),
+            int(mujoco.mjtJoint.mjJNT_SLIDE),
+        ):
             raise RobotError(
                 f"joint '{model.joint(j).name}' is not a hinge or slide joint; only one free "
                 "joint (the root) and 1-DoF joints are supported",

@@ -34,7 +34,9 @@ class Scene:
     def new_data(self) -> mujoco.MjData:
         return mujoco.MjData(self.model)
 
-    def set_object_pose(self, data: mujoco.MjData, pos_w: np.ndarray, quat_wxyz: np.ndarray) -> None:
+    def set_object_pose(
+        self, data: mujoco.MjData, pos_w: np.ndarray, quat_wxyz: np.ndarray
+    ) -> None:
         if self.object_mocap_id is not None:
             data.mocap_pos[self.object_mocap_id] = pos_w
             data.mocap_quat[self.object_mocap_id] = quat_wxyz
@@ -55,7 +57,9 @@ def build_scene(
     for site_name, body_name, site_pos in sites:
         body = spec.body(body_name)
         if body is None:
-            raise RobotError(f"no body '{body_name}' to attach site '{site_name}' to", field="sites")
+            raise RobotError(
+                f"no body '{body_name}' to attach site '{site_name}' to", field="sites"
+            )
         body.add_site(name=site_name, pos=list(map(float, site_pos)), size=[0.005, 0.005, 0.005])
     spec.worldbody.add_geom(
         name=FLOOR_GEOM,

@@ -74,7 +74,10 @@ def _from_folder(folder: Path) -> list[Path]:
 
 
 def output_paths(out_dir: Path, clip_path: Path) -> tuple[Path, Path]:
-    return out_dir / f"{clip_path.stem}{MOTION_SUFFIX}", out_dir / f"{clip_path.stem}{QUALITY_SUFFIX}"
+    return (
+        out_dir / f"{clip_path.stem}{MOTION_SUFFIX}",
+        out_dir / f"{clip_path.stem}{QUALITY_SUFFIX}",
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +106,9 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
         clip = load_clip(job.clip_path, job.clip_options)
         result = retarget_clip(clip, job.retarget, robot=job.robot, progress=progress)
         wrist_dist = (
-            human_wrist_object_distance(clip) if clip.object is not None and clip.object.has_mesh else None
+            human_wrist_object_distance(clip)
+            if clip.object is not None and clip.object.has_mesh
+            else None
         )
         report = compute_quality(
             result.scene,
@@ -151,7 +156,11 @@ def run_batch(
                 quality = None
             if quality is not None:
                 outcomes[k] = ClipOutcome(
-                    str(job.clip_path), job.clip_path.stem, "skipped", quality=quality, motion_path=str(motion_path)
+                    str(job.clip_path),
+                    job.clip_path.stem,
+                    "skipped",
+                    quality=quality,
+                    motion_path=str(motion_path),
                 )
                 continue
         todo.append((k, job))
@@ -186,7 +195,10 @@ def run_batch(
                     except Exception as exc:  # the worker process died
                         job = jobs[k]
                         outcomes[k] = ClipOutcome(
-                            str(job.clip_path), job.clip_path.stem, "failed", error=f"worker died: {exc}"
+                            str(job.clip_path),
+                            job.clip_path.stem,
+                            "failed",
+                            error=f"worker died: {exc}",
                         )
                     bar.advance(clips_task)
     return [outcomes[k] for k in range(len(jobs))]

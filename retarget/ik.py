@@ -9,10 +9,9 @@ import mink
 import mujoco
 import numpy as np
 
-from hoidata.robot import geom_lowest_z
+from hoidata.robot import RobotSource, geom_lowest_z
 from hoidata.rotations import quat_from_yaw, yaw_of_quat
 from hoidata.scene import Scene, build_scene
-from hoidata.robot import RobotSource
 from retarget.config import RetargetConfig
 from retarget.robot_map import SIDES, RobotFrameMap
 from retarget.targets import Targets
@@ -60,7 +59,9 @@ def build_ik_scene(
     for side in SIDES:
         geom = frame_map.name("hand_geom", side)
         body, a, b = hand_capsule_ends(robot_model, geom)
-        radius = float(robot_model.geom_size[mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_GEOM, geom)][0])
+        radius = float(
+            robot_model.geom_size[mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_GEOM, geom)][0]
+        )
         sites.append((HAND_SITE.format(side=side, end="a"), body, a))
         sites.append((HAND_SITE.format(side=side, end="b"), body, b))
     scene = build_scene(source, object_vertices, object_faces, sites=sites)
@@ -103,12 +104,19 @@ def collision_limits(scene: Scene, frame_map: RobotFrameMap, cfg: RetargetConfig
             )
         )
     arm_bodies = ("shoulder", "elbow", "wrist")
-    arm = [n for n, g in zip(names, scene.robot_geom_ids, strict=True) if any(k in model.body(model.geom_bodyid[g]).name for k in arm_bodies)]
+    arm = [
+        n
+        for n, g in zip(names, scene.robot_geom_ids, strict=True)
+        if any(k in model.body(model.geom_bodyid[g]).name for k in arm_bodies)
+    ]
     body = [n for n in names if n not in arm]
     if arm and body:
         limits.append(
             mink.CollisionAvoidanceLimit(
-                model, [(arm, body)], minimum_distance_from_collisions=0.0, collision_detection_distance=0.03
+                model,
+                [(arm, body)],
+                minimum_distance_from_collisions=0.0,
+                collision_detection_distance=0.03,
             )
         )
     return limits
@@ -117,7 +125,9 @@ def collision_limits(scene: Scene, frame_map: RobotFrameMap, cfg: RetargetConfig
 class FrameIK:
     """Solves the IK of one frame after another; call `solve(t)` in order."""
 
-    def __init__(self, scene: Scene, targets: Targets, frame_map: RobotFrameMap, cfg: RetargetConfig):
+    def __init__(
+        self, scene: Scene, targets: Targets, frame_map: RobotFrameMap, cfg: RetargetConfig
+    ):
         self.scene = scene
         self.targets = targets
         self.cfg = cfg
@@ -139,18 +149,48 @@ class FrameIK:
                     w.feet_position,
                     w.feet_orientation,
                 ),
-                _TaskSpec(f"{side}_shoulder", frame_map.name("shoulder_body", side), "body", w.shoulders, 0.0),
-                _TaskSpec(f"{side}_elbow", frame_map.name("elbow_body", side), "body", w.elbows, 0.0),
-                _TaskSpec(f"{side}_wrist", frame_map.name("wrist_body", side), "body", w.hands_free, 0.0),
-                _TaskSpec(f"{side}_hand_b", HAND_SITE.format(side=side, end="b"), "site", w.hands_free, 0.0),
+                _TaskSpec(
+                    f"{side}_shoulder",
+                    frame_map.name("shoulder_body", side),
+                    "body",
+                    w.shoulders,
+                    0.0,
+                ),
+                _TaskSpec(
+                    f"{side}_elbow", frame_map.name("elbow_body", side), "body", w.elbows, 0.0
+                ),
+                _TaskSpec(
+                    f"{side}_wrist", frame_map.name("wrist_body", side), "body", w.hands_free, 0.0
+                ),
+                _TaskSpec(
+                    f"{side}_hand_b",
+                    HAND_SITE.format(side=side, end="b"),
+                    "site",
+                    w.hands_free,
+                    0.0,
+                ),
             ]
             if targets.object_pos_w is not None:
                 specs.append(
-                    _TaskSpec(f"{side}_hand_a", HAND_SITE.format(side=side, end="a"), "site", w.hands_contact, 0.0)
+                    _TaskSpec(
+                        f"{side}_hand_a",
+                        HAND_SITE.format(side=side, end="a"),
+                        "site",
+                        w.hands_contact,
+                        0.0,
+                    )
                 )
-        self.specs = [s for s in specs if s.target in targets.positions or s.target in targets.orientations]
+        self.specs = [
+            s for s in specs if s.target in targets.positions or s.target in targets.orientations
+        ]
         self.tasks = [
-            mink.FrameTask(s.frame, s.frame_type, position_cost=s.position_cost, orientation_cost=s.orientation_cost, lm_damping=1.0)
+            mink.FrameTask(
+                s.frame,
+                s.frame_type,
+                position_cost=s.position_cost,
+                orientation_cost=s.orientation_cost,
+                lm_damping=1.0,
+            )
             for s in self.specs
         ]
         self.posture = mink.PostureTask(model, cost=w.posture)
@@ -200,13 +240,22 @@ class FrameIK:
         for _ in range(iterations or cfg.ik_iterations):
             try:
                 vel = mink.solve_ik(
-                    self.configuration, tasks, 1.0, cfg.ik_solver, damping=cfg.ik_damping, limits=self.limits
+                    self.configuration,
+                    tasks,
+                    1.0,
+                    cfg.ik_solver,
+                    damping=cfg.ik_damping,
+                    limits=self.limits,
                 )
             except mink.NoSolutionFound:
                 # Already in collision (e.g. at the first frame): step without the
                 # collision limits; the floor pass and later frames recover.
                 vel = mink.solve_ik(
-                    self.configuration, tasks, 1.0, cfg.ik_solver, damping=cfg.ik_damping,
+                    self.configuration,
+                    tasks,
+                    1.0,
+                    cfg.ik_solver,
+                    damping=cfg.ik_damping,
                     limits=self._joint_limit_only,
                 )
             self.configuration.integrate_inplace(vel, 1.0)

@@ -79,7 +79,9 @@ def retarget_clip(
 
     model = scene.model
     data = mujoco.MjData(model)
-    body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in scene.robot.body_names])
+    body_ids = np.array(
+        [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in scene.robot.body_names]
+    )
     body_pos = np.empty((t_count, len(body_ids), 3))
     body_quat = np.empty((t_count, len(body_ids), 4))
     names = tuple(s.target for s in ik.specs if s.target in targets.positions)

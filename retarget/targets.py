@@ -249,7 +249,9 @@ def build_targets(
     orientations["torso"] = torso_q
     for side in SIDES:
         for role in ("hip", "knee", "shoulder", "elbow"):
-            positions[f"{side}_{role}"] = _scale_points(clip.role_pos_w(f"{side}_{role}"), s, origin_xy)
+            positions[f"{side}_{role}"] = _scale_points(
+                clip.role_pos_w(f"{side}_{role}"), s, origin_xy
+            )
             weights[f"{side}_{role}"] = np.ones(t)
 
     foot_pos, foot_ori, stance = _foot_targets(clip, s, origin_xy, cfg, sole_offset_m)

@@ -25,7 +25,15 @@ def test_help_explains_every_option():
     assert top.returncode == 0 and "retarget" in top.stdout and "info" in top.stdout
     sub = _run("retarget", "--help")
     assert sub.returncode == 0
-    for option in ("--out", "--object-mesh", "--objects", "--workers", "--skip-existing", "--robot-xml", "--human-height"):
+    for option in (
+        "--out",
+        "--object-mesh",
+        "--objects",
+        "--workers",
+        "--skip-existing",
+        "--robot-xml",
+        "--human-height",
+    ):
         assert option in sub.stdout
     assert "Clips retargeted in parallel processes" in sub.stdout
 
@@ -34,7 +42,9 @@ def test_info_on_a_clip_as_json():
     proc = _run("info", str(OMOMO_CLIP), "--json")
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout)
-    assert info["frames"] == 196 and info["fps"] == 30.0 and info["objects"][0]["name"] == "largebox"
+    assert (
+        info["frames"] == 196 and info["fps"] == 30.0 and info["objects"][0]["name"] == "largebox"
+    )
 
 
 def test_info_on_a_bad_file_is_a_clear_error(tmp_path):
@@ -54,7 +64,9 @@ def test_batch_with_a_bad_clip(tmp_path, capsys):
     data = OMOMO_CLIP.read_bytes()
     (clips / "sub3_largebox_004.pt").write_bytes(data[: len(data) // 3])
     out = tmp_path / "out"
-    code = main(["retarget", str(clips), "--out", str(out), "--objects", str(OMOMO_DIR), "--no-progress"])
+    code = main(
+        ["retarget", str(clips), "--out", str(out), "--objects", str(OMOMO_DIR), "--no-progress"]
+    )
     printed = capsys.readouterr().out
     assert code == 1
     assert sorted(p.name for p in out.iterdir()) == [
@@ -64,12 +76,25 @@ def test_batch_with_a_bad_clip(tmp_path, capsys):
     assert "sub3_largebox_004" in printed and "truncated" in printed
     assert "1 retargeted, 0 skipped, 1 failed" in printed
     motion = RobotMotion.load(out / "sub3_largebox_003.npz")
-    assert motion.num_frames == 196 and motion.settings["human_height_m"] == pytest.approx(1.9411, abs=1e-4)
+    assert motion.num_frames == 196 and motion.settings["human_height_m"] == pytest.approx(
+        1.9411, abs=1e-4
+    )
     quality = json.loads((out / "sub3_largebox_003.quality.json").read_text())
     assert quality["contact_kept"] >= 0.9 and quality["ground_penetration_max_m"] <= 0.02
 
     # Resume: the good clip is skipped, the bad one fails again.
-    code = main(["retarget", str(clips), "--out", str(out), "--objects", str(OMOMO_DIR), "--no-progress", "--skip-existing"])
+    code = main(
+        [
+            "retarget",
+            str(clips),
+            "--out",
+            str(out),
+            "--objects",
+            str(OMOMO_DIR),
+            "--no-progress",
+            "--skip-existing",
+        ]
+    )
     printed = capsys.readouterr().out
     assert code == 1 and "0 retargeted, 1 skipped, 1 failed" in printed
 
@@ -82,8 +107,19 @@ def test_parallel_workers_and_globs(tmp_path, capsys):
         shutil.copy(OMOMO_CLIP, clips / name)
     out = tmp_path / "out"
     code = main(
-        ["retarget", str(clips / "*.pt"), "--out", str(out), "--object-mesh", str(OMOMO_DIR / "largebox.obj"),
-         "--human-height", "1.94", "--workers", "2", "--no-progress"]
+        [
+            "retarget",
+            str(clips / "*.pt"),
+            "--out",
+            str(out),
+            "--object-mesh",
+            str(OMOMO_DIR / "largebox.obj"),
+            "--human-height",
+            "1.94",
+            "--workers",
+            "2",
+            "--no-progress",
+        ]
     )
     assert code == 0, capsys.readouterr().out
     assert len(list(out.glob("*.npz"))) == 2 and len(list(out.glob("*.quality.json"))) == 2

@@ -20,7 +20,9 @@ def _human_wrist_dist(clip):
     inv = quat_conj(clip.object.quat_wxyz)
     return np.stack(
         [
-            shape.signed_distance(quat_apply(inv, clip.role_pos_w(f"{s}_wrist") - clip.object.pos_w))
+            shape.signed_distance(
+                quat_apply(inv, clip.role_pos_w(f"{s}_wrist") - clip.object.pos_w)
+            )
             for s in ("left", "right")
         ],
         axis=1,
@@ -49,7 +51,10 @@ def _per_frame_distances(result):
             for g in scene.robot_geom_ids
         )
         hand = [
-            min(mujoco.mj_geomDistance(model, data, g, scene.object_geom_id, 1.0, None) for g in hands[s])
+            min(
+                mujoco.mj_geomDistance(model, data, g, scene.object_geom_id, 1.0, None)
+                for g in hands[s]
+            )
             for s in ("left", "right")
         ]
         out.append((floor, *hand))
@@ -99,11 +104,15 @@ def test_object_keeps_its_size_and_rests_on_the_floor(omomo_clip, omomo_retarget
     np.testing.assert_array_equal(motion.object_mesh_vertices, omomo_clip.object.mesh_vertices)
     verts = motion.object_mesh_vertices
     lowest = np.array(
-        [(quat_to_mat(motion.object_quat_w[t]) @ verts.T)[2].min() + motion.object_pos_w[t, 2] for t in (0, -1)]
+        [
+            (quat_to_mat(motion.object_quat_w[t]) @ verts.T)[2].min() + motion.object_pos_w[t, 2]
+            for t in (0, -1)
+        ]
     )
     human_lowest = np.array(
         [
-            (quat_to_mat(omomo_clip.object.quat_wxyz[t]) @ verts.T)[2].min() + omomo_clip.object.pos_w[t, 2]
+            (quat_to_mat(omomo_clip.object.quat_wxyz[t]) @ verts.T)[2].min()
+            + omomo_clip.object.pos_w[t, 2]
             for t in (0, -1)
         ]
     )
@@ -130,7 +139,12 @@ def test_feet_are_on_the_floor_in_stance(omomo_retarget, distances):
         for t in stance:
             data.qpos[:] = motion.qpos[t]
             mujoco.mj_kinematics(model, data)
-            gaps.append(min(mujoco.mj_geomDistance(model, data, g, scene.floor_geom_id, 1.0, None) for g in geoms))
+            gaps.append(
+                min(
+                    mujoco.mj_geomDistance(model, data, g, scene.floor_geom_id, 1.0, None)
+                    for g in geoms
+                )
+            )
         gaps = np.array(gaps)
         # Neither floating nor sinking: within 1 cm of the floor in 95% of stance frames.
         assert np.mean(np.abs(gaps) <= 0.01) >= 0.95

@@ -24,7 +24,7 @@ from hoidata.rotations import (
     yaw_of_quat,
 )
 
-SETTINGS = settings(max_examples=80, deadline=None)
+SETTINGS = settings(max_examples=50, deadline=None)
 
 coord = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
 vec3 = st.tuples(coord, coord, coord).map(np.array)

@@ -1,7 +1,7 @@
 """The `vaic` command: one subcommand per stage, each configured by a typed dataclass.
 
-    vaic retarget PATH... --out DIR     HOI clips -> G1 motions + quality reports
-    vaic info FILE [--json]             summarize a clip or motion file
+vaic retarget PATH... --out DIR     HOI clips -> G1 motions + quality reports
+vaic info FILE [--json]             summarize a clip or motion file
 """
 
 from __future__ import annotations
@@ -103,10 +103,15 @@ def run_retarget(cmd: RetargetCommand) -> int:
         object_mesh=cmd.object_mesh,
         objects_dir=cmd.objects,
     )
-    robot = RobotSource(menagerie_name=cmd.robot, menagerie_entry=cmd.robot_entry, xml=cmd.robot_xml)
+    robot = RobotSource(
+        menagerie_name=cmd.robot, menagerie_entry=cmd.robot_entry, xml=cmd.robot_xml
+    )
     jobs = [BatchJob(p, cmd.out, options, config, robot) for p in clips]
     outcomes = run_batch(
-        jobs, workers=cmd.workers, skip_existing=cmd.skip_existing, show_progress=not cmd.no_progress
+        jobs,
+        workers=cmd.workers,
+        skip_existing=cmd.skip_existing,
+        show_progress=not cmd.no_progress,
     )
     rows = []
     for o in outcomes:
@@ -114,14 +119,23 @@ def run_retarget(cmd: RetargetCommand) -> int:
             rows.append((o.name, o.error or "failed"))
         else:
             fields = {f.name for f in dataclasses.fields(QualityReport)}
-            rows.append((o.name, QualityReport.from_dict({k: v for k, v in o.quality.items() if k in fields})))
+            rows.append(
+                (
+                    o.name,
+                    QualityReport.from_dict({k: v for k, v in o.quality.items() if k in fields}),
+                )
+            )
     console.print(quality_table(rows))
     failed = [o for o in outcomes if o.status == "failed"]
     ok = sum(o.status == "ok" for o in outcomes)
     skipped = sum(o.status == "skipped" for o in outcomes)
     console.print(
         f"{ok} retargeted, {skipped} skipped, {len(failed)} failed -> {cmd.out}/"
-        + ("" if not failed else "\nfailed:\n" + "\n".join(f"  {o.name}: {o.error}" for o in failed))
+        + (
+            ""
+            if not failed
+            else "\nfailed:\n" + "\n".join(f"  {o.name}: {o.error}" for o in failed)
+        )
     )
     return 1 if failed else 0
 
