@@ -6,8 +6,10 @@ from __future__ import annotations
 import dataclasses
 
 from hoidata.errors import ConfigError
+from retarget.solver import SolverConfig
 
 IK_SOLVERS: tuple[str, ...] = ("daqp", "quadprog", "osqp", "proxqp")
+METHODS: tuple[str, ...] = ("batch", "mink")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,8 +49,12 @@ class RetargetConfig:
     else the estimate from the skeleton's bone lengths."""
     scale: float | None = None
     """Uniform human-to-robot scale; default: robot standing height / human height."""
+    method: str = "batch"
+    """'batch': all frames in one Gauss-Newton problem with collision penalties and
+    temporal smoothing (fast); 'mink': frame by frame with mink and hard collision
+    limits in each QP (slower)."""
     ik_solver: str = "daqp"
-    """QP solver for mink (daqp, quadprog, osqp, proxqp)."""
+    """QP solver for the mink method (daqp, quadprog, osqp, proxqp)."""
     ik_iterations: int = 12
     """Most IK iterations per frame (warm-started from the previous frame)."""
     ik_tolerance: float = 1e-4
@@ -75,8 +81,14 @@ class RetargetConfig:
     """No robot collision geom goes below this height (z) after the floor pass."""
     weights: TaskWeights = dataclasses.field(default_factory=TaskWeights)
     """IK task costs."""
+    batch: SolverConfig = dataclasses.field(default_factory=SolverConfig)
+    """Settings of the batched solver."""
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(
+                f"unknown method '{self.method}'; valid methods: {', '.join(METHODS)}"
+            )
         if self.ik_solver not in IK_SOLVERS:
             raise ConfigError(
                 f"unknown IK solver '{self.ik_solver}'; valid solvers: {', '.join(IK_SOLVERS)}"

@@ -122,6 +122,56 @@ def collision_limits(scene: Scene, frame_map: RobotFrameMap, cfg: RetargetConfig
     return limits
 
 
+def task_specs(targets: Targets, frame_map: RobotFrameMap, cfg: RetargetConfig) -> list[_TaskSpec]:
+    """The IK tasks: which robot frame tracks which target, with its base costs."""
+    w = cfg.weights
+    specs = [
+        _TaskSpec("pelvis", frame_map.pelvis_body, "body", 0.0, w.pelvis_orientation),
+        _TaskSpec("torso", frame_map.torso_body, "body", 0.0, w.torso_orientation),
+    ]
+    for side in SIDES:
+        specs += [
+            _TaskSpec(f"{side}_hip", frame_map.name("hip_body", side), "body", w.hips, 0.0),
+            _TaskSpec(f"{side}_knee", frame_map.name("knee_body", side), "body", w.knees, 0.0),
+            _TaskSpec(
+                f"{side}_foot",
+                frame_map.name("foot_site", side),
+                "site",
+                w.feet_position,
+                w.feet_orientation,
+            ),
+            _TaskSpec(
+                f"{side}_shoulder",
+                frame_map.name("shoulder_body", side),
+                "body",
+                w.shoulders,
+                0.0,
+            ),
+            _TaskSpec(f"{side}_elbow", frame_map.name("elbow_body", side), "body", w.elbows, 0.0),
+            _TaskSpec(
+                f"{side}_wrist", frame_map.name("wrist_body", side), "body", w.hands_free, 0.0
+            ),
+            _TaskSpec(
+                f"{side}_hand_b",
+                HAND_SITE.format(side=side, end="b"),
+                "site",
+                w.hands_free,
+                0.0,
+            ),
+        ]
+        if targets.object_pos_w is not None:
+            specs.append(
+                _TaskSpec(
+                    f"{side}_hand_a",
+                    HAND_SITE.format(side=side, end="a"),
+                    "site",
+                    w.hands_contact,
+                    0.0,
+                )
+            )
+    return [s for s in specs if s.target in targets.positions or s.target in targets.orientations]
+
+
 class FrameIK:
     """Solves the IK of one frame after another; call `solve(t)` in order."""
 
@@ -134,55 +184,7 @@ class FrameIK:
         model = scene.model
         self.configuration = mink.Configuration(model)
         w = cfg.weights
-        specs = [
-            _TaskSpec("pelvis", frame_map.pelvis_body, "body", 0.0, w.pelvis_orientation),
-            _TaskSpec("torso", frame_map.torso_body, "body", 0.0, w.torso_orientation),
-        ]
-        for side in SIDES:
-            specs += [
-                _TaskSpec(f"{side}_hip", frame_map.name("hip_body", side), "body", w.hips, 0.0),
-                _TaskSpec(f"{side}_knee", frame_map.name("knee_body", side), "body", w.knees, 0.0),
-                _TaskSpec(
-                    f"{side}_foot",
-                    frame_map.name("foot_site", side),
-                    "site",
-                    w.feet_position,
-                    w.feet_orientation,
-                ),
-                _TaskSpec(
-                    f"{side}_shoulder",
-                    frame_map.name("shoulder_body", side),
-                    "body",
-                    w.shoulders,
-                    0.0,
-                ),
-                _TaskSpec(
-                    f"{side}_elbow", frame_map.name("elbow_body", side), "body", w.elbows, 0.0
-                ),
-                _TaskSpec(
-                    f"{side}_wrist", frame_map.name("wrist_body", side), "body", w.hands_free, 0.0
-                ),
-                _TaskSpec(
-                    f"{side}_hand_b",
-                    HAND_SITE.format(side=side, end="b"),
-                    "site",
-                    w.hands_free,
-                    0.0,
-                ),
-            ]
-            if targets.object_pos_w is not None:
-                specs.append(
-                    _TaskSpec(
-                        f"{side}_hand_a",
-                        HAND_SITE.format(side=side, end="a"),
-                        "site",
-                        w.hands_contact,
-                        0.0,
-                    )
-                )
-        self.specs = [
-            s for s in specs if s.target in targets.positions or s.target in targets.orientations
-        ]
+        self.specs = task_specs(targets, frame_map, cfg)
         self.tasks = [
             mink.FrameTask(
                 s.frame,

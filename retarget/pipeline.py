@@ -3,18 +3,23 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 
 import mujoco
 import numpy as np
 
 from hoidata.clip import HOIClip
+from hoidata.geometry import ConvexShape
+from hoidata.kinematics import KinematicTree
 from hoidata.motion import RobotMotion
 from hoidata.robot import RobotSource, geom_lowest_z
+from hoidata.rotations import quat_to_mat
 from hoidata.scene import Scene
 from retarget.config import RetargetConfig
-from retarget.ik import FrameIK, build_ik_scene, sole_offset
+from retarget.ik import FrameIK, build_ik_scene, sole_offset, task_specs
 from retarget.robot_map import RobotFrameMap
+from retarget.solver import BatchSolver, CollisionGeometry, OrientationTask, PointTask
 from retarget.targets import Targets, build_targets
 
 
@@ -27,6 +32,9 @@ class RetargetResult:
     """(T, K) distance of each robot point to its target after the floor pass; NaN in the
     frames where that target is (mostly) switched off, like a free wrist in contact."""
     keypoint_names: tuple[str, ...]
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Seconds spent in each step: scene_s (model compile), targets_s, solve_s, post_s
+    (floor pass, body poses, keypoint errors)."""
 
 
 def floor_pass(scene: Scene, qpos: np.ndarray, clearance_m: float) -> np.ndarray:
@@ -43,6 +51,85 @@ def floor_pass(scene: Scene, qpos: np.ndarray, clearance_m: float) -> np.ndarray
     return out
 
 
+def solve_batch(scene, targets, specs, frame_map, cfg, fps, obj, progress=None) -> np.ndarray:
+    """All frames at once with the batched solver, from the same targets as the mink method."""
+    model = scene.model
+    tree = KinematicTree.from_model(model, scene.robot.body_names)
+    body_index = {int(b): k for k, b in enumerate(tree.body_ids)}
+    w = cfg.weights
+    point_tasks, orientation_tasks = [], []
+    for spec in specs:
+        if spec.frame_type == "site":
+            sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec.frame)
+            body, local = body_index[int(model.site_bodyid[sid])], model.site_pos[sid].copy()
+        else:
+            body, local = (
+                body_index[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, spec.frame)],
+                np.zeros(3),
+            )
+        if spec.target in targets.positions and spec.position_cost > 0:
+            weight = spec.position_cost * targets.position_weights[spec.target]
+            if spec.target.endswith("_hand_b") and targets.object_pos_w is not None:
+                beta = targets.hand_contact_weight[:, 0 if spec.target.startswith("left") else 1]
+                weight = (
+                    beta * w.hands_contact + (1 - beta) * w.hands_free
+                ) * targets.position_weights[spec.target]
+            point_tasks.append(
+                PointTask(spec.target, body, local, targets.positions[spec.target], weight)
+            )
+        if spec.target in targets.orientations and spec.orientation_cost > 0:
+            orientation_tasks.append(
+                OrientationTask(
+                    spec.target,
+                    body,
+                    quat_to_mat(targets.orientations[spec.target]),
+                    np.full(len(targets.orientations[spec.target]), spec.orientation_cost),
+                )
+            )
+    solver = BatchSolver(
+        tree,
+        CollisionGeometry.from_scene(scene, tree),
+        scene.robot.joint_range,
+        model.qpos0.copy(),
+        cfg.batch,
+    )
+    q_init = _initial_batch_qpos(model, tree, targets, frame_map)
+    shape = (
+        ConvexShape.from_vertices(obj.mesh_vertices) if targets.object_pos_w is not None else None
+    )
+    return solver.solve(
+        q_init,
+        point_tasks,
+        orientation_tasks,
+        fps,
+        object_shape=shape,
+        object_pos_w=targets.object_pos_w,
+        object_quat_w=targets.object_quat_w,
+        progress=progress,
+    )
+
+
+def _initial_batch_qpos(
+    model, tree: KinematicTree, targets: Targets, frame_map: RobotFrameMap
+) -> np.ndarray:
+    """Per frame: the neutral pose with the pelvis at the hips' midpoint and heading."""
+    t_count = len(targets.orientations["pelvis"])
+    q = np.tile(model.qpos0, (t_count, 1))
+    kin0 = tree.forward(model.qpos0[None])
+    names = [model.body(int(b)).name for b in tree.body_ids]
+    hips0 = 0.5 * sum(
+        kin0.xpos[0, names.index(frame_map.name("hip_body", s))] for s in ("left", "right")
+    )
+    offset = kin0.xmat[0, 0].T @ (
+        kin0.xpos[0, 0] - hips0
+    )  # pelvis origin from the hips, pelvis frame
+    rot = quat_to_mat(targets.orientations["pelvis"])
+    hips = 0.5 * (targets.positions["left_hip"] + targets.positions["right_hip"])
+    q[:, 0:3] = hips + rot @ offset
+    q[:, 3:7] = targets.orientations["pelvis"]
+    return q
+
+
 def retarget_clip(
     clip: HOIClip,
     cfg: RetargetConfig = RetargetConfig(),
@@ -53,12 +140,16 @@ def retarget_clip(
 ) -> RetargetResult:
     obj = clip.object
     with_object = obj is not None and obj.has_mesh
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
     scene, hand_radius = build_ik_scene(
         robot,
         frame_map,
         obj.mesh_vertices if with_object else None,
         obj.mesh_faces if with_object else None,
     )
+    timings["scene_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
     targets = build_targets(
         clip,
         cfg,
@@ -66,15 +157,23 @@ def retarget_clip(
         sole_offset_m=sole_offset(scene, frame_map),
         hand_radius_m=hand_radius,
     )
-    ik = FrameIK(scene, targets, frame_map, cfg)
     t_count = clip.num_frames
-    qpos = np.empty((t_count, scene.model.nq))
-    q = ik.initial_qpos()
-    for t in range(t_count):
-        q = ik.solve(t, q, iterations=cfg.ik_iterations * 8 if t == 0 else None)
-        qpos[t] = q
-        if progress is not None:
-            progress(t + 1, t_count)
+    timings["targets_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    specs = task_specs(targets, frame_map, cfg)
+    if cfg.method == "mink":
+        ik = FrameIK(scene, targets, frame_map, cfg)
+        qpos = np.empty((t_count, scene.model.nq))
+        q = ik.initial_qpos()
+        for t in range(t_count):
+            q = ik.solve(t, q, iterations=cfg.ik_iterations * 8 if t == 0 else None)
+            qpos[t] = q
+            if progress is not None:
+                progress(t + 1, t_count)
+    else:
+        qpos = solve_batch(scene, targets, specs, frame_map, cfg, clip.fps, obj, progress)
+    timings["solve_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
     qpos = floor_pass(scene, qpos, cfg.floor_clearance_m)
 
     model = scene.model
@@ -84,8 +183,8 @@ def retarget_clip(
     )
     body_pos = np.empty((t_count, len(body_ids), 3))
     body_quat = np.empty((t_count, len(body_ids), 4))
-    names = tuple(s.target for s in ik.specs if s.target in targets.positions)
-    frame_of = {s.target: (s.frame, s.frame_type) for s in ik.specs}
+    names = tuple(s.target for s in specs if s.target in targets.positions)
+    frame_of = {s.target: (s.frame, s.frame_type) for s in specs}
     errors = np.zeros((t_count, len(names)))
     for t in range(t_count):
         data.qpos[:] = qpos[t]
@@ -132,4 +231,5 @@ def retarget_clip(
             "hand_contact_weight": targets.hand_contact_weight,
         },
     )
-    return RetargetResult(motion, scene, targets, errors, names)
+    timings["post_s"] = time.perf_counter() - tick
+    return RetargetResult(motion, scene, targets, errors, names, timings)

@@ -36,6 +36,8 @@ class VisualMesh:
     """One visual mesh geom of a robot body, in the body frame."""
 
     name: str
+    geom_id: int
+    """The geom's id in the compiled model."""
     pos: np.ndarray
     """(3,) geom position in the body frame."""
     quat_wxyz: np.ndarray
@@ -72,6 +74,7 @@ def visual_meshes(model: mujoco.MjModel, body_name: str) -> list[VisualMesh]:
         out.append(
             VisualMesh(
                 name=model.geom(g).name or model.mesh(mesh).name or f"geom_{g}",
+                geom_id=g,
                 pos=np.array(model.geom_pos[g], dtype=np.float64),
                 quat_wxyz=np.array(model.geom_quat[g], dtype=np.float64),
                 vertices=np.array(model.mesh_vert[va : va + vn], dtype=np.float32),

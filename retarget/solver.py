@@ -1,0 +1,472 @@
+"""The batched retargeting solver: all frames of a clip in one damped Gauss-Newton
+problem, in numpy.
+
+Per iteration, for all T frames at once: forward kinematics, the residuals and
+Jacobians of the point and orientation tasks, one-sided penalties for the floor, the
+object and self-contact on the robot's collision capsules (active set only), a pull
+towards the temporally smoothed solution, and one (T, nv, nv) batched linear solve.
+Joint limits are kept by projection. See docs/retargeting.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+from scipy.linalg import solveh_banded
+from scipy.ndimage import gaussian_filter1d
+
+from hoidata.geometry import ConvexShape
+from hoidata.kinematics import Kinematics, KinematicTree, mat_log
+from hoidata.rotations import quat_to_mat
+from hoidata.scene import Scene
+from hoidata.segments import closest_points_segments
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverConfig:
+    """Settings of the batched solver."""
+
+    iterations: int = 14
+    """Gauss-Newton iterations over the whole clip."""
+    damping: float = 1e-2
+    """Levenberg-Marquardt damping added to the normal equations."""
+    max_step: float = 0.4
+    """Largest step of one coordinate per iteration (m or rad)."""
+    accel_weight: float = 3.0
+    """Cost of the second differences in time of every coordinate (per rad or m per
+    frame squared), solved exactly with the tasks: the clip is one banded system."""
+    neutral_weight: float = 0.02
+    """Pull of the joints towards the model's neutral pose (qpos0)."""
+    floor_weight: float = 60.0
+    """Penalty weight keeping collision geoms above the floor."""
+    object_weight: float = 60.0
+    """Penalty weight keeping collision geoms outside the object."""
+    object_margin_m: float = 0.002
+    """Distance to the object's surface below which the object penalty acts."""
+    self_weight: float = 60.0
+    """Penalty weight keeping the robot's collision geoms apart."""
+    self_margin_m: float = 0.004
+    """Distance between two robot geoms below which the self penalty acts."""
+    penalty_band_m: float = 0.02
+    """Geoms this much farther than a margin from the object or each other already enter
+    the normal equations with a zero residual: they resist moving towards the surface, so
+    that a step cannot jump deep inside, and the active set does not chatter."""
+    band_weight_fraction: float = 0.1
+    """Weight of those zero-residual rows relative to the penalty's."""
+    exact_object_distance: bool = False
+    """Exact closest points on the object's hull for the penalty (slower); by default the
+    hull's face planes, exact inside and a close lower bound outside."""
+    penalty_start: int = 3
+    """Iterations on the tasks alone before the penalties join (they then ramp up over as
+    many iterations again), so that they act on a pose that is already close."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PointTask:
+    name: str
+    body: int
+    """Index in the kinematic tree."""
+    local: np.ndarray
+    """(3,) point in the body frame."""
+    target_w: np.ndarray
+    """(T, 3)."""
+    weight: np.ndarray
+    """(T,) cost per metre."""
+
+
+@dataclasses.dataclass(frozen=True)
+class OrientationTask:
+    name: str
+    body: int
+    target_mat: np.ndarray
+    """(T, 3, 3)."""
+    weight: np.ndarray
+    """(T,) cost per radian."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CollisionGeometry:
+    """The robot's collision geoms as segments with radii (spheres: zero length)."""
+
+    body: np.ndarray
+    """(G,) tree index of each geom's body."""
+    a_local: np.ndarray
+    """(G, 3) one end of the axis, body frame."""
+    b_local: np.ndarray
+    """(G, 3) the other end."""
+    radius: np.ndarray
+    """(G,)"""
+    pairs: np.ndarray
+    """(K, 2) geom pairs MuJoCo would collide (self-contact candidates)."""
+    names: tuple[str, ...]
+
+    @classmethod
+    def from_scene(cls, scene: Scene, tree: KinematicTree) -> CollisionGeometry:
+        model = scene.model
+        index = {int(b): k for k, b in enumerate(tree.body_ids)}
+        body, a, b, r, names = [], [], [], [], []
+        for g in scene.robot_geom_ids:
+            g = int(g)
+            gtype = int(model.geom_type[g])
+            pos = model.geom_pos[g]
+            if gtype == int(mujoco.mjtGeom.mjGEOM_CAPSULE):
+                axis = quat_to_mat(model.geom_quat[g])[:, 2] * model.geom_size[g][1]
+                a.append(pos - axis)
+                b.append(pos + axis)
+                r.append(model.geom_size[g][0])
+            else:  # spheres exactly; other shapes by their bounding sphere
+                a.append(pos.copy())
+                b.append(pos.copy())
+                r.append(
+                    model.geom_size[g][0]
+                    if gtype == int(mujoco.mjtGeom.mjGEOM_SPHERE)
+                    else model.geom_rbound[g]
+                )
+            body.append(index[int(model.geom_bodyid[g])])
+            names.append(model.geom(g).name)
+        pairs = _self_pairs(model, scene.robot_geom_ids)
+        return cls(
+            body=np.array(body),
+            a_local=np.array(a),
+            b_local=np.array(b),
+            radius=np.array(r),
+            pairs=pairs,
+            names=tuple(names),
+        )
+
+
+def _self_pairs(model: mujoco.MjModel, geoms: np.ndarray) -> np.ndarray:
+    """Geom pairs MuJoCo's collision filter admits: compatible contype/conaffinity, other
+    bodies, not parent and child, not excluded."""
+    excluded = set()
+    for k in range(model.nexclude):
+        excluded.add(int(model.exclude_signature[k]))
+    out = []
+    for i, g1 in enumerate(geoms):
+        for g2 in geoms[i + 1 :]:
+            b1, b2 = int(model.geom_bodyid[g1]), int(model.geom_bodyid[g2])
+            if b1 == b2 or model.body_parentid[b1] == b2 or model.body_parentid[b2] == b1:
+                continue
+            lo, hi = min(b1, b2), max(b1, b2)
+            if ((lo << 16) + hi) in excluded:
+                continue
+            if not (
+                (model.geom_contype[g1] & model.geom_conaffinity[g2])
+                or (model.geom_contype[g2] & model.geom_conaffinity[g1])
+            ):
+                continue
+            out.append((list(geoms).index(g1), list(geoms).index(g2)))
+    return np.array(out, dtype=int).reshape(-1, 2)
+
+
+@dataclasses.dataclass
+class _Rows:
+    """Scalar or 3-vector residual rows of some (frame, point) combinations."""
+
+    frame: list[np.ndarray] = dataclasses.field(default_factory=list)
+    jac: list[np.ndarray] = dataclasses.field(default_factory=list)  # (N, nv) one row each
+    err: list[np.ndarray] = dataclasses.field(default_factory=list)  # (N,)
+    weight: list[np.ndarray] = dataclasses.field(default_factory=list)
+
+    def add(self, frame, jac, err, weight):
+        if len(frame):
+            self.frame.append(frame)
+            self.jac.append(jac)
+            self.err.append(err)
+            self.weight.append(weight)
+
+    def accumulate(self, hess: np.ndarray, grad: np.ndarray, scale: float = 1.0) -> None:
+        if not self.frame:
+            return
+        frame = np.concatenate(self.frame)
+        jac = np.concatenate(self.jac)
+        err = np.concatenate(self.err)
+        w = np.concatenate(self.weight) * scale
+        # Scatter the rows into a (T, R_max, nv) array, then one batched product.
+        order = np.argsort(frame, kind="stable")
+        frame, jac, err, w = frame[order], jac[order], err[order], w[order]
+        counts = np.bincount(frame, minlength=hess.shape[0])
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        slot = np.arange(len(frame)) - starts[frame]
+        padded = np.zeros((hess.shape[0], int(counts.max()), jac.shape[1]))
+        padded[frame, slot] = jac * np.sqrt(w)[:, None]
+        resid = np.zeros((hess.shape[0], int(counts.max())))
+        resid[frame, slot] = err * np.sqrt(w)
+        hess += np.swapaxes(padded, 1, 2) @ padded
+        grad += np.einsum("tra,tr->ta", padded, resid)
+
+
+def _flat_point_jacobian(
+    tree: KinematicTree, kin: Kinematics, frame: np.ndarray, body: np.ndarray, point_w: np.ndarray
+) -> np.ndarray:
+    """(N, 3, nv) Jacobians of N world points, each on its own frame and body."""
+    n = len(frame)
+    jac = np.zeros((n, 3, tree.nv))
+    jac[:, 0, 0] = jac[:, 1, 1] = jac[:, 2, 2] = 1.0
+    rel = point_w - kin.xpos[frame, 0]
+    x, y, z = rel[:, 0], rel[:, 1], rel[:, 2]
+    jac[:, 0, 4], jac[:, 0, 5] = z, -y
+    jac[:, 1, 3], jac[:, 1, 5] = -z, x
+    jac[:, 2, 3], jac[:, 2, 4] = y, -x
+    mask = tree.body_ancestor_joints[body]  # (N, n)
+    rows, joints = np.nonzero(mask)
+    cols = np.cross(
+        kin.joint_axis_w[frame[rows], joints],
+        point_w[rows] - kin.joint_anchor_w[frame[rows], joints],
+    )
+    jac[rows, :, 6 + joints] = cols
+    return jac
+
+
+class BatchSolver:
+    """Solves a whole clip at once; see the module docstring."""
+
+    def __init__(
+        self,
+        tree: KinematicTree,
+        geometry: CollisionGeometry,
+        joint_range: np.ndarray,
+        qpos0: np.ndarray,
+        cfg: SolverConfig,
+    ):
+        self.tree = tree
+        self.geometry = geometry
+        self.joint_range = joint_range
+        self.qpos0 = qpos0
+        self.cfg = cfg
+
+    def solve(
+        self,
+        q_init: np.ndarray,
+        point_tasks: list[PointTask],
+        orientation_tasks: list[OrientationTask],
+        fps: float,
+        object_shape: ConvexShape | None = None,
+        object_pos_w: np.ndarray | None = None,
+        object_quat_w: np.ndarray | None = None,
+        progress=None,
+    ) -> np.ndarray:
+        cfg, tree = self.cfg, self.tree
+        q = np.array(q_init, dtype=np.float64, copy=True)
+        t_count, nv = q.shape[0], tree.nv
+        task_body = np.array([p.body for p in point_tasks], dtype=int)
+        task_local = np.array([p.local for p in point_tasks]).reshape(-1, 3)
+        task_target = np.stack([p.target_w for p in point_tasks], axis=1) if point_tasks else None
+        task_weight = np.stack([p.weight for p in point_tasks], axis=1) if point_tasks else None
+        obj_rot = None if object_quat_w is None else quat_to_mat(object_quat_w)
+        planes = None
+        if object_shape is not None:
+            verts = object_shape.triangles.reshape(-1, 3)
+            center_o = 0.5 * (verts.min(0) + verts.max(0))
+            planes = (
+                *_unique_planes(object_shape.plane_normals, object_shape.plane_offsets),
+                center_o,
+                float(np.linalg.norm(verts - center_o, axis=-1).max()),
+            )
+        lo, hi = self.joint_range[:, 0], self.joint_range[:, 1]
+        for it in range(cfg.iterations):
+            kin = tree.forward(q)
+            hess = np.zeros((t_count, nv, nv))
+            grad = np.zeros((t_count, nv))
+            # Point tasks, all frames.
+            if point_tasks:
+                pw = kin.points_w(task_body, task_local)
+                jac = tree.point_jacobian(kin, pw, task_body)  # (T, P, 3, nv)
+                err = task_target - pw
+                w = task_weight**2
+                jw = jac * w[:, :, None, None]
+                hess += np.einsum("tpia,tpib->tab", jw, jac, optimize=True)
+                grad += np.einsum("tpia,tpi->ta", jw, err, optimize=True)
+            for task in orientation_tasks:
+                r = kin.xmat[:, task.body]
+                err = mat_log(task.target_mat @ np.swapaxes(r, -1, -2))
+                jac = tree.angular_jacobian(kin, task.body)
+                w = task.weight**2
+                jw = jac * w[:, None, None]
+                hess += np.einsum("tia,tib->tab", jw, jac, optimize=True)
+                grad += np.einsum("tia,ti->ta", jw, err, optimize=True)
+            ramp = min(1.0, max(0.0, (it - cfg.penalty_start + 1) / max(cfg.penalty_start, 1)))
+            if ramp > 0:
+                rows = _Rows()
+                self._floor_rows(kin, rows)
+                if planes is not None:
+                    self._object_rows(kin, rows, object_shape, planes, object_pos_w, obj_rot)
+                self._self_rows(kin, rows)
+                rows.accumulate(hess, grad, scale=ramp)
+            # A weak neutral pose, LM damping, and smoothness in time (banded solve).
+            hess[:, np.arange(nv), np.arange(nv)] += cfg.damping
+            wn = cfg.neutral_weight**2
+            hess[:, 6 + np.arange(tree.num_joints), 6 + np.arange(tree.num_joints)] += wn
+            grad[:, 6:] += wn * (self.qpos0[7:] - q[:, 7:])
+            step = _solve_banded(hess, grad, _tangent_velocity(q), cfg.accel_weight**2)
+            step = np.clip(step, -cfg.max_step, cfg.max_step)
+            q = tree.integrate(q, step)
+            q[:, 7:] = np.clip(q[:, 7:], lo, hi)
+            if progress is not None:
+                progress(it + 1, cfg.iterations)
+        return q
+
+    # -- penalties -----------------------------------------------------------------------
+    def _band_weights(self, err: np.ndarray, weight: float) -> np.ndarray:
+        return np.where(err > 0, weight**2, self.cfg.band_weight_fraction * weight**2)
+
+    def _geom_segments(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        g = self.geometry
+        return kin.points_w(g.body, g.a_local), kin.points_w(g.body, g.b_local)
+
+    def _floor_rows(self, kin: Kinematics, rows: _Rows) -> None:
+        g = self.geometry
+        a_w, b_w = self._geom_segments(kin)
+        low = np.where((a_w[..., 2] < b_w[..., 2])[..., None], a_w, b_w)  # (T, G, 3)
+        gap = low[..., 2] - g.radius
+        frame, geom = np.nonzero(gap < 0.0)  # a plane: no chattering normals, no band
+        if len(frame) == 0:
+            return
+        jac = _flat_point_jacobian(self.tree, kin, frame, g.body[geom], low[frame, geom])
+        err = np.maximum(0.0, -gap[frame, geom])
+        rows.add(frame, jac[:, 2, :], err, np.full(len(frame), self.cfg.floor_weight**2))
+
+    def _object_rows(self, kin, rows, shape, planes, obj_pos, obj_rot) -> None:
+        """Penalties on capsule axis samples closer to the object than the margin. Planes
+        pick the candidates cheaply (a plane distance never exceeds the true distance);
+        the exact closest points on the hull then give a distance and normal that are
+        continuous across edges and corners."""
+        g = self.geometry
+        a_w, b_w = self._geom_segments(kin)
+        normals, offsets, center_o, radius_o = planes
+        margin = self.cfg.object_margin_m
+        reach = margin + self.cfg.penalty_band_m
+        mid_w = 0.5 * (a_w + b_w)
+        center_w = obj_pos + np.einsum("tij,j->ti", obj_rot, center_o)
+        half = 0.5 * np.linalg.norm(self.geometry.b_local - self.geometry.a_local, axis=-1)
+        near_t, near_g = np.nonzero(
+            np.linalg.norm(mid_w - center_w[:, None], axis=-1) < radius_o + half + g.radius + reach
+        )
+        if len(near_t) == 0:
+            return
+        for frac in (0.0, 0.5, 1.0):
+            p_w = a_w[near_t, near_g] + frac * (b_w[near_t, near_g] - a_w[near_t, near_g])  # (N, 3)
+            p_o = np.einsum("nji,nj->ni", obj_rot[near_t], p_w - obj_pos[near_t])
+            plane_d = p_o @ normals.T + offsets
+            bound = np.max(plane_d, axis=-1) - g.radius[near_g]
+            sel = np.nonzero(bound < reach)[0]
+            frame, geom = near_t[sel], near_g[sel]
+            if len(frame) == 0:
+                continue
+            sdist = bound[sel]
+            if self.cfg.exact_object_distance:
+                _, sdist, n_o = shape.closest_points(p_o[sel])
+                sdist = sdist - g.radius[geom]
+            else:
+                n_o = normals[np.argmax(plane_d[sel], axis=-1)]
+            keep = sdist < reach
+            frame, geom, sdist, n_o = frame[keep], geom[keep], sdist[keep], n_o[keep]
+            point_w = p_w[sel][keep]
+            if len(frame) == 0:
+                continue
+            n_w = np.einsum("nij,nj->ni", obj_rot[frame], n_o)
+            jac = _flat_point_jacobian(self.tree, kin, frame, g.body[geom], point_w)
+            row = np.einsum("ni,nia->na", n_w, jac)
+            err = np.maximum(0.0, margin - sdist)
+            rows.add(frame, row, err, self._band_weights(err, self.cfg.object_weight))
+
+    def _self_rows(self, kin: Kinematics, rows: _Rows) -> None:
+        g = self.geometry
+        if len(g.pairs) == 0:
+            return
+        a_w, b_w = self._geom_segments(kin)
+        i, j = g.pairs[:, 0], g.pairs[:, 1]
+        c1, c2 = closest_points_segments(a_w[:, i], b_w[:, i], a_w[:, j], b_w[:, j])  # (T, K, 3)
+        delta = c1 - c2
+        dist = np.linalg.norm(delta, axis=-1)
+        gap = dist - g.radius[i] - g.radius[j]
+        frame, pair = np.nonzero(gap < self.cfg.self_margin_m + self.cfg.penalty_band_m)
+        if len(frame) == 0:
+            return
+        n = delta[frame, pair] / np.maximum(dist[frame, pair], 1e-9)[:, None]
+        j1 = _flat_point_jacobian(self.tree, kin, frame, g.body[i[pair]], c1[frame, pair])
+        j2 = _flat_point_jacobian(self.tree, kin, frame, g.body[j[pair]], c2[frame, pair])
+        row = np.einsum("ni,nia->na", n, j1 - j2)
+        err = np.maximum(0.0, self.cfg.self_margin_m - gap[frame, pair])
+        rows.add(frame, row, err, self._band_weights(err, self.cfg.self_weight))
+
+
+def _unique_planes(
+    normals: np.ndarray, offsets: np.ndarray, count: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """At most `count` of the hull's face planes, spread by farthest-point sampling of
+    their normals. Each is a supporting plane, so their intersection contains the hull:
+    distances to it never overstate the clearance (conservative for penetration)."""
+    if len(normals) <= count:
+        return normals, offsets
+    chosen = [int(np.argmax(offsets))]
+    best = normals @ normals[chosen[0]]
+    for _ in range(count - 1):
+        k = int(np.argmin(best))
+        chosen.append(k)
+        best = np.maximum(best, normals @ normals[k])
+    chosen = np.array(sorted(chosen))
+    return normals[chosen], offsets[chosen]
+
+
+def _tangent_velocity(q: np.ndarray) -> np.ndarray:
+    """(T - 1, nv) differences of consecutive frames in the tangent space."""
+    vel = np.empty((q.shape[0] - 1, q.shape[1] - 1))
+    vel[:, 0:3] = np.diff(q[:, 0:3], axis=0)
+    rot = quat_to_mat(q[:, 3:7])
+    vel[:, 3:6] = mat_log(rot[1:] @ np.swapaxes(rot[:-1], -1, -2))
+    vel[:, 6:] = np.diff(q[:, 7:], axis=0)
+    return vel
+
+
+def _solve_banded(
+    hess: np.ndarray, grad: np.ndarray, vel: np.ndarray, accel_w: float
+) -> np.ndarray:
+    """Solve (blockdiag(hess) + accel_w * kron(D^T D, I)) x = grad - accel_w * D^T a for
+    the whole clip, D the second difference in time and a the current accelerations."""
+    t_count, nv = grad.shape
+    if t_count < 3 or accel_w <= 0:
+        return np.linalg.solve(hess, grad[..., None])[..., 0]
+    acc = np.diff(vel, axis=0)  # (T - 2, nv)
+    dta = np.zeros((t_count, nv))
+    dta[:-2] += acc
+    dta[1:-1] -= 2 * acc
+    dta[2:] += acc
+    rhs = (grad - accel_w * dta).reshape(-1)
+    # D^T D diagonals: main, first and second off-diagonal (per frame).
+    d0 = np.zeros(t_count)
+    d1 = np.zeros(t_count - 1)
+    d2 = np.zeros(t_count - 2)
+    for r in range(t_count - 2):
+        coeff = (1.0, -2.0, 1.0)
+        for a in range(3):
+            d0[r + a] += coeff[a] ** 2
+        d1[r] += coeff[0] * coeff[1]
+        d1[r + 1] += coeff[1] * coeff[2]
+        d2[r] += coeff[0] * coeff[2]
+    u = 2 * nv
+    n = t_count * nv
+    ab = np.zeros((u + 1, n))
+    iu, ju = np.triu_indices(nv)
+    frames = np.arange(t_count)
+    cols = frames[:, None] * nv + ju[None, :]
+    ab[u + iu[None, :] - ju[None, :], cols] = hess[:, iu, ju]
+    idx = np.arange(nv)
+    ab[u, (frames[:, None] * nv + idx).ravel()] += accel_w * np.repeat(d0, nv)
+    ab[u - nv, ((frames[1:, None]) * nv + idx).ravel()] += accel_w * np.repeat(d1, nv)
+    ab[u - 2 * nv, ((frames[2:, None]) * nv + idx).ravel()] += accel_w * np.repeat(d2, nv)
+    x = solveh_banded(ab, rhs, lower=False, check_finite=False)
+    return x.reshape(t_count, nv)
+
+
+def _smoothed(q: np.ndarray, sigma: float) -> np.ndarray:
+    out = gaussian_filter1d(q, sigma=sigma, axis=0, mode="nearest")
+    quat = q[:, 3:7].copy()
+    flip = np.sum(quat[1:] * quat[:-1], axis=-1) < 0
+    sign = np.cumprod(np.concatenate([[1.0], np.where(flip, -1.0, 1.0)]))
+    quat *= sign[:, None]
+    quat = gaussian_filter1d(quat, sigma=sigma, axis=0, mode="nearest")
+    out[:, 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+    return out
