@@ -69,10 +69,17 @@ class ConvexShape:
     def _closest_chunk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         planes = q @ self.plane_normals.T + self.plane_offsets  # (N, F)
         inside = planes.max(axis=1) <= 0
-        cp = closest_point_on_triangles(q, self.triangles)  # (N, F, 3)
+        rows = np.arange(len(q))
+        # The closest point of an outside point lies on a face that faces it: among the
+        # faces of largest plane distance. Test those, not all of them.
+        k = min(len(self.triangles), CANDIDATE_FACES)
+        cand = np.argpartition(-planes, k - 1, axis=1)[:, :k] if k < len(self.triangles) else None
+        if cand is None:
+            cp = closest_point_on_triangles(q, self.triangles)  # (N, F, 3)
+        else:
+            cp = _closest_on_candidates(q, self.triangles[cand])  # (N, k, 3)
         d2 = np.sum((cp - q[:, None, :]) ** 2, axis=-1)
         best = np.argmin(d2, axis=1)
-        rows = np.arange(len(q))
         closest = cp[rows, best]
         unsigned = np.sqrt(d2[rows, best])
         face = np.argmax(planes, axis=1)
@@ -90,12 +97,28 @@ class ConvexShape:
         return closest, signed, normal
 
 
+#: Faces of largest plane distance searched for an outside point's closest point.
+CANDIDATE_FACES = 48
+
+
+def _closest_on_candidates(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Closest points (N, k, 3) of points (N, 3) on their own k triangles (N, k, 3, 3)."""
+    return _closest_point_core(
+        points[:, None, :], tris[..., 0, :], tris[..., 1, :], tris[..., 2, :]
+    )
+
+
 def closest_point_on_triangles(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     """Closest points (N, F, 3) on each of F triangles (F, 3, 3) to each of N points (N, 3).
 
     Ericson's region test (Real-Time Collision Detection, 5.1.5), vectorized."""
-    p = points[:, None, :]
-    a, b, c = tris[None, :, 0], tris[None, :, 1], tris[None, :, 2]
+    return _closest_point_core(
+        points[:, None, :], tris[None, :, 0], tris[None, :, 1], tris[None, :, 2]
+    )
+
+
+def _closest_point_core(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Closest points on triangles (a, b, c) to points p, all broadcast together."""
     ab, ac, ap = b - a, c - a, p - a
     d1 = np.sum(ab * ap, -1)
     d2 = np.sum(ac * ap, -1)

@@ -200,14 +200,11 @@ class KinematicTree:
         # d p / d root_rot_w = [e_k] x rel -> columns of -[rel]_x
         jac[:, :, :, 3:6] = -_skew(rel)
         mask = self.body_ancestor_joints[point_body]  # (P, n)
-        for j in range(self.num_joints):
-            idx = np.nonzero(mask[:, j])[0]
-            if len(idx) == 0:
-                continue
-            column = jac[..., 6 + j]  # (T, P, 3) view
-            column[:, idx] = np.cross(
-                kin.joint_axis_w[:, None, j], point_w[:, idx] - kin.joint_anchor_w[:, None, j]
-            )
+        cols = np.cross(
+            kin.joint_axis_w[:, None, :, :],
+            point_w[:, :, None, :] - kin.joint_anchor_w[:, None, :, :],
+        )  # (T, P, n, 3)
+        jac[:, :, :, 6:] = np.swapaxes(cols * mask[None, :, :, None], -1, -2)
         return jac
 
     def angular_jacobian(self, kin: Kinematics, body: int) -> np.ndarray:

@@ -63,49 +63,58 @@ def quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def mat_to_quat(mat: np.ndarray) -> np.ndarray:
-    """Unit quaternions wxyz (..., 4) with w >= 0 from rotation matrices (..., 3, 3)."""
+    """Unit quaternions wxyz (..., 4) with w >= 0 from rotation matrices (..., 3, 3).
+
+    Vectorized Shepperd method: per matrix, the largest of the four candidate
+    denominators is used, so it is stable for every rotation."""
     m = np.asarray(mat, dtype=np.float64)
-    batch = m.shape[:-2]
-    m = m.reshape(-1, 3, 3)
-    out = np.empty((m.shape[0], 4))
-    tr = np.trace(m, axis1=-2, axis2=-1)
-    for i in range(m.shape[0]):
-        r = m[i]
-        if tr[i] > 0:
-            s = np.sqrt(tr[i] + 1.0) * 2
-            out[i] = [
-                0.25 * s,
-                (r[2, 1] - r[1, 2]) / s,
-                (r[0, 2] - r[2, 0]) / s,
-                (r[1, 0] - r[0, 1]) / s,
-            ]
-        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-            s = np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
-            out[i] = [
-                (r[2, 1] - r[1, 2]) / s,
-                0.25 * s,
-                (r[0, 1] + r[1, 0]) / s,
-                (r[0, 2] + r[2, 0]) / s,
-            ]
-        elif r[1, 1] > r[2, 2]:
-            s = np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
-            out[i] = [
-                (r[0, 2] - r[2, 0]) / s,
-                (r[0, 1] + r[1, 0]) / s,
-                0.25 * s,
-                (r[1, 2] + r[2, 1]) / s,
-            ]
-        else:
-            s = np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
-            out[i] = [
-                (r[1, 0] - r[0, 1]) / s,
-                (r[0, 2] + r[2, 0]) / s,
-                (r[1, 2] + r[2, 1]) / s,
-                0.25 * s,
-            ]
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack([tr, m00, m11, m22], axis=-1)
+    which = np.argmax(cand, axis=-1)
+    s0 = np.sqrt(np.maximum(tr + 1.0, 1e-12)) * 2
+    s1 = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-12)) * 2
+    s2 = np.sqrt(np.maximum(1.0 + m11 - m00 - m22, 1e-12)) * 2
+    s3 = np.sqrt(np.maximum(1.0 + m22 - m00 - m11, 1e-12)) * 2
+    q0 = np.stack(
+        [
+            0.25 * s0,
+            (m[..., 2, 1] - m[..., 1, 2]) / s0,
+            (m[..., 0, 2] - m[..., 2, 0]) / s0,
+            (m[..., 1, 0] - m[..., 0, 1]) / s0,
+        ],
+        -1,
+    )
+    q1 = np.stack(
+        [
+            (m[..., 2, 1] - m[..., 1, 2]) / s1,
+            0.25 * s1,
+            (m[..., 0, 1] + m[..., 1, 0]) / s1,
+            (m[..., 0, 2] + m[..., 2, 0]) / s1,
+        ],
+        -1,
+    )
+    q2 = np.stack(
+        [
+            (m[..., 0, 2] - m[..., 2, 0]) / s2,
+            (m[..., 0, 1] + m[..., 1, 0]) / s2,
+            0.25 * s2,
+            (m[..., 1, 2] + m[..., 2, 1]) / s2,
+        ],
+        -1,
+    )
+    q3 = np.stack(
+        [
+            (m[..., 1, 0] - m[..., 0, 1]) / s3,
+            (m[..., 0, 2] + m[..., 2, 0]) / s3,
+            (m[..., 1, 2] + m[..., 2, 1]) / s3,
+            0.25 * s3,
+        ],
+        -1,
+    )
+    out = np.choose(which[..., None], [q0, q1, q2, q3])
     out = quat_normalize(out)
-    out *= np.where(out[:, :1] < 0, -1.0, 1.0)
-    return out.reshape(*batch, 4)
+    return out * np.where(out[..., :1] < 0, -1.0, 1.0)
 
 
 def quat_apply(quat_wxyz: np.ndarray, vec: np.ndarray) -> np.ndarray:

@@ -13,8 +13,8 @@ from hoidata.clip import HOIClip
 from hoidata.geometry import ConvexShape
 from hoidata.kinematics import KinematicTree
 from hoidata.motion import RobotMotion
-from hoidata.robot import RobotSource, geom_lowest_z
-from hoidata.rotations import quat_to_mat
+from hoidata.robot import RobotSource
+from hoidata.rotations import mat_to_quat, quat_to_mat
 from hoidata.scene import Scene
 from retarget.config import RetargetConfig
 from retarget.ik import FrameIK, build_ik_scene, sole_offset, task_specs
@@ -37,36 +37,43 @@ class RetargetResult:
     (floor pass, body poses, keypoint errors)."""
 
 
-def floor_pass(scene: Scene, qpos: np.ndarray, clearance_m: float) -> np.ndarray:
-    """Raise the root wherever a robot collision geom dips below the floor."""
-    model = scene.model
-    data = mujoco.MjData(model)
+def floor_pass(
+    tree: KinematicTree, geometry: CollisionGeometry, qpos: np.ndarray, clearance_m: float
+) -> np.ndarray:
+    """Raise the root wherever a robot collision geom dips below `clearance_m`."""
+    kin = tree.forward(qpos)
+    a_w = kin.points_w(geometry.body, geometry.a_local)
+    b_w = kin.points_w(geometry.body, geometry.b_local)
+    low = (np.minimum(a_w[..., 2], b_w[..., 2]) - geometry.radius).min(axis=1)
     out = qpos.copy()
-    for t in range(len(out)):
-        data.qpos[:] = out[t]
-        mujoco.mj_kinematics(model, data)
-        low = geom_lowest_z(model, data, scene.robot_geom_ids).min()
-        if low < clearance_m:
-            out[t, 2] += clearance_m - low
+    out[:, 2] += np.maximum(0.0, clearance_m - low)
     return out
 
 
-def solve_batch(scene, targets, specs, frame_map, cfg, fps, obj, progress=None) -> np.ndarray:
-    """All frames at once with the batched solver, from the same targets as the mink method."""
-    model = scene.model
-    tree = KinematicTree.from_model(model, scene.robot.body_names)
+def frame_points(model, tree: KinematicTree, specs) -> dict[str, tuple[int, np.ndarray]]:
+    """Task name -> (tree body index, point in the body frame) of its robot frame."""
     body_index = {int(b): k for k, b in enumerate(tree.body_ids)}
-    w = cfg.weights
-    point_tasks, orientation_tasks = [], []
+    out = {}
     for spec in specs:
         if spec.frame_type == "site":
             sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec.frame)
-            body, local = body_index[int(model.site_bodyid[sid])], model.site_pos[sid].copy()
+            out[spec.target] = (body_index[int(model.site_bodyid[sid])], model.site_pos[sid].copy())
         else:
-            body, local = (
-                body_index[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, spec.frame)],
-                np.zeros(3),
-            )
+            bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, spec.frame)
+            out[spec.target] = (body_index[bid], np.zeros(3))
+    return out
+
+
+def solve_batch(
+    scene, tree, geometry, targets, specs, frame_map, cfg, fps, obj, progress=None
+) -> np.ndarray:
+    """All frames at once with the batched solver, from the same targets as the mink method."""
+    model = scene.model
+    w = cfg.weights
+    points = frame_points(model, tree, specs)
+    point_tasks, orientation_tasks = [], []
+    for spec in specs:
+        body, local = points[spec.target]
         if spec.target in targets.positions and spec.position_cost > 0:
             weight = spec.position_cost * targets.position_weights[spec.target]
             if spec.target.endswith("_hand_b") and targets.object_pos_w is not None:
@@ -88,7 +95,7 @@ def solve_batch(scene, targets, specs, frame_map, cfg, fps, obj, progress=None) 
             )
     solver = BatchSolver(
         tree,
-        CollisionGeometry.from_scene(scene, tree),
+        geometry,
         scene.robot.joint_range,
         model.qpos0.copy(),
         cfg.batch,
@@ -161,6 +168,8 @@ def retarget_clip(
     timings["targets_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
     specs = task_specs(targets, frame_map, cfg)
+    tree = KinematicTree.from_model(scene.model, scene.robot.body_names)
+    geometry = CollisionGeometry.from_scene(scene, tree)
     if cfg.method == "mink":
         ik = FrameIK(scene, targets, frame_map, cfg)
         qpos = np.empty((t_count, scene.model.nq))
@@ -171,34 +180,23 @@ def retarget_clip(
             if progress is not None:
                 progress(t + 1, t_count)
     else:
-        qpos = solve_batch(scene, targets, specs, frame_map, cfg, clip.fps, obj, progress)
+        qpos = solve_batch(
+            scene, tree, geometry, targets, specs, frame_map, cfg, clip.fps, obj, progress
+        )
     timings["solve_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
-    qpos = floor_pass(scene, qpos, cfg.floor_clearance_m)
-
-    model = scene.model
-    data = mujoco.MjData(model)
-    body_ids = np.array(
-        [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in scene.robot.body_names]
-    )
-    body_pos = np.empty((t_count, len(body_ids), 3))
-    body_quat = np.empty((t_count, len(body_ids), 4))
+    qpos = floor_pass(tree, geometry, qpos, cfg.floor_clearance_m)
+    kin = tree.forward(qpos)
+    body_pos = kin.xpos
+    body_quat = mat_to_quat(kin.xmat)
+    points = frame_points(scene.model, tree, specs)
     names = tuple(s.target for s in specs if s.target in targets.positions)
-    frame_of = {s.target: (s.frame, s.frame_type) for s in specs}
-    errors = np.zeros((t_count, len(names)))
-    for t in range(t_count):
-        data.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(model, data)
-        body_pos[t] = data.xpos[body_ids]
-        body_quat[t] = data.xquat[body_ids]
-        for k, name in enumerate(names):
-            frame, kind = frame_of[name]
-            if kind == "site":
-                p = data.site_xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, frame)]
-            else:
-                p = data.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, frame)]
-            tracked = targets.position_weights[name][t] >= 0.5
-            errors[t, k] = np.linalg.norm(p - targets.positions[name][t]) if tracked else np.nan
+    errors = np.empty((t_count, len(names)))
+    for k, name in enumerate(names):
+        body, local = points[name]
+        p = kin.points_w(np.array([body]), local[None])[:, 0]
+        dist = np.linalg.norm(p - targets.positions[name], axis=-1)
+        errors[:, k] = np.where(targets.position_weights[name] >= 0.5, dist, np.nan)
     settings = {
         "retarget": dataclasses.asdict(cfg),
         "scale": targets.scale,

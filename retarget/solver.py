@@ -28,7 +28,7 @@ from hoidata.segments import closest_points_segments
 class SolverConfig:
     """Settings of the batched solver."""
 
-    iterations: int = 14
+    iterations: int = 12
     """Gauss-Newton iterations over the whole clip."""
     damping: float = 1e-2
     """Levenberg-Marquardt damping added to the normal equations."""
@@ -255,7 +255,11 @@ class BatchSolver:
         task_local = np.array([p.local for p in point_tasks]).reshape(-1, 3)
         task_target = np.stack([p.target_w for p in point_tasks], axis=1) if point_tasks else None
         task_weight = np.stack([p.weight for p in point_tasks], axis=1) if point_tasks else None
+        ori_weight = (
+            np.stack([o.weight for o in orientation_tasks], axis=1) if orientation_tasks else None
+        )
         obj_rot = None if object_quat_w is None else quat_to_mat(object_quat_w)
+        banded = _BandedSystem(t_count, nv, cfg.accel_weight**2)
         planes = None
         if object_shape is not None:
             verts = object_shape.triangles.reshape(-1, 3)
@@ -275,18 +279,25 @@ class BatchSolver:
                 pw = kin.points_w(task_body, task_local)
                 jac = tree.point_jacobian(kin, pw, task_body)  # (T, P, 3, nv)
                 err = task_target - pw
-                w = task_weight**2
-                jw = jac * w[:, :, None, None]
-                hess += np.einsum("tpia,tpib->tab", jw, jac, optimize=True)
-                grad += np.einsum("tpia,tpi->ta", jw, err, optimize=True)
-            for task in orientation_tasks:
-                r = kin.xmat[:, task.body]
-                err = mat_log(task.target_mat @ np.swapaxes(r, -1, -2))
-                jac = tree.angular_jacobian(kin, task.body)
-                w = task.weight**2
-                jw = jac * w[:, None, None]
-                hess += np.einsum("tia,tib->tab", jw, jac, optimize=True)
-                grad += np.einsum("tia,ti->ta", jw, err, optimize=True)
+                sw = np.repeat(task_weight, 3, axis=1)[..., None]  # (T, 3P, 1)
+                jf = jac.reshape(t_count, -1, nv) * sw
+                hess += np.swapaxes(jf, 1, 2) @ jf
+                grad += np.einsum("tra,tr->ta", jf, err.reshape(t_count, -1) * sw[..., 0])
+            if orientation_tasks:
+                jac = np.concatenate(
+                    [tree.angular_jacobian(kin, o.body) for o in orientation_tasks], axis=1
+                )
+                err = np.concatenate(
+                    [
+                        mat_log(o.target_mat @ np.swapaxes(kin.xmat[:, o.body], -1, -2))
+                        for o in orientation_tasks
+                    ],
+                    axis=1,
+                )
+                sw = np.repeat(ori_weight, 3, axis=1)[..., None]
+                jf = jac * sw
+                hess += np.swapaxes(jf, 1, 2) @ jf
+                grad += np.einsum("tra,tr->ta", jf, err * sw[..., 0])
             ramp = min(1.0, max(0.0, (it - cfg.penalty_start + 1) / max(cfg.penalty_start, 1)))
             if ramp > 0:
                 rows = _Rows()
@@ -300,7 +311,7 @@ class BatchSolver:
             wn = cfg.neutral_weight**2
             hess[:, 6 + np.arange(tree.num_joints), 6 + np.arange(tree.num_joints)] += wn
             grad[:, 6:] += wn * (self.qpos0[7:] - q[:, 7:])
-            step = _solve_banded(hess, grad, _tangent_velocity(q), cfg.accel_weight**2)
+            step = banded.solve(hess, grad, _tangent_velocity(q))
             step = np.clip(step, -cfg.max_step, cfg.max_step)
             q = tree.integrate(q, step)
             q[:, 7:] = np.clip(q[:, 7:], lo, hi)
@@ -378,18 +389,32 @@ class BatchSolver:
             return
         a_w, b_w = self._geom_segments(kin)
         i, j = g.pairs[:, 0], g.pairs[:, 1]
-        c1, c2 = closest_points_segments(a_w[:, i], b_w[:, i], a_w[:, j], b_w[:, j])  # (T, K, 3)
-        delta = c1 - c2
-        dist = np.linalg.norm(delta, axis=-1)
-        gap = dist - g.radius[i] - g.radius[j]
-        frame, pair = np.nonzero(gap < self.cfg.self_margin_m + self.cfg.penalty_band_m)
+        reach = self.cfg.self_margin_m + self.cfg.penalty_band_m
+        # Broad phase on bounding spheres of the capsules, exact segments for the rest.
+        mid = 0.5 * (a_w + b_w)
+        half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
+        bound = g.radius + half
+        sep = mid[:, i] - mid[:, j]
+        near = np.einsum("tki,tki->tk", sep, sep) < (bound[i] + bound[j] + reach) ** 2
+        frame, pair = np.nonzero(near)
         if len(frame) == 0:
             return
-        n = delta[frame, pair] / np.maximum(dist[frame, pair], 1e-9)[:, None]
-        j1 = _flat_point_jacobian(self.tree, kin, frame, g.body[i[pair]], c1[frame, pair])
-        j2 = _flat_point_jacobian(self.tree, kin, frame, g.body[j[pair]], c2[frame, pair])
+        gi, gj = i[pair], j[pair]
+        c1, c2 = closest_points_segments(
+            a_w[frame, gi], b_w[frame, gi], a_w[frame, gj], b_w[frame, gj]
+        )
+        delta = c1 - c2
+        dist = np.linalg.norm(delta, axis=-1)
+        gap = dist - g.radius[gi] - g.radius[gj]
+        keep = np.nonzero(gap < reach)[0]
+        if len(keep) == 0:
+            return
+        frame, gi, gj, c1, c2, gap = frame[keep], gi[keep], gj[keep], c1[keep], c2[keep], gap[keep]
+        n = delta[keep] / np.maximum(dist[keep], 1e-9)[:, None]
+        j1 = _flat_point_jacobian(self.tree, kin, frame, g.body[gi], c1)
+        j2 = _flat_point_jacobian(self.tree, kin, frame, g.body[gj], c2)
         row = np.einsum("ni,nia->na", n, j1 - j2)
-        err = np.maximum(0.0, self.cfg.self_margin_m - gap[frame, pair])
+        err = np.maximum(0.0, self.cfg.self_margin_m - gap)
         rows.add(frame, row, err, self._band_weights(err, self.cfg.self_weight))
 
 
@@ -421,44 +446,47 @@ def _tangent_velocity(q: np.ndarray) -> np.ndarray:
     return vel
 
 
-def _solve_banded(
-    hess: np.ndarray, grad: np.ndarray, vel: np.ndarray, accel_w: float
-) -> np.ndarray:
-    """Solve (blockdiag(hess) + accel_w * kron(D^T D, I)) x = grad - accel_w * D^T a for
-    the whole clip, D the second difference in time and a the current accelerations."""
-    t_count, nv = grad.shape
-    if t_count < 3 or accel_w <= 0:
-        return np.linalg.solve(hess, grad[..., None])[..., 0]
-    acc = np.diff(vel, axis=0)  # (T - 2, nv)
-    dta = np.zeros((t_count, nv))
-    dta[:-2] += acc
-    dta[1:-1] -= 2 * acc
-    dta[2:] += acc
-    rhs = (grad - accel_w * dta).reshape(-1)
-    # D^T D diagonals: main, first and second off-diagonal (per frame).
-    d0 = np.zeros(t_count)
-    d1 = np.zeros(t_count - 1)
-    d2 = np.zeros(t_count - 2)
-    for r in range(t_count - 2):
-        coeff = (1.0, -2.0, 1.0)
-        for a in range(3):
-            d0[r + a] += coeff[a] ** 2
-        d1[r] += coeff[0] * coeff[1]
-        d1[r + 1] += coeff[1] * coeff[2]
-        d2[r] += coeff[0] * coeff[2]
-    u = 2 * nv
-    n = t_count * nv
-    ab = np.zeros((u + 1, n))
-    iu, ju = np.triu_indices(nv)
-    frames = np.arange(t_count)
-    cols = frames[:, None] * nv + ju[None, :]
-    ab[u + iu[None, :] - ju[None, :], cols] = hess[:, iu, ju]
-    idx = np.arange(nv)
-    ab[u, (frames[:, None] * nv + idx).ravel()] += accel_w * np.repeat(d0, nv)
-    ab[u - nv, ((frames[1:, None]) * nv + idx).ravel()] += accel_w * np.repeat(d1, nv)
-    ab[u - 2 * nv, ((frames[2:, None]) * nv + idx).ravel()] += accel_w * np.repeat(d2, nv)
-    x = solveh_banded(ab, rhs, lower=False, check_finite=False)
-    return x.reshape(t_count, nv)
+class _BandedSystem:
+    """(blockdiag(hess) + w kron(D^T D, I)) x = grad - w D^T a for the whole clip, with D
+    the second difference in time and a the current accelerations: a symmetric banded
+    system of bandwidth 2 nv, solved by banded Cholesky. Index maps are built once."""
+
+    def __init__(self, t_count: int, nv: int, accel_w: float):
+        self.t_count, self.nv, self.accel_w = t_count, nv, accel_w
+        self.u = 2 * nv
+        iu, ju = np.triu_indices(nv)
+        frames = np.arange(t_count)
+        self.iu, self.ju = iu, ju
+        self.rows = np.broadcast_to(self.u + iu - ju, (t_count, len(iu)))
+        self.cols = frames[:, None] * nv + ju[None, :]
+        base = np.zeros((self.u + 1, t_count * nv))
+        if t_count >= 3 and accel_w > 0:
+            d0, d1, d2 = np.zeros(t_count), np.zeros(t_count - 1), np.zeros(t_count - 2)
+            d0[:-2] += 1.0
+            d0[1:-1] += 4.0
+            d0[2:] += 1.0
+            d1[:-1] += -2.0
+            d1[1:] += -2.0
+            d2[:] = 1.0
+            base[self.u] = accel_w * np.repeat(d0, nv)
+            base[self.u - nv, nv:] = accel_w * np.repeat(d1, nv)
+            base[self.u - 2 * nv, 2 * nv :] = accel_w * np.repeat(d2, nv)
+        self.base = base
+
+    def solve(self, hess: np.ndarray, grad: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        t_count, nv = self.t_count, self.nv
+        if t_count < 3 or self.accel_w <= 0:
+            return np.linalg.solve(hess, grad[..., None])[..., 0]
+        acc = np.diff(vel, axis=0)  # (T - 2, nv)
+        dta = np.zeros((t_count, nv))
+        dta[:-2] += acc
+        dta[1:-1] -= 2 * acc
+        dta[2:] += acc
+        rhs = (grad - self.accel_w * dta).reshape(-1)
+        ab = self.base.copy()
+        ab[self.rows, self.cols] += hess[:, self.iu, self.ju]
+        x = solveh_banded(ab, rhs, lower=False, check_finite=False, overwrite_ab=True)
+        return x.reshape(t_count, nv)
 
 
 def _smoothed(q: np.ndarray, sigma: float) -> np.ndarray:
