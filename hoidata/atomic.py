@@ -13,6 +13,13 @@ from pathlib import Path
 from typing import IO
 
 
+def _default_mode() -> int:
+    """0o666 less the process umask: what open() would give a new file."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it to `target` on success.
@@ -27,6 +34,7 @@ def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, _default_mode())  # mkstemp creates 0600; outputs are shared files
         os.replace(tmp_path, target)
     finally:
         with contextlib.suppress(FileNotFoundError):

@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from hoidata.motion import RobotMotion
@@ -124,3 +125,35 @@ def test_parallel_workers_and_globs(tmp_path, capsys):
     assert code == 0, capsys.readouterr().out
     assert len(list(out.glob("*.npz"))) == 2 and len(list(out.glob("*.quality.json"))) == 2
     assert not list(out.glob(".*"))  # no temporary files left
+
+
+@pytest.mark.slow
+def test_export_every_format(tmp_path, omomo_retarget):
+    motion_path = omomo_retarget.motion.save(tmp_path / "sub3_largebox_003.npz")
+    (tmp_path / "broken.npz").write_bytes(b"PK\x03\x04 truncated")
+    out = tmp_path / "exp"
+    for fmt in ("mjlab", "gmr", "usd"):
+        assert main(["export", str(motion_path), "--format", fmt, "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "sub3_largebox_003.gmr.pkl",
+        "sub3_largebox_003.mjlab.npz",
+        "sub3_largebox_003.usd",
+    ]
+    with np.load(out / "sub3_largebox_003.mjlab.npz", allow_pickle=False) as z:
+        assert z["joint_pos"].shape == (326, 29) and int(z["fps"][0]) == 50
+    # A broken file among good ones: the good one is written, the exit code is 1.
+    assert (
+        main(
+            [
+                "export",
+                str(motion_path),
+                str(tmp_path / "broken.npz"),
+                "--out",
+                str(tmp_path / "e2"),
+            ]
+        )
+        == 1
+    )
+    assert (tmp_path / "e2" / "sub3_largebox_003.mjlab.npz").is_file()
+    assert main(["export", str(motion_path), "--format", "fbx", "--out", str(out)]) == 2

@@ -619,6 +619,19 @@ def test_real_clip_exports(tmp_path, real_motion, g1):
     data = _check_mjlab_file(npz, motion)
     assert len(data["joint_pos"]) == 326
     _check_velocity_identities(data, 50.0)
+    # The retargeted motion is smooth: its velocities integrate back to its trajectory.
+    for pos_key, vel_key, tol in (
+        ("body_pos_w", "body_lin_vel_w", 0.02),
+        ("object_pos_w", "object_lin_vel_w", 0.02),
+        ("joint_pos", "joint_vel", 0.05),
+    ):
+        x = data[pos_key].astype(np.float64)
+        back = _integrate_positions(x[0], data[vel_key].astype(np.float64), 50.0)
+        assert np.abs(back - x).max() < tol, pos_key
+    for body in (0, len(motion.body_names) - 1):
+        q = data["body_quat_w"][:, body].astype(np.float64)
+        back = _integrate_quats(q[0], data["body_ang_vel_w"][:, body].astype(np.float64), 50.0)
+        assert np.degrees(quat_angle_between(back, q)).max() < 5.0
     # The resampled trajectory passes through the source frames at matching times.
     np.testing.assert_allclose(data["body_pos_w"][::5], motion.body_pos_w[::3], atol=1e-6)
     np.testing.assert_allclose(data["joint_pos"][::5], motion.joint_pos[::3], atol=1e-6)

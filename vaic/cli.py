@@ -7,6 +7,7 @@ vaic info FILE [--json]             summarize a clip or motion file
 from __future__ import annotations
 
 import dataclasses
+import glob
 import json
 import sys
 from pathlib import Path
@@ -61,6 +62,24 @@ class RetargetCommand:
     """Hide the progress bars."""
     config: RetargetConfig = dataclasses.field(default_factory=RetargetConfig)
     """Retargeting settings."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportCommand:
+    """Export motion files for training and viewing tools: mjlab / BeyondMimic npz (50 fps
+    with velocities), GMR pickle, or USD (Isaac Sim, usdview). Writes
+    OUT/<clip>.mjlab.npz, OUT/<clip>.gmr.pkl or OUT/<clip>.usd; exits 1 if any failed."""
+
+    paths: Annotated[tuple[str, ...], tyro.conf.Positional]
+    """Motion files written by `vaic retarget`, folders of them, or globs."""
+    format: str = "mjlab"
+    """mjlab, gmr or usd."""
+    out: Path = Path("out/export")
+    """Output folder."""
+    fps: float = 50.0
+    """Frame rate of the mjlab export (GMR and USD keep the motion's)."""
+    robot_xml: Path | None = None
+    """MJCF whose visual meshes go into a USD stage (default: the menagerie G1)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +159,37 @@ def run_retarget(cmd: RetargetCommand) -> int:
     return 1 if failed else 0
 
 
+def run_export(cmd: ExportCommand) -> int:
+    from rich.console import Console
+
+    from hoidata.motion import RobotMotion, is_motion_file
+    from retarget.export import default_suffix, export_motion
+
+    console = Console(width=max(Console().width, 120))
+    default_suffix(cmd.format)  # unknown formats fail here, listing the valid ones
+    files: list[Path] = []
+    for raw in cmd.paths:
+        matches = [Path(p) for p in sorted(glob.glob(raw, recursive=True))] or [Path(raw)]
+        for m in matches:
+            files += sorted(p for p in m.rglob("*.npz") if is_motion_file(p)) if m.is_dir() else [m]
+    if not files:
+        raise VaicError(f"no motion files found in {', '.join(cmd.paths)}")
+    robot = RobotSource(xml=cmd.robot_xml)
+    failed = []
+    for path in files:
+        target = cmd.out / f"{path.stem}.{cmd.format}.{default_suffix(cmd.format)}"
+        if cmd.format == "usd":
+            target = cmd.out / f"{path.stem}.usd"
+        try:
+            export_motion(RobotMotion.load(path), cmd.format, target, fps=cmd.fps, robot=robot)
+            console.print(f"[green]ok[/green] {path} -> {target}")
+        except VaicError as exc:
+            failed.append(path)
+            console.print(f"[red]failed[/red] {exc}")
+    console.print(f"{len(files) - len(failed)} exported, {len(failed)} failed -> {cmd.out}/")
+    return 1 if failed else 0
+
+
 def run_info(cmd: InfoCommand) -> int:
     from hoidata.info import describe_file
 
@@ -159,6 +209,7 @@ def run_info(cmd: InfoCommand) -> int:
 
 COMMANDS = {
     "retarget": (RetargetCommand, run_retarget),
+    "export": (ExportCommand, run_export),
     "info": (InfoCommand, run_info),
 }
 
