@@ -12,6 +12,7 @@ R <- exp(d_root_rot_w) R.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import mujoco
 import numpy as np
@@ -71,7 +72,7 @@ def mat_log(mat: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class KinematicTree:
     """The robot's bodies (world excluded) in MuJoCo order, parents before children."""
 
@@ -95,6 +96,15 @@ class KinematicTree:
     """(n,) body index of each joint."""
     body_ancestor_joints: np.ndarray
     """(B, n) True where joint j moves body b."""
+
+    @functools.cached_property
+    def levels(self) -> list[np.ndarray]:
+        """Bodies grouped by depth below the root (root excluded), shallowest first: each
+        group's parents are all in earlier groups, so a group is one batched step."""
+        depth = np.zeros(len(self.parent), dtype=int)
+        for k in range(1, len(self.parent)):
+            depth[k] = depth[self.parent[k]] + 1
+        return [np.nonzero(depth == d)[0] for d in range(1, int(depth.max()) + 1)]
 
     @property
     def num_joints(self) -> int:
@@ -174,19 +184,23 @@ class KinematicTree:
         joint_rot = axis_angle_to_mat(
             np.broadcast_to(self.joint_axis, (t, self.num_joints, 3)), q[:, 7:] - self.joint_ref
         )
-        for k in range(1, nb):
-            p = self.parent[k]
-            rot = xmat[:, p] @ self.rot_local[k]
-            pos = xpos[:, p] + xmat[:, p] @ self.pos_local[k]
-            j = self.body_joint[k]
-            if j >= 0:
-                anchor_w = pos + rot @ self.joint_anchor[j]
-                axis[:, j] = rot @ self.joint_axis[j]
-                rot = rot @ joint_rot[:, j]
-                pos = anchor_w - rot @ self.joint_anchor[j]
+        for level in self.levels:
+            par = self.parent[level]
+            rot = xmat[:, par] @ self.rot_local[level]
+            pos = xpos[:, par] + np.einsum("tbij,bj->tbi", xmat[:, par], self.pos_local[level])
+            joint = self.body_joint[level]
+            moved = np.nonzero(joint >= 0)[0]
+            if len(moved):
+                j = joint[moved]
+                r = rot[:, moved]
+                anchor_w = pos[:, moved] + np.einsum("tbij,bj->tbi", r, self.joint_anchor[j])
+                axis[:, j] = np.einsum("tbij,bj->tbi", r, self.joint_axis[j])
+                r = r @ joint_rot[:, j]
+                pos[:, moved] = anchor_w - np.einsum("tbij,bj->tbi", r, self.joint_anchor[j])
+                rot[:, moved] = r
                 anchor[:, j] = anchor_w
-            xpos[:, k] = pos
-            xmat[:, k] = rot
+            xpos[:, level] = pos
+            xmat[:, level] = rot
         return Kinematics(xpos=xpos, xmat=xmat, joint_anchor_w=anchor, joint_axis_w=axis)
 
     def point_jacobian(

@@ -4,14 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
+_EPS = 1e-12
+
+
+def _clamp01(x: np.ndarray) -> np.ndarray:
+    return np.clip(x, 0.0, 1.0)
+
+
+def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    return num / np.where(np.abs(den) > _EPS, den, 1.0)
+
 
 def closest_points_segments(
     p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closest points (c1 on [p1, q1], c2 on [p2, q2]) for batches of segments (..., 3).
 
-    Degenerate segments (points) are handled. Ericson, Real-Time Collision Detection 5.1.9.
-    """
+    Degenerate segments (points, as for spheres) are handled. Ericson, Real-Time
+    Collision Detection 5.1.9, with its branches as masks."""
     d1, d2 = q1 - p1, q2 - p2
     r = p1 - p2
     a = np.sum(d1 * d1, -1)
@@ -19,18 +29,19 @@ def closest_points_segments(
     f = np.sum(d2 * r, -1)
     c = np.sum(d1 * r, -1)
     b = np.sum(d1 * d2, -1)
-    eps = 1e-12
+    point1, point2 = a <= _EPS, e <= _EPS
+    # General case: both are segments.
     denom = a * e - b * b
+    s = np.where(denom > _EPS, _clamp01(_safe_div(b * f - c * e, denom)), 0.0)
+    t = _safe_div(b * s + f, e)
     s = np.where(
-        denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0.0, 1.0), 0.0
+        t < 0.0, _clamp01(_safe_div(-c, a)), np.where(t > 1.0, _clamp01(_safe_div(b - c, a)), s)
     )
-    s = np.where(a <= eps, 0.0, s)
-    t = np.where(e > eps, (b * s + f) / np.where(e > eps, e, 1.0), 0.0)
-    # Clamp t and recompute s where needed.
-    t_low, t_high = t < 0.0, t > 1.0
-    t = np.clip(t, 0.0, 1.0)
-    s_low = np.where(a > eps, np.clip(-c / np.where(a > eps, a, 1.0), 0.0, 1.0), 0.0)
-    s_high = np.where(a > eps, np.clip((b - c) / np.where(a > eps, a, 1.0), 0.0, 1.0), 0.0)
-    s = np.where(t_low, s_low, np.where(t_high, s_high, s))
-    s = np.where(a <= eps, 0.0, s)
+    t = _clamp01(t)
+    # The second is a point.
+    s = np.where(point2, _clamp01(_safe_div(-c, a)), s)
+    t = np.where(point2, 0.0, t)
+    # The first is a point (or both are).
+    s = np.where(point1, 0.0, s)
+    t = np.where(point1, np.where(point2, 0.0, _clamp01(_safe_div(f, e))), t)
     return p1 + d1 * s[..., None], p2 + d2 * t[..., None]

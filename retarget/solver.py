@@ -459,7 +459,7 @@ class _BandedSystem:
         self.iu, self.ju = iu, ju
         self.rows = np.broadcast_to(self.u + iu - ju, (t_count, len(iu)))
         self.cols = frames[:, None] * nv + ju[None, :]
-        base = np.zeros((self.u + 1, t_count * nv))
+        base = np.zeros((self.u + 1, t_count * nv), dtype=np.float32)
         if t_count >= 3 and accel_w > 0:
             d0, d1, d2 = np.zeros(t_count), np.zeros(t_count - 1), np.zeros(t_count - 2)
             d0[:-2] += 1.0
@@ -482,11 +482,12 @@ class _BandedSystem:
         dta[:-2] += acc
         dta[1:-1] -= 2 * acc
         dta[2:] += acc
-        rhs = (grad - self.accel_w * dta).reshape(-1)
+        rhs = (grad - self.accel_w * dta).reshape(-1).astype(np.float32)
         ab = self.base.copy()
         ab[self.rows, self.cols] += hess[:, self.iu, self.ju]
+        # Single precision: a Gauss-Newton step needs no more, and it halves the time.
         x = solveh_banded(ab, rhs, lower=False, check_finite=False, overwrite_ab=True)
-        return x.reshape(t_count, nv)
+        return x.reshape(t_count, nv).astype(np.float64)
 
 
 def _smoothed(q: np.ndarray, sigma: float) -> np.ndarray:
