@@ -1,0 +1,689 @@
+"""Benchmark the retargeter against a GMR-style per-frame mink IK, on one CPU core.
+
+    python bench/retarget.py [CLIP ...] [--objects DIR] [--repeat N] [--json PATH]
+
+Three methods run on each clip in the same process, from the same scaled targets
+(`retarget.targets.build_targets`) and the same object trajectory, and are measured with
+the same quality report (`retarget.quality.compute_quality`) on the same scene:
+
+1. `vaic batch`: `retarget_clip(clip, RetargetConfig(method='batch'))`, the default;
+2. `vaic mink`: `retarget_clip(clip, RetargetConfig(method='mink'))`, our per-frame mink
+   solver with collision limits;
+3. `mink baseline (GMR-style)`: `retarget_baseline` below, a per-frame mink IK as GMR
+   does it: position-only FrameTasks on the mapped keypoints (hips, knees, feet,
+   shoulders, elbows, wrists; the wrists track the scaled human wrists, the object is
+   ignored), a small PostureTask, ConfigurationLimit only, iterated to convergence each
+   frame and warm-started from the previous frame.
+
+Each method runs once to warm up, then `--repeat` times; the best run is reported. See
+bench/README.md.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+REPO = _HERE.parent
+DEFAULT_CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
+
+if __name__ == "__main__":
+    # One core: the BLAS pools must be sized before numpy is imported.
+    for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    _menagerie = REPO.parent / "shared" / "menagerie"
+    if _menagerie.is_dir():
+        os.environ.setdefault("MENAGERIE_ROOT", str(_menagerie))
+    # Run as a script, sys.path[0] is bench/, where this file would shadow the `retarget`
+    # package: put the repository root there instead.
+    if sys.path and Path(sys.path[0] or ".").resolve() == _HERE:
+        sys.path[0] = str(REPO)
+    elif str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import mink  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.progress import (  # noqa: E402
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
+from rich.table import Table  # noqa: E402
+from rich.text import Text  # noqa: E402
+
+from hoidata.clip import HOIClip  # noqa: E402
+from hoidata.motion import RobotMotion  # noqa: E402
+from hoidata.readers import ClipOptions, load_clip  # noqa: E402
+from hoidata.robot import RobotSource  # noqa: E402
+from hoidata.rotations import quat_from_yaw, yaw_of_quat  # noqa: E402
+from retarget.config import RetargetConfig  # noqa: E402
+from retarget.ik import build_ik_scene, sole_offset  # noqa: E402
+from retarget.pipeline import RetargetResult, retarget_clip  # noqa: E402
+from retarget.quality import (  # noqa: E402
+    QualityReport,
+    check_targets,
+    compute_quality,
+    human_wrist_object_distance,
+)
+from retarget.robot_map import SIDES, RobotFrameMap  # noqa: E402
+from retarget.targets import Targets, build_targets  # noqa: E402
+
+BATCH = "vaic batch"
+MINK = "vaic mink"
+BASELINE = "mink baseline (GMR-style)"
+BASELINE_FULL = "mink baseline, converged"
+METHODS: tuple[str, ...] = (BATCH, MINK, BASELINE, BASELINE_FULL)
+#: The converged variant: GMR's rule with a 1e-6 improvement threshold and 50 iterations.
+FULL_TOLERANCE = 1e-6
+FULL_ITERATIONS = 50
+
+#: GMR's stopping rule: a frame stops iterating when the summed task error improves by
+#: less than this in one iteration (GMR: 0.001) ...
+BASELINE_TOLERANCE = 1e-3
+#: ... or after this many iterations (GMR: 10; the first frame, from the neutral pose,
+#: gets 8x).
+BASELINE_ITERATIONS = 10
+
+#: Reference jerk: holosoma's retargeting of sub3_largebox_003 (rad/s^3).
+HOLOSOMA_JERK_RADPS3 = 202.0
+#: Throughput target of 'vaic batch' on one core (frames/s).
+TARGET_FPS = 300.0
+#: Speed-up target of 'vaic batch' over the baseline.
+TARGET_SPEEDUP = 5.0
+
+Progressor = Callable[[int, int], None]
+
+
+# -- the baseline -------------------------------------------------------------------------
+@dataclasses.dataclass
+class BaselineResult(RetargetResult):
+    iterations: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=int))
+    """(T,) IK iterations spent on each frame."""
+
+
+def baseline_keypoints(
+    frame_map: RobotFrameMap, cfg: RetargetConfig
+) -> list[tuple[str, str, str, float]]:
+    """(target name, robot frame, frame type, position cost) of each keypoint task: the
+    costs are ours (`cfg.weights`), the wrists track the scaled human wrists."""
+    w = cfg.weights
+    out = []
+    for side in SIDES:
+        out += [
+            (f"{side}_hip", frame_map.name("hip_body", side), "body", w.hips),
+            (f"{side}_knee", frame_map.name("knee_body", side), "body", w.knees),
+            (f"{side}_foot", frame_map.name("foot_site", side), "site", w.feet_position),
+            (f"{side}_shoulder", frame_map.name("shoulder_body", side), "body", w.shoulders),
+            (f"{side}_elbow", frame_map.name("elbow_body", side), "body", w.elbows),
+            (f"{side}_wrist", frame_map.name("wrist_body", side), "body", w.hands_free),
+        ]
+    return out
+
+
+def _initial_qpos(model: mujoco.MjModel, targets: Targets) -> np.ndarray:
+    """qpos0 at the first frame's hip midpoint and pelvis heading."""
+    q = model.qpos0.copy()
+    hips = 0.5 * (targets.positions["left_hip"][0] + targets.positions["right_hip"][0])
+    q[0:2] = hips[:2]
+    q[3:7] = quat_from_yaw(np.array(yaw_of_quat(targets.orientations["pelvis"][0])))
+    return q
+
+
+def _task_error(tasks, configuration) -> float:
+    """Summed norm of the position tasks' errors (GMR's convergence measure)."""
+    return float(sum(np.linalg.norm(task.compute_error(configuration)) for task in tasks))
+
+
+def retarget_baseline(
+    clip: HOIClip,
+    cfg: RetargetConfig = RetargetConfig(),
+    *,
+    robot: RobotSource = RobotSource(),
+    frame_map: RobotFrameMap = RobotFrameMap(),
+    iterations: int = BASELINE_ITERATIONS,
+    tolerance: float = BASELINE_TOLERANCE,
+    progress: Progressor | None = None,
+) -> BaselineResult:
+    """GMR-style retargeting: per frame, position-only mink FrameTasks on the keypoints, a
+    small PostureTask towards the previous frame, joint limits only, iterated as GMR does
+    (until the summed task error improves by less than `tolerance`, at most `iterations`
+    steps), warm-started from the previous frame.
+    No collision handling and no floor pass; the object follows our object trajectory.
+
+    timings: scene_s (model compile), targets_s, solve_s (the IK loop), post_s (body
+    poses, keypoint errors)."""
+    obj = clip.object
+    with_object = obj is not None and obj.has_mesh
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
+    scene, hand_radius = build_ik_scene(
+        robot,
+        frame_map,
+        obj.mesh_vertices if with_object else None,
+        obj.mesh_faces if with_object else None,
+    )
+    timings["scene_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    targets = build_targets(
+        clip,
+        cfg,
+        robot_height_m=scene.robot.standing_height_m,
+        sole_offset_m=sole_offset(scene, frame_map),
+        hand_radius_m=hand_radius,
+    )
+    timings["targets_s"] = time.perf_counter() - tick
+
+    model = scene.model
+    keypoints = baseline_keypoints(frame_map, cfg)
+    configuration = mink.Configuration(model)
+    tasks = [
+        mink.FrameTask(frame, kind, position_cost=cost, orientation_cost=0.0, lm_damping=1.0)
+        for _, frame, kind, cost in keypoints
+    ]
+    posture = mink.PostureTask(model, cost=cfg.weights.posture)
+    limits = [mink.ConfigurationLimit(model)]
+    all_tasks = [*tasks, posture]
+    t_count = clip.num_frames
+    qpos = np.empty((t_count, model.nq))
+    used = np.zeros(t_count, dtype=int)
+    q = _initial_qpos(model, targets)
+    configuration.update(q)
+
+    tick = time.perf_counter()
+    for t in range(t_count):
+        posture.set_target(q)
+        for (name, *_), task in zip(keypoints, tasks, strict=True):
+            task.set_target(mink.SE3.from_translation(targets.positions[name][t]))
+        cap = iterations * 8 if t == 0 else iterations
+        error = _task_error(tasks, configuration)
+        for k in range(cap):
+            vel = mink.solve_ik(
+                configuration, all_tasks, 1.0, cfg.ik_solver, damping=cfg.ik_damping, limits=limits
+            )
+            configuration.integrate_inplace(vel, 1.0)
+            used[t] = k + 1
+            new_error = _task_error(tasks, configuration)
+            if error - new_error < tolerance:  # GMR's rule: stop once it stops improving
+                break
+            error = new_error
+        q = configuration.q.copy()
+        qpos[t] = q
+        if progress is not None:
+            progress(t + 1, t_count)
+    timings["solve_s"] = time.perf_counter() - tick
+
+    tick = time.perf_counter()
+    data = mujoco.MjData(model)
+    body_ids = np.array(
+        [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in scene.robot.body_names]
+    )
+    site_or_body = [
+        (
+            kind,
+            mujoco.mj_name2id(
+                model,
+                mujoco.mjtObj.mjOBJ_SITE if kind == "site" else mujoco.mjtObj.mjOBJ_BODY,
+                frame,
+            ),
+        )
+        for _, frame, kind, _ in keypoints
+    ]
+    body_pos = np.empty((t_count, len(body_ids), 3))
+    body_quat = np.empty((t_count, len(body_ids), 4))
+    errors = np.zeros((t_count, len(keypoints)))
+    for t in range(t_count):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model, data)
+        body_pos[t] = data.xpos[body_ids]
+        body_quat[t] = data.xquat[body_ids]
+        for k, ((name, *_), (kind, idx)) in enumerate(zip(keypoints, site_or_body, strict=True)):
+            p = data.site_xpos[idx] if kind == "site" else data.xpos[idx]
+            errors[t, k] = np.linalg.norm(p - targets.positions[name][t])
+    motion = RobotMotion(
+        fps=clip.fps,
+        qpos=qpos,
+        joint_names=scene.robot.joint_names,
+        body_names=scene.robot.body_names,
+        body_pos_w=body_pos,
+        body_quat_w=body_quat,
+        object_name=obj.name if with_object else None,
+        object_pos_w=targets.object_pos_w,
+        object_quat_w=targets.object_quat_w,
+        object_mesh_vertices=obj.mesh_vertices if with_object else None,
+        object_mesh_faces=obj.mesh_faces if with_object else None,
+        human_joint_names=clip.joint_names,
+        human_joint_pos_w=clip.joint_pos_w,
+        robot=scene.robot.identifier,
+        source=clip.source,
+        settings={
+            "method": "mink baseline (GMR-style)",
+            "retarget": dataclasses.asdict(cfg),
+            "iterations": iterations,
+            "tolerance": tolerance,
+            "scale": targets.scale,
+            "fps": clip.fps,
+        },
+    )
+    timings["post_s"] = time.perf_counter() - tick
+    names = tuple(name for name, *_ in keypoints)
+    return BaselineResult(motion, scene, targets, errors, names, timings, iterations=used)
+
+
+# -- the benchmark ------------------------------------------------------------------------
+@dataclasses.dataclass
+class MethodBench:
+    """One method on one clip: its timed runs, the best one, and its quality report."""
+
+    method: str
+    frames: int
+    runs: list[dict[str, float]]
+    """Timings of each timed run (the warm-up excluded), with 'wall_s' and 'core_s'."""
+    report: QualityReport
+    extra: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    @property
+    def best(self) -> dict[str, float]:
+        return min(self.runs, key=lambda r: r["core_s"])
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.best["core_s"]
+
+    @property
+    def end_to_end_s(self) -> float:
+        return min(r["wall_s"] for r in self.runs)
+
+
+def core_seconds(method: str, timings: dict[str, float]) -> float:
+    """The time the frames/s is taken over: everything but the model compile for ours,
+    the IK loop alone for the baseline."""
+    if method in (BASELINE, BASELINE_FULL):
+        return timings["solve_s"]
+    return timings["targets_s"] + timings["solve_s"] + timings["post_s"]
+
+
+def run_method(
+    method: str,
+    clip: HOIClip,
+    progress: Progressor | None = None,
+    baseline_iterations: int = BASELINE_ITERATIONS,
+) -> RetargetResult:
+    if method == BATCH:
+        return retarget_clip(clip, RetargetConfig(method="batch"), progress=progress)
+    if method == MINK:
+        return retarget_clip(clip, RetargetConfig(method="mink"), progress=progress)
+    if method == BASELINE:
+        return retarget_baseline(
+            clip, RetargetConfig(), iterations=baseline_iterations, progress=progress
+        )
+    if method == BASELINE_FULL:
+        return retarget_baseline(
+            clip,
+            RetargetConfig(),
+            iterations=FULL_ITERATIONS,
+            tolerance=FULL_TOLERANCE,
+            progress=progress,
+        )
+    raise ValueError(f"unknown method '{method}'")
+
+
+def bench_clip(
+    clip: HOIClip,
+    repeat: int,
+    bar: Progress,
+    runs_task,
+    methods: tuple[str, ...] = METHODS,
+    baseline_iterations: int = BASELINE_ITERATIONS,
+) -> list[MethodBench]:
+    wrist_dist = None
+    if clip.object is not None and clip.object.has_mesh:
+        wrist_dist = human_wrist_object_distance(clip)
+    out = []
+    step_task = bar.add_task("", total=1)
+    for method in methods:
+        runs: list[dict[str, float]] = []
+        result = None
+        for k in range(repeat + 1):
+            label = "warm-up" if k == 0 else f"run {k}/{repeat}"
+            unit = "iterations" if method == BATCH else "frames"
+            bar.update(step_task, description=f"  {method}: {label} ({unit})", completed=0, total=1)
+
+            def on_step(done: int, total: int) -> None:
+                bar.update(step_task, completed=done, total=total)  # noqa: B023
+
+            tick = time.perf_counter()
+            result = run_method(method, clip, on_step, baseline_iterations)
+            wall = time.perf_counter() - tick
+            if k > 0:
+                timings = dict(result.timings)
+                timings["wall_s"] = wall
+                timings["core_s"] = core_seconds(method, result.timings)
+                runs.append(timings)
+            bar.advance(runs_task)
+        assert result is not None
+        report = compute_quality(
+            result.scene,
+            result.motion,
+            human_wrist_dist_m=wrist_dist,
+            keypoint_error_m=result.keypoint_error_m,
+        )
+        extra: dict[str, float] = {}
+        if isinstance(result, BaselineResult):
+            extra["iterations_mean"] = float(result.iterations.mean())
+            cap = FULL_ITERATIONS if method == BASELINE_FULL else baseline_iterations
+            extra["iterations_capped_share"] = float(np.mean(result.iterations[1:] >= cap))
+            extra["iterations_cap"] = float(cap)
+        out.append(MethodBench(method, clip.num_frames, runs, report, extra))
+    bar.remove_task(step_task)
+    return out
+
+
+# -- tables -------------------------------------------------------------------------------
+def _fmt(value: float | None, scale: float = 1.0, fmt: str = "{:.2f}") -> Text:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return Text("-", style="dim")
+    return Text(fmt.format(value * scale))
+
+
+#: (heading, QualityReport field, scale, format) of the quality columns.
+QUALITY_COLUMNS: tuple[tuple[str, str, float, str], ...] = (
+    ("ground\npen cm", "ground_penetration_max_m", 100.0, "{:.2f}"),
+    ("ground\n>1cm %", "ground_penetration_frames_over_1cm", 100.0, "{:.1f}"),
+    ("foot\ndrag %", "foot_drag_share", 100.0, "{:.1f}"),
+    ("slip\ncm/s", "stance_slip_mps", 100.0, "{:.2f}"),
+    ("obj\npen cm", "hand_object_penetration_max_m", 100.0, "{:.2f}"),
+    ("obj\n>1cm %", "hand_object_penetration_frames_over_1cm", 100.0, "{:.1f}"),
+    ("self\npen cm", "self_penetration_max_m", 100.0, "{:.2f}"),
+    ("contact\nkept %", "contact_kept", 100.0, "{:.1f}"),
+    ("jerk\nrad/s³", "joint_jerk_mean_radps3", 1.0, "{:.0f}"),
+    ("keypt\nerr cm", "keypoint_error_mean_m", 100.0, "{:.1f}"),
+)
+
+
+def speedup(benches: list[MethodBench], bench: MethodBench) -> float:
+    base = next((b for b in benches if b.method == BASELINE), None)
+    return math.nan if base is None else bench.frames_per_s / base.frames_per_s
+
+
+def results_table(rows: list[tuple[str, list[MethodBench]]], repeat: int, cpu: str) -> Table:
+    table = Table(
+        title="Retargeting benchmark",
+        caption=(
+            f"frames/s: frames / (targets + solve + post) for vaic, frames / IK loop for the "
+            f"baseline; model compilation excluded for all. e2e s: wall time of the whole "
+            f"method, compilation included, quality report excluded. Best of {repeat} runs "
+            f"after a warm-up, {cpu}. Speed-up: frames/s over the baseline's."
+        ),
+    )
+    table.add_column("clip", no_wrap=True)
+    table.add_column("method", no_wrap=True)
+    table.add_column("frames", justify="right")
+    table.add_column("frames/s", justify="right")
+    table.add_column("e2e s", justify="right")
+    table.add_column("speed-up", justify="right")
+    for heading, *_ in QUALITY_COLUMNS:
+        table.add_column(heading, justify="right")
+    for k, (clip_name, benches) in enumerate(rows):
+        for j, b in enumerate(benches):
+            cells = [
+                Text(str(b.frames)),
+                _fmt(b.frames_per_s, fmt="{:.0f}"),
+                _fmt(b.end_to_end_s),
+                _fmt(speedup(benches, b), fmt="{:.1f}x"),
+            ]
+            cells += [
+                _fmt(getattr(b.report, field), scale, fmt)
+                for _, field, scale, fmt in QUALITY_COLUMNS
+            ]
+            style = "bold" if b.method == BATCH else ""
+            table.add_row(
+                clip_name if j == 0 else "",
+                Text(b.method, style=style),
+                *cells,
+                end_section=j == len(benches) - 1 and k < len(rows) - 1,
+            )
+    return table
+
+
+#: (label, QualityReport field or 'fps' / 'speedup', comparison, threshold, scale, unit).
+TARGETS: tuple[tuple[str, str, str, float, float, str], ...] = (
+    ("ground penetration max", "ground_penetration_max_m", "<=", 0.005, 100.0, "cm"),
+    ("foot drag", "foot_drag_share", "<=", 0.02, 100.0, "%"),
+    ("stance slip", "stance_slip_mps", "<=", 0.03, 100.0, "cm/s"),
+    ("hand-object penetration max", "hand_object_penetration_max_m", "<=", 0.005, 100.0, "cm"),
+    ("self-penetration max", "self_penetration_max_m", "<=", 0.005, 100.0, "cm"),
+    ("contact kept", "contact_kept", ">=", 0.98, 1.0, ""),
+    (
+        "mean joint jerk (< holosoma on sub3)",
+        "joint_jerk_mean_radps3",
+        "<",
+        HOLOSOMA_JERK_RADPS3,
+        1.0,
+        "rad/s³",
+    ),
+    ("frames/s on one core", "fps", ">=", TARGET_FPS, 1.0, ""),
+    ("speed-up vs the baseline", "speedup", ">=", TARGET_SPEEDUP, 1.0, "x"),
+)
+
+
+def target_value(benches: list[MethodBench], b: MethodBench, field: str) -> float | None:
+    if field == "fps":
+        return b.frames_per_s
+    if field == "speedup":
+        return speedup(benches, b)
+    return getattr(b.report, field)
+
+
+def target_verdicts(benches: list[MethodBench], b: MethodBench) -> dict[str, bool | None]:
+    """Target field -> met (True/False), None where it does not apply (no object, NaN).
+    The quality targets come from `retarget.quality.check_targets`."""
+    quality = check_targets(b.report)
+    out: dict[str, bool | None] = {}
+    for _, field, comparison, threshold, *_ in TARGETS:
+        if field in quality:
+            out[field] = quality[field]
+            continue
+        value = target_value(benches, b, field)
+        if value is None or not math.isfinite(value):
+            out[field] = None
+        elif comparison == "<":
+            out[field] = value < threshold
+        elif comparison == "<=":
+            out[field] = value <= threshold
+        else:
+            out[field] = value >= threshold
+    return out
+
+
+def targets_table(rows: list[tuple[str, list[MethodBench]]]) -> Table:
+    table = Table(title="Targets (the issue's): does 'vaic batch' meet them?")
+    table.add_column("clip", no_wrap=True)
+    table.add_column("target")
+    table.add_column("threshold", justify="right")
+    table.add_column(BATCH, justify="right")
+    table.add_column("verdict", justify="center")
+    table.add_column(MINK, justify="right", style="dim")
+    table.add_column(BASELINE, justify="right", style="dim")
+    table.add_column(BASELINE_FULL, justify="right", style="dim")
+    for k, (clip_name, benches) in enumerate(rows):
+        by_name = {b.method: b for b in benches}
+        batch = by_name[BATCH]
+        verdicts = target_verdicts(benches, batch)
+        for j, (label, field, comparison, threshold, scale, unit) in enumerate(TARGETS):
+            fmt = "{:.0f}" if field in ("fps", "joint_jerk_mean_radps3") else "{:.2f}"
+            if field == "speedup":
+                fmt = "{:.1f}"
+            if field == "contact_kept":
+                fmt = "{:.3f}"
+            verdict = verdicts[field]
+            cells = []
+            for name in (BATCH, MINK, BASELINE, BASELINE_FULL):
+                b = by_name.get(name)
+                value = None if b is None else target_value(benches, b, field)
+                if name in (BASELINE, BASELINE_FULL) and field == "speedup":
+                    value = None
+                cells.append(_fmt(value, scale, fmt + (f" {unit}" if unit else "")))
+            table.add_row(
+                clip_name if j == 0 else "",
+                label,
+                f"{comparison} {threshold * scale:g}{f' {unit}' if unit else ''}",
+                cells[0],
+                Text("n/a", style="dim")
+                if verdict is None
+                else Text("PASS", style="green")
+                if verdict
+                else Text("FAIL", style="bold red"),
+                cells[1],
+                cells[2],
+                cells[3],
+                end_section=j == len(TARGETS) - 1 and k < len(rows) - 1,
+            )
+    return table
+
+
+def _jsonable(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    return value
+
+
+def to_json(rows: list[tuple[str, list[MethodBench]]], repeat: int, cpu: str) -> dict:
+    clips = []
+    for clip_name, benches in rows:
+        methods = {}
+        for b in benches:
+            methods[b.method] = {
+                "frames": b.frames,
+                "frames_per_s": b.frames_per_s,
+                "end_to_end_s": b.end_to_end_s,
+                "speedup_vs_baseline": speedup(benches, b),
+                "best_run": b.best,
+                "runs": b.runs,
+                "quality": dataclasses.asdict(b.report),
+                "targets": target_verdicts(benches, b),
+                **b.extra,
+            }
+        clips.append({"clip": clip_name, "methods": methods})
+    return _jsonable(
+        {
+            "cpu": cpu,
+            "repeat": repeat,
+            "frames_per_s_definition": {
+                "vaic": "frames / (targets_s + solve_s + post_s)",
+                "baseline": "frames / IK loop seconds",
+            },
+            "targets": {
+                field: {"comparison": c, "threshold": th} for _, field, c, th, *_ in TARGETS
+            },
+            "clips": clips,
+        }
+    )
+
+
+# -- command line -------------------------------------------------------------------------
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description="Compare vaic's retargeting (batch, mink) with a GMR-style mink IK "
+        "baseline: speed on one core and the quality report."
+    )
+    parser.add_argument(
+        "clips",
+        nargs="*",
+        type=Path,
+        default=[DEFAULT_CLIP],
+        metavar="CLIP",
+        help=f"clip files (default: {DEFAULT_CLIP.relative_to(REPO.parent)} beside the repo)",
+    )
+    parser.add_argument(
+        "--objects", type=Path, default=None, help="folder of object meshes (<name>.obj)"
+    )
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="timed runs per method after one warm-up (best)"
+    )
+    parser.add_argument(
+        "--baseline-iterations",
+        type=int,
+        default=BASELINE_ITERATIONS,
+        help="most IK iterations per frame of the baseline (the first frame gets 8x)",
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write all numbers here")
+    args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
+    if args.baseline_iterations < 1:
+        parser.error("--baseline-iterations must be >= 1")
+    return args
+
+
+def _cpu_label() -> str:
+    if hasattr(os, "sched_getaffinity"):
+        cpus = sorted(os.sched_getaffinity(0))
+        label = f"cpu {cpus[0]}" if len(cpus) == 1 else f"cpus {cpus}"
+    else:
+        label = "cpu affinity not set"
+    return f"pinned to {label}, OMP/OPENBLAS/MKL threads = {os.environ.get('OMP_NUM_THREADS')}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    out = Console(width=None if sys.stdout.isatty() else 200)
+    err = Console(stderr=True)
+    cpu = _cpu_label()
+    options = ClipOptions(objects_dir=args.objects)
+    rows: list[tuple[str, list[MethodBench]]] = []
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=err, refresh_per_second=4) as bar:
+        runs_task = bar.add_task("runs", total=len(args.clips) * len(METHODS) * (args.repeat + 1))
+        for path in args.clips:
+            clip = load_clip(path, options)
+            bar.update(runs_task, description=f"runs: {clip.name}")
+            benches = bench_clip(
+                clip, args.repeat, bar, runs_task, baseline_iterations=args.baseline_iterations
+            )
+            rows.append((clip.name, benches))
+    out.print(results_table(rows, args.repeat, cpu))
+    out.print(targets_table(rows))
+    for clip_name, benches in rows:
+        batch = next(b for b in benches if b.method == BATCH)
+        for base in (b for b in benches if b.method in (BASELINE, BASELINE_FULL)):
+            out.print(
+                f"[dim]{clip_name}: {base.method}: {base.extra['iterations_mean']:.1f} IK iterations "
+                f"per frame on average, {100 * base.extra['iterations_capped_share']:.0f}% of frames "
+                f"at the {base.extra['iterations_cap']:.0f}-iteration cap; vaic batch is "
+                f"{batch.frames_per_s / base.frames_per_s:.1f}x its frames/s.[/dim]"
+            )
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(to_json(rows, args.repeat, cpu), indent=2) + "\n")
+        out.print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,91 @@
+"""The GMR-style baseline of bench/retarget.py on the first 30 frames of the shared clip."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow
+
+FRAMES = 30
+
+
+@pytest.fixture(scope="module")
+def bench():
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    import bench.retarget as module
+
+    return module
+
+
+@pytest.fixture(scope="module")
+def short_clip(omomo_clip):
+    objects = tuple(
+        dataclasses.replace(o, pos_w=o.pos_w[:FRAMES], quat_wxyz=o.quat_wxyz[:FRAMES])
+        for o in omomo_clip.objects
+    )
+    return omomo_clip.replace(joint_pos_w=omomo_clip.joint_pos_w[:FRAMES], objects=objects)
+
+
+def test_baseline_on_30_frames(bench, short_clip):
+    from retarget.quality import compute_quality, human_wrist_object_distance
+
+    result = bench.retarget_baseline(short_clip)
+    motion, scene = result.motion, result.scene
+    assert motion.num_frames == FRAMES
+    assert motion.qpos.shape == (FRAMES, scene.model.nq)
+    assert np.all(np.isfinite(motion.qpos))
+    lo, hi = scene.robot.joint_range[:, 0], scene.robot.joint_range[:, 1]
+    assert np.all(motion.joint_pos >= lo - 1e-6) and np.all(motion.joint_pos <= hi + 1e-6)
+    assert motion.object_pos_w is not None
+    np.testing.assert_array_equal(motion.object_pos_w, result.targets.object_pos_w)
+    assert result.iterations.shape == (FRAMES,)
+    assert np.all((result.iterations >= 1) & (result.iterations <= 8 * bench.BASELINE_ITERATIONS))
+    assert set(result.timings) == {"scene_s", "targets_s", "solve_s", "post_s"}
+    # The keypoints are tracked: a few centimetres at most on average.
+    assert np.nanmean(result.keypoint_error_m) < 0.1
+
+    report = compute_quality(
+        scene,
+        motion,
+        human_wrist_dist_m=human_wrist_object_distance(short_clip),
+        keypoint_error_m=result.keypoint_error_m,
+    )
+    assert report.num_frames == FRAMES
+    assert report.joint_limit_violation_frames == 0
+    for field in dataclasses.fields(report):
+        value = getattr(report, field.name)
+        if field.name == "contact_kept" and value is not None and math.isnan(value):
+            continue  # no contact frames in the window
+        assert value is not None, field.name
+        assert math.isfinite(value), field.name
+
+
+def test_verdicts_and_json(bench, short_clip):
+    """The target table's verdicts and the JSON dump, on fabricated timings."""
+    from retarget.quality import compute_quality
+
+    result = bench.retarget_baseline(short_clip, iterations=5)
+    report = compute_quality(result.scene, result.motion)
+    fast = bench.MethodBench(
+        bench.BATCH, FRAMES, [{"core_s": 0.05, "wall_s": 1.0, "solve_s": 0.04}], report
+    )
+    slow = bench.MethodBench(
+        bench.BASELINE, FRAMES, [{"core_s": 1.0, "wall_s": 2.0, "solve_s": 1.0}], report
+    )
+    benches = [fast, slow]
+    assert bench.speedup(benches, fast) == pytest.approx(20.0)
+    verdicts = bench.target_verdicts(benches, fast)
+    assert verdicts["fps"] is True  # 600 frames/s
+    assert verdicts["speedup"] is True
+    assert verdicts["contact_kept"] is None  # no human wrist distances given
+    dumped = bench.to_json([("clip", benches)], 1, "cpu 0")
+    assert dumped["clips"][0]["methods"][bench.BATCH]["frames_per_s"] == pytest.approx(600.0)
