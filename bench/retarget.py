@@ -72,8 +72,7 @@ from hoidata.readers import ClipOptions, load_clip  # noqa: E402
 from hoidata.robot import RobotSource  # noqa: E402
 from hoidata.rotations import quat_from_yaw, yaw_of_quat  # noqa: E402
 from retarget.config import RetargetConfig  # noqa: E402
-from retarget.ik import build_ik_scene, sole_offset  # noqa: E402
-from retarget.pipeline import RetargetResult, retarget_clip  # noqa: E402
+from retarget.pipeline import RetargetResult, prepare, retarget_clip  # noqa: E402
 from retarget.quality import (  # noqa: E402
     QualityReport,
     check_targets,
@@ -81,7 +80,7 @@ from retarget.quality import (  # noqa: E402
     human_wrist_object_distance,
 )
 from retarget.robot_map import SIDES, RobotFrameMap  # noqa: E402
-from retarget.targets import Targets, build_targets  # noqa: E402
+from retarget.targets import Targets  # noqa: E402
 
 BATCH = "vaic batch"
 MINK = "vaic mink"
@@ -169,24 +168,7 @@ def retarget_baseline(
     poses, keypoint errors)."""
     obj = clip.object
     with_object = obj is not None and obj.has_mesh
-    timings: dict[str, float] = {}
-    tick = time.perf_counter()
-    scene, hand_radius = build_ik_scene(
-        robot,
-        frame_map,
-        obj.mesh_vertices if with_object else None,
-        obj.mesh_faces if with_object else None,
-    )
-    timings["scene_s"] = time.perf_counter() - tick
-    tick = time.perf_counter()
-    targets = build_targets(
-        clip,
-        cfg,
-        robot_height_m=scene.robot.standing_height_m,
-        sole_offset_m=sole_offset(scene, frame_map),
-        hand_radius_m=hand_radius,
-    )
-    timings["targets_s"] = time.perf_counter() - tick
+    scene, targets, timings = prepare(clip, cfg, robot=robot, frame_map=frame_map)
 
     model = scene.model
     keypoints = baseline_keypoints(frame_map, cfg)

@@ -229,6 +229,12 @@ class FrameIK:
                     base = beta * self._contact_w + (1 - beta) * self._free_w
                 task.set_position_cost(base * float(tg.position_weights[spec.target][t]))
 
+    def _step(self, tasks, limits) -> np.ndarray:
+        cfg = self.cfg
+        return mink.solve_ik(
+            self.configuration, tasks, 1.0, cfg.ik_solver, damping=cfg.ik_damping, limits=limits
+        )
+
     def solve(self, t: int, q_prev: np.ndarray, iterations: int | None = None) -> np.ndarray:
         cfg = self.cfg
         if self.targets.object_pos_w is not None:
@@ -241,25 +247,11 @@ class FrameIK:
         tasks = [*self.tasks, self.posture]
         for _ in range(iterations or cfg.ik_iterations):
             try:
-                vel = mink.solve_ik(
-                    self.configuration,
-                    tasks,
-                    1.0,
-                    cfg.ik_solver,
-                    damping=cfg.ik_damping,
-                    limits=self.limits,
-                )
+                vel = self._step(tasks, self.limits)
             except mink.NoSolutionFound:
                 # Already in collision (e.g. at the first frame): step without the
                 # collision limits; the floor pass and later frames recover.
-                vel = mink.solve_ik(
-                    self.configuration,
-                    tasks,
-                    1.0,
-                    cfg.ik_solver,
-                    damping=cfg.ik_damping,
-                    limits=self._joint_limit_only,
-                )
+                vel = self._step(tasks, self._joint_limit_only)
             self.configuration.integrate_inplace(vel, 1.0)
             if np.linalg.norm(vel) < cfg.ik_tolerance:
                 break

@@ -137,6 +137,37 @@ def _initial_batch_qpos(
     return q
 
 
+def prepare(
+    clip: HOIClip,
+    cfg: RetargetConfig,
+    *,
+    robot: RobotSource = RobotSource(),
+    frame_map: RobotFrameMap = RobotFrameMap(),
+) -> tuple[Scene, Targets, dict[str, float]]:
+    """The IK scene (robot, floor, object, IK sites) and the targets of a clip, with the
+    seconds each took (scene_s, targets_s)."""
+    obj = clip.object
+    with_object = obj is not None and obj.has_mesh
+    tick = time.perf_counter()
+    scene, hand_radius = build_ik_scene(
+        robot,
+        frame_map,
+        obj.mesh_vertices if with_object else None,
+        obj.mesh_faces if with_object else None,
+    )
+    timings = {"scene_s": time.perf_counter() - tick}
+    tick = time.perf_counter()
+    targets = build_targets(
+        clip,
+        cfg,
+        robot_height_m=scene.robot.standing_height_m,
+        sole_offset_m=sole_offset(scene, frame_map),
+        hand_radius_m=hand_radius,
+    )
+    timings["targets_s"] = time.perf_counter() - tick
+    return scene, targets, timings
+
+
 def retarget_clip(
     clip: HOIClip,
     cfg: RetargetConfig = RetargetConfig(),
@@ -147,25 +178,8 @@ def retarget_clip(
 ) -> RetargetResult:
     obj = clip.object
     with_object = obj is not None and obj.has_mesh
-    timings: dict[str, float] = {}
-    tick = time.perf_counter()
-    scene, hand_radius = build_ik_scene(
-        robot,
-        frame_map,
-        obj.mesh_vertices if with_object else None,
-        obj.mesh_faces if with_object else None,
-    )
-    timings["scene_s"] = time.perf_counter() - tick
-    tick = time.perf_counter()
-    targets = build_targets(
-        clip,
-        cfg,
-        robot_height_m=scene.robot.standing_height_m,
-        sole_offset_m=sole_offset(scene, frame_map),
-        hand_radius_m=hand_radius,
-    )
+    scene, targets, timings = prepare(clip, cfg, robot=robot, frame_map=frame_map)
     t_count = clip.num_frames
-    timings["targets_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
     specs = task_specs(targets, frame_map, cfg)
     tree = KinematicTree.from_model(scene.model, scene.robot.body_names)

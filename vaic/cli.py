@@ -107,6 +107,8 @@ def run_retarget(cmd: RetargetCommand) -> int:
         raise VaicError(f"{cmd.object_mesh}: --object-mesh: file not found")
     if cmd.objects is not None and not cmd.objects.is_dir():
         raise VaicError(f"{cmd.objects}: --objects: folder not found")
+    if not cmd.paths:
+        raise VaicError("give at least one clip file, folder or glob (see vaic retarget --help)")
     clips = expand_inputs(list(cmd.paths))
     if not clips:
         raise VaicError(f"no clip files found in {', '.join(cmd.paths)}")
