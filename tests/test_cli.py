@@ -157,3 +157,17 @@ def test_export_every_format(tmp_path, omomo_retarget):
     )
     assert (tmp_path / "e2" / "sub3_largebox_003.mjlab.npz").is_file()
     assert main(["export", str(motion_path), "--format", "fbx", "--out", str(out)]) == 2
+
+
+@pytest.mark.slow
+def test_commands_subcommand(tmp_path, omomo_retarget, capsys):
+    motion_path = omomo_retarget.motion.save(tmp_path / "sub3_largebox_003.npz")
+    out = tmp_path / "cmd"
+    assert (
+        main(["commands", str(motion_path), "--out", str(out), "--summary", "--no-progress"]) == 0
+    )
+    printed = capsys.readouterr().out
+    assert "sub3_largebox_003" in printed
+    with np.load(out / "sub3_largebox_003.commands.npz", allow_pickle=False) as z:
+        assert float(z["fps"]) == 50.0 and z["v"].shape[1] == 3
+        assert set(np.unique(z["c"])) == {0, 1}

@@ -209,9 +209,16 @@ def run_info(cmd: InfoCommand) -> int:
     return 0
 
 
+def _commands_entry():
+    from vaic.commands_cli import CommandsCommand, run_commands
+
+    return CommandsCommand, run_commands
+
+
 COMMANDS = {
     "retarget": (RetargetCommand, run_retarget),
     "export": (ExportCommand, run_export),
+    "commands": _commands_entry(),
     "info": (InfoCommand, run_info),
 }
 

@@ -1,0 +1,88 @@
+"""c_t: the hand-object contact phase, debounced.
+
+The raw phase is 1 in frames where a hand touches the object (`ContactLabels.
+hand_object_contact`): by default either hand (`hands='either'`), or both hands
+(`hands='both'`). It is then debounced so that no phase (run of equal values) is shorter
+than `min_duration_s` (default 0.3 s), i.e. `ceil(min_duration_s * fps)` frames.
+
+Debounce rule (deterministic): while some run is shorter than the minimum, take the
+shortest one (the earliest among equally short ones) and flip its value, which merges
+it into its neighbour(s). Every flip removes at least one run, so it ends; long runs
+are only ever extended. A clip shorter than the minimum stays one run.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from commands.contacts import ContactLabels
+from hoidata.errors import ConfigError
+
+#: Default minimum phase duration, seconds.
+MIN_PHASE_S = 0.3
+HANDS = ("either", "both")
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int, int]]:
+    """Runs of equal values of a 1-D array: (value, start, stop) with stop exclusive."""
+    x = np.asarray(mask).astype(np.int64).ravel()
+    if x.size == 0:
+        return []
+    edges = np.flatnonzero(np.diff(x)) + 1
+    starts = np.concatenate([[0], edges])
+    stops = np.concatenate([edges, [x.size]])
+    return [(int(x[a]), int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
+
+
+def debounce(mask: np.ndarray, min_frames: int) -> np.ndarray:
+    """(T,) bool mask with no run shorter than `min_frames` (see the module doc)."""
+    min_frames = int(min_frames)
+    if min_frames < 1:
+        raise ConfigError(f"min_frames: expected at least 1, got {min_frames}")
+    out = np.asarray(mask).astype(bool).ravel().copy()
+    while True:
+        r = runs(out)
+        if len(r) <= 1:
+            return out
+        lengths = [stop - start for _, start, stop in r]
+        k = int(np.argmin(lengths))  # the first of the shortest
+        if lengths[k] >= min_frames:
+            return out
+        _, start, stop = r[k]
+        out[start:stop] = ~out[start:stop]
+
+
+def min_phase_frames(min_duration_s: float, fps: float) -> int:
+    """The fewest frames of a phase of at least `min_duration_s` at `fps` (>= 1)."""
+    min_duration_s = float(min_duration_s)
+    if not np.isfinite(min_duration_s) or min_duration_s < 0:
+        raise ConfigError(f"min_phase_s: expected a non-negative duration, got {min_duration_s}")
+    # A run of n frames lasts n / fps; the epsilon keeps 0.3 s * 50 fps at 15, not 16.
+    return max(1, math.ceil(min_duration_s * float(fps) - 1e-9))
+
+
+def raw_contact(labels: ContactLabels, hands: str = "either") -> np.ndarray:
+    """(T,) bool: either or both hands touch the object."""
+    if hands not in HANDS:
+        raise ConfigError(f"hands: expected one of {', '.join(HANDS)}, got '{hands}'")
+    h = np.asarray(labels.hand_object_contact, dtype=bool)
+    return h.any(axis=1) if hands == "either" else h.all(axis=1)
+
+
+def contact_phase(
+    labels: ContactLabels,
+    fps: float,
+    min_duration_s: float = MIN_PHASE_S,
+    *,
+    hands: str = "either",
+) -> np.ndarray:
+    """(T,) uint8 c_t: the debounced hand-object contact phase (see the module doc)."""
+    fps = float(fps)
+    if not np.isfinite(fps) or fps <= 0:
+        raise ConfigError(f"fps: expected a positive frame rate, got {fps}")
+    if abs(fps - float(labels.fps)) > 1e-9 * fps:
+        raise ConfigError(f"fps: the labels are at {labels.fps} fps, not {fps}")
+    mask = raw_contact(labels, hands)
+    return debounce(mask, min_phase_frames(min_duration_s, fps)).astype(np.uint8)
