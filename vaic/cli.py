@@ -215,9 +215,16 @@ def _commands_entry():
     return CommandsCommand, run_commands
 
 
+def _objects_entry():
+    from vaic.objects_cli import ObjectsCommand, run_objects
+
+    return ObjectsCommand, run_objects
+
+
 COMMANDS = {
     "retarget": (RetargetCommand, run_retarget),
     "export": (ExportCommand, run_export),
+    "objects": _objects_entry(),
     "commands": _commands_entry(),
     "info": (InfoCommand, run_info),
 }

@@ -88,6 +88,14 @@ def _check_options(cmd: ObjectsCommand) -> dict[str, float]:
     return _parse_params(cmd.param)
 
 
+def _fail(err, item: str, message: str) -> None:
+    """One red line per failed input; the message names the input when it does not."""
+    from rich.text import Text
+
+    text = message if message.startswith(str(item)) else f"{item}: {message}"
+    err.print(Text.assemble(("failed", "red"), " ", text), soft_wrap=True)
+
+
 def _fmt_mass(value: float) -> str:
     return f"{value:.3f}"
 
@@ -105,6 +113,7 @@ def _summary(asset) -> dict:
 
 def _build(cmd: ObjectsCommand, console, err) -> int:
     from rich.table import Table
+    from rich.text import Text
 
     from hoidata.objects.library import build_object, is_procedural
 
@@ -138,7 +147,7 @@ def _build(cmd: ObjectsCommand, console, err) -> int:
         except Exception as exc:  # a library failure: one line, never a traceback
             failed.append((source, f"unexpected {type(exc).__name__}: {exc}"))
             continue
-        notes = [*asset.repairs, *asset.warnings]
+        notes = list(asset.repairs)
         table.add_row(
             asset.name,
             asset.kind,
@@ -148,11 +157,13 @@ def _build(cmd: ObjectsCommand, console, err) -> int:
             "; ".join(notes) if notes else "",
         )
         for warning in asset.warnings:
-            err.print(f"[yellow]warning[/yellow] {asset.name}: {warning}", soft_wrap=True)
+            err.print(
+                Text.assemble(("warning", "yellow"), f" {asset.name}: {warning}"), soft_wrap=True
+            )
     if table.row_count:
         console.print(table)
     for source, message in failed:
-        err.print(f"[red]failed[/red] {source}: {message}", soft_wrap=True, markup=False)
+        _fail(err, source, message)
     built = len(cmd.inputs) - len(failed)
     console.print(f"{built} built, {len(failed)} failed -> {cmd.out}/")
     return 1 if failed else 0
@@ -200,7 +211,7 @@ def _show(cmd: ObjectsCommand, console, err) -> int:
         try:
             asset = find_object(cmd.out, item)
         except VaicError as exc:
-            err.print(f"[red]failed[/red] {item}: {exc}", soft_wrap=True, markup=False)
+            _fail(err, item, str(exc))
             failed += 1
             continue
         if cmd.json:

@@ -1,0 +1,123 @@
+"""`vaic view PATH...`: the browser viewer of motion files (see docs/viewer.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from hoidata.errors import VaicError
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewCommand:
+    """Serve a browser viewer of the motion files under PATH (robot with its meshes,
+    object, source skeleton, contacts, command and object plots, quality report, a ghost
+    second track, downloads and HTML export). Serves on 127.0.0.1 by default; blocks
+    until Ctrl-C. Only files under the given paths are ever read."""
+
+    paths: Annotated[tuple[str, ...], tyro.conf.Positional]
+    """Motion files written by `vaic retarget`, folders of them (searched recursively;
+    `<clip>.quality.json`, `<clip>.commands.npz` and `<clip>.contacts.npz` are found by
+    name), or globs."""
+    host: str = "127.0.0.1"
+    """Address to serve on; 0.0.0.0 exposes the files under PATH to the network."""
+    port: int = 8080
+    """Port to serve on (the next free one if it is taken; 0: any free port)."""
+    test_mode: bool = False
+    """For software WebGL (CI, headless browsers): no shadows, fewer plot updates."""
+    no_shadows: bool = False
+    """Turn shadows off (they are on by default outside test mode)."""
+    clip: str | None = None
+    """Clip to show first (default: the first by name)."""
+    export_dir: Path = Path("out/viewer")
+    """Folder of the HTML replays written by the 'Export HTML replay' button."""
+    export_fps: float = 30.0
+    """Frame-rate cap of HTML replays."""
+    export_max_frames: int = 3000
+    """Frame-count cap of HTML replays (longer clips are subsampled)."""
+    export_html: Path | None = None
+    """Write a standalone HTML replay of --clip (default: the first clip) to this file and
+    exit, without serving."""
+    skeleton_offset: float = 1.0
+    """Sideways (+y, metres) shift of the human skeleton drawn beside the robot."""
+    robot_xml: Path | None = None
+    """An MJCF robot to draw instead of the one each motion names."""
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def run_view(cmd: ViewCommand) -> int:
+    """Run `vaic view`: serve until Ctrl-C (or write --export-html and return)."""
+    from web.app import ViewerApp, ViewerOptions
+
+    if not cmd.paths:
+        raise VaicError("give at least one motion file or folder (see vaic view --help)")
+    if not 0 <= cmd.port <= 65535:
+        raise VaicError(f"--port must be in 0..65535, got {cmd.port}")
+    options = ViewerOptions(
+        test_mode=cmd.test_mode,
+        shadows=False if cmd.no_shadows else None,
+        export_dir=cmd.export_dir,
+        export_fps=cmd.export_fps,
+        export_max_frames=cmd.export_max_frames,
+        skeleton_offset_m=cmd.skeleton_offset,
+        robot_xml=cmd.robot_xml,
+        initial_clip=cmd.clip,
+    )
+    app = ViewerApp(list(cmd.paths), host=cmd.host, port=cmd.port, options=options)
+    if cmd.export_html is not None:
+        scan = app.rescan()
+        if not scan.clips:
+            raise VaicError(f"no motion files found in {', '.join(cmd.paths)}")
+        app.select_clip(cmd.clip or scan.clip_names[0])
+        out = app.export_html(cmd.export_html)
+        print(f"wrote {out}")
+        return 0
+    if not _is_loopback(cmd.host):
+        print(
+            f"vaic view: warning: serving on {cmd.host}: anyone who can reach this address "
+            "can view and download the files under the given paths",
+            file=sys.stderr,
+        )
+    app.start()
+    scan = app.scan
+    print(
+        f"vaic view: {app.url}  ({len(scan.clips)} clips, {len(scan.errors)} errors; Ctrl-C stops)"
+    )
+    for line in app.catalog_errors:
+        print(f"  error: {line}", file=sys.stderr)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m vaic.view_cli PATH...` (the same as `vaic view`)."""
+    cmd = tyro.cli(ViewCommand, args=argv)
+    try:
+        return run_view(cmd)
+    except VaicError as exc:
+        print(f"vaic: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
