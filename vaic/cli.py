@@ -221,11 +221,18 @@ def _objects_entry():
     return ObjectsCommand, run_objects
 
 
+def _view_entry():
+    from vaic.view_cli import ViewCommand, run_view
+
+    return ViewCommand, run_view
+
+
 COMMANDS = {
     "retarget": (RetargetCommand, run_retarget),
     "export": (ExportCommand, run_export),
     "objects": _objects_entry(),
     "commands": _commands_entry(),
+    "view": _view_entry(),
     "info": (InfoCommand, run_info),
 }
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Annotated
@@ -48,6 +50,9 @@ class ViewCommand:
     """Sideways (+y, metres) shift of the human skeleton drawn beside the robot."""
     robot_xml: Path | None = None
     """An MJCF robot to draw instead of the one each motion names."""
+    simplify_mesh: float | None = None
+    """Draw the robot's meshes simplified on a grid of this cell size in metres (0: full
+    meshes); default: full, 0.01 with --test-mode."""
 
 
 def _is_loopback(host: str) -> bool:
@@ -76,6 +81,7 @@ def run_view(cmd: ViewCommand) -> int:
         skeleton_offset_m=cmd.skeleton_offset,
         robot_xml=cmd.robot_xml,
         initial_clip=cmd.clip,
+        simplify_mesh_m=cmd.simplify_mesh,
     )
     app = ViewerApp(list(cmd.paths), host=cmd.host, port=cmd.port, options=options)
     if cmd.export_html is not None:
@@ -92,6 +98,12 @@ def run_view(cmd: ViewCommand) -> int:
             "can view and download the files under the given paths",
             file=sys.stderr,
         )
+
+    def stop_on_term(signum, frame) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, stop_on_term)  # `kill PID` stops it like Ctrl-C
     app.start()
     scan = app.scan
     print(
@@ -103,7 +115,7 @@ def run_view(cmd: ViewCommand) -> int:
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
-        pass
+        print("vaic view: stopping", file=sys.stderr)
     finally:
         app.stop()
     return 0

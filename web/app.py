@@ -1,0 +1,1008 @@
+"""`ViewerApp`: the viser server of `vaic view` and its GUI.
+
+One page shows: the clip list (every motion file under the roots, grouped by clip, with
+error lines for files that cannot be read and a rescan button), the timeline (play, pause,
+frame steps, a frame slider, speed, loop, time and frame number), the view toggles
+(follow camera, skeleton beside or overlaid, ghost, contacts, object), the quality report
+as a table, plots of the command stream (v_x, v_y, v_yaw; c) and of the object's height
+and speed with a cursor at the current time, and buttons to download the clip's files or
+export a standalone HTML replay. See docs/viewer.md.
+
+GUI state is shared by every connected browser. All state changes go through one lock;
+a background thread advances the frame on the wall clock while playing (frames are
+dropped, never queued, when the browser or the server falls behind).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import threading
+import time
+import zipfile
+from collections import OrderedDict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoidata.errors import VaicError
+from hoidata.robot import RobotSource
+from web.catalog import Catalog, CatalogScan, ClipEntry, MotionFile
+from web.export import (
+    DEFAULT_FPS_CAP,
+    DEFAULT_MAX_FRAMES,
+    camera_pose,
+    export_html,
+    quiet_server,
+    setup_scene,
+)
+from web.scene import (
+    SceneView,
+    TrackData,
+    build_track,
+    read_commands,
+    read_contacts,
+    read_quality,
+    robot_source_for,
+    robot_visual_geoms,
+)
+
+NO_CLIPS = "(no motion files)"
+NO_GHOST = "none"
+TEST_MODE_MESH_CELL_M = 0.01
+"""Robot mesh simplification cell in test mode (390k -> 37k triangles for the G1)."""
+PLOT_POINTS = 800
+"""Samples per plotted curve (long clips are subsampled)."""
+PLOT_CURSOR_PERIOD_S = 0.1
+"""While playing, the plots' time cursor moves at most this often."""
+_QUALITY_SKIP = ("clip", "source")
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewerOptions:
+    """Options of the viewer besides the roots, host and port."""
+
+    test_mode: bool = False
+    """Software WebGL / CI: no shadows, fewer plot updates while playing."""
+    shadows: bool | None = None
+    """Cast shadows; default: on, except in test mode."""
+    export_dir: Path = Path("out/viewer")
+    """Where HTML replays are written."""
+    export_fps: float = DEFAULT_FPS_CAP
+    """Frame rate cap of HTML replays."""
+    export_max_frames: int = DEFAULT_MAX_FRAMES
+    """Frame count cap of HTML replays (longer clips are subsampled)."""
+    skeleton_offset_m: float = 1.0
+    """Sideways (+y) shift of the human skeleton drawn beside the robot."""
+    robot_xml: Path | None = None
+    """An MJCF robot for every motion (default: the robot each motion names)."""
+    verbose: bool = True
+    """Print viser's banner and connection messages."""
+    initial_clip: str | None = None
+    """Clip shown first (default: the first by name)."""
+    simplify_mesh_m: float | None = None
+    """Draw the robot's meshes simplified on a grid of this cell size (metres); default:
+    full meshes, 0.01 in test mode (software WebGL takes ~1 s a frame for the full G1)."""
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if value == 0.0:
+            return "0"
+        if abs(value) >= 1000 or abs(value) < 1e-3:
+            return f"{value:.3g}"
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return ", ".join(_fmt(v) for v in value)
+    return str(value).replace("|", "\\|")
+
+
+def quality_markdown(
+    main: dict[str, Any] | None,
+    ghost: dict[str, Any] | None = None,
+    *,
+    main_label: str = "main",
+    ghost_label: str = "ghost",
+) -> str:
+    """The quality report(s) as a markdown table (metric | main [| ghost])."""
+    if main is None and ghost is None:
+        return "_No quality report (`<clip>.quality.json`) beside the motion._"
+    keys = [k for k in (main or {}) if k not in _QUALITY_SKIP]
+    keys += [k for k in (ghost or {}) if k not in _QUALITY_SKIP and k not in keys]
+    if ghost is None:
+        lines = ["| metric | value |", "|---|---|"]
+        lines += [f"| {k} | {_fmt(main.get(k, ''))} |" for k in keys]
+    else:
+        lines = [f"| metric | {main_label} | {ghost_label} |", "|---|---|---|"]
+        lines += [
+            f"| {k} | {_fmt((main or {}).get(k, '–'))} | {_fmt(ghost.get(k, '–'))} |" for k in keys
+        ]
+    return "\n".join(lines)
+
+
+def catalog_markdown(scan: CatalogScan) -> str:
+    n_files = sum(len(c.tracks) for c in scan.clips.values())
+    n_ghost = sum(1 for c in scan.clips.values() if c.ghosts)
+
+    def n(count: int, word: str) -> str:
+        return f"{count} {word}{'' if count == 1 else 's'}"
+
+    lines = [
+        f"{n(len(scan.clips), 'clip')} ({n(n_files, 'motion file')}, {n_ghost} with ghosts), "
+        f"{n(len(scan.errors), 'error')}"
+    ]
+    for e in scan.errors:
+        lines.append(f"- ⚠ error: `{e.label}`: {_fmt(e.message)}")
+    return "\n".join(lines)
+
+
+class CursorPlot:
+    """A uPlot chart of curves over time with a vertical cursor at the current time.
+
+    The cursor is one more series on its own fixed scale [0, 1]: three samples at the
+    cursor time going -1 -> 2 -> -1 (a vertical line; the rest, at -1, is clipped away).
+    Curves are subsampled to at most `PLOT_POINTS` samples.
+    """
+
+    def __init__(
+        self,
+        gui,
+        title: str,
+        t: np.ndarray,
+        ys: Sequence[np.ndarray],
+        series: Sequence[dict[str, Any]],
+        *,
+        scales: dict[str, Any] | None = None,
+        axes: Sequence[dict[str, Any]] | None = None,
+        height: int = 150,
+        order: float | None = None,
+    ):
+        n = len(t)
+        idx = np.unique(np.rint(np.linspace(0, n - 1, min(n, PLOT_POINTS))).astype(np.int64))
+        self.t = np.asarray(t, dtype=np.float64)[idx]
+        self.ys = [np.asarray(y, dtype=np.float64)[idx] for y in ys]
+        self.title = title
+        self._tc = float(self.t[0])
+        all_scales = {"x": {"time": False}, "cursor": {"range": (0.0, 1.0)}}
+        all_scales.update(scales or {})
+        self.handle = gui.add_uplot(
+            self._data(self._tc),
+            series=(
+                {"label": "t (s)"},
+                *series,
+                {
+                    "label": "now",
+                    "stroke": "rgba(0,0,0,0.55)",
+                    "width": 1.5,
+                    "scale": "cursor",
+                    "points": {"show": False},
+                },
+            ),
+            title=title,
+            scales=all_scales,
+            axes=tuple(axes) if axes is not None else None,
+            legend={"show": True, "live": False},
+            height=height,
+            order=order,
+        )
+
+    def _data(self, tc: float) -> tuple[np.ndarray, ...]:
+        i = int(np.searchsorted(self.t, tc))
+        x = np.concatenate([self.t[:i], [tc, tc, tc], self.t[i:]])
+        out = [x]
+        for y in self.ys:
+            yc = float(np.interp(tc, self.t, y))
+            out.append(np.concatenate([y[:i], [yc, yc, yc], y[i:]]))
+        cursor = np.full(len(x), -1.0)
+        cursor[i + 1] = 2.0
+        out.append(cursor)
+        return tuple(out)
+
+    def set_cursor(self, tc: float) -> None:
+        if tc == self._tc:
+            return
+        self._tc = float(tc)
+        self.handle.data = self._data(self._tc)
+
+    @property
+    def cursor_s(self) -> float:
+        return self._tc
+
+    def remove(self) -> None:
+        self.handle.remove()
+
+
+class _NoPlot:
+    """A note in place of a plot (no data for it)."""
+
+    def __init__(self, gui, text: str):
+        self.handle = gui.add_markdown(text)
+        self.title = text
+
+    def set_cursor(self, tc: float) -> None:
+        pass
+
+    def remove(self) -> None:
+        self.handle.remove()
+
+
+class ViewerApp:
+    """The `vaic view` server: a viser app over the motion files under `roots`."""
+
+    def __init__(
+        self,
+        roots: Sequence[str | Path],
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        options: ViewerOptions | None = None,
+        **kwargs: Any,
+    ):
+        self.options = dataclasses.replace(options or ViewerOptions(), **kwargs)
+        self.catalog = Catalog(roots)
+        self.host = host
+        self.port = port
+        self.shadows = (
+            self.options.shadows if self.options.shadows is not None else not self.options.test_mode
+        )
+        self._server = None
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._local = threading.local()
+        """`.syncing`: this thread is setting GUI values (their callbacks must not act)."""
+        self._track_cache: OrderedDict[tuple[Path, int, bool], TrackData] = OrderedDict()
+        self.scan: CatalogScan | None = None
+        self.entry: ClipEntry | None = None
+        self.main: TrackData | None = None
+        self.ghost: TrackData | None = None
+        self.view: SceneView | None = None
+        self.plots: list[CursorPlot] = []
+        self.frame = 0
+        self.playing = False
+        self.speed = 1.0
+        self.loop = True
+        self.follow = False
+        self._follow_ref: np.ndarray | None = None
+        self._play_k0 = 0
+        self._play_t0 = 0.0
+        self._last_plot_update = 0.0
+        self.update_times_s: list[float] = []
+        """Durations of the last frame updates (scene + GUI), for diagnostics."""
+        self._loaded_key: tuple | None = None
+        self._floor = None
+        self.last_error: str | None = None
+        self.last_export: Path | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------
+    @property
+    def server(self):
+        if self._server is None:
+            raise VaicError("the viewer is not started (call start())")
+        return self._server
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        return f"http://{host}:{self.server.get_port()}"
+
+    def start(self) -> ViewerApp:
+        """Start serving (returns at once; the server runs in background threads)."""
+        if self._server is not None:
+            return self
+        self._server = quiet_server(self.host, self.port, verbose=self.options.verbose)
+        self.port = self._server.get_port()
+        self._server.gui.configure_theme(
+            control_width="large", show_share_button=False, dark_mode=False
+        )
+        self._build_gui()
+        self.rescan()
+        if self.scan.clips:
+            first = self.options.initial_clip or next(iter(self.scan.clips))
+            try:
+                self.select_clip(first)
+            except VaicError as exc:
+                self._report_error(str(exc))
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="vaic-view-playback", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+
+    def __enter__(self) -> ViewerApp:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- GUI ---------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        import viser
+
+        gui = self._server.gui
+        gui.add_markdown("**vaic viewer**: HOI motions on the Unitree G1")
+        with gui.add_folder("Clip"):
+            self.gui_clip = gui.add_dropdown("Clip", (NO_CLIPS,), hint="Clip (by file stem)")
+            self.gui_track = gui.add_dropdown("Track", ("-",), hint="The main motion file")
+            self.gui_ghost = gui.add_dropdown(
+                "Ghost", (NO_GHOST,), hint="A second motion file of the clip, drawn translucent"
+            )
+            self.gui_rescan = gui.add_button("Rescan", icon=viser.Icon.REFRESH)
+            self.gui_catalog = gui.add_markdown("")
+            self.gui_status = gui.add_markdown("")
+        with gui.add_folder("Playback"):
+            self.gui_time = gui.add_markdown("")
+            self.gui_frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
+            self.gui_prev = gui.add_button("Previous frame", icon=viser.Icon.PLAYER_TRACK_PREV)
+            self.gui_play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+            self.gui_next = gui.add_button("Next frame", icon=viser.Icon.PLAYER_TRACK_NEXT)
+            self.gui_speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.05, initial_value=1.0)
+            self.gui_loop = gui.add_checkbox("Loop", initial_value=True)
+        with gui.add_folder("View"):
+            self.gui_follow = gui.add_checkbox("Follow robot", initial_value=False)
+            self.gui_skeleton = gui.add_checkbox("Show skeleton", initial_value=True)
+            self.gui_overlay = gui.add_checkbox("Overlay skeleton", initial_value=False)
+            self.gui_show_ghost = gui.add_checkbox("Show ghost", initial_value=True)
+            self.gui_contacts = gui.add_checkbox("Show contacts", initial_value=True)
+            self.gui_object = gui.add_checkbox("Show object", initial_value=True)
+            self.gui_contact_info = gui.add_markdown("")
+        with gui.add_folder("Quality"):
+            self.gui_quality = gui.add_markdown("")
+        self.gui_plots = gui.add_folder("Plots")
+        with gui.add_folder("Files"):
+            self.gui_download = gui.add_button("Download clip files", icon=viser.Icon.DOWNLOAD)
+            self.gui_export = gui.add_button("Export HTML replay", icon=viser.Icon.FILE_EXPORT)
+            self.gui_files = gui.add_markdown("")
+
+        def guarded(fn):
+            def cb(event) -> None:
+                if getattr(self._local, "syncing", False):
+                    return
+                try:
+                    fn(event)
+                except VaicError as exc:
+                    self._report_error(str(exc))
+
+            return cb
+
+        self.gui_clip.on_update(guarded(lambda e: self._on_clip(e.target.value)))
+        self.gui_track.on_update(guarded(lambda e: self._on_track(e.target.value)))
+        self.gui_ghost.on_update(guarded(lambda e: self._on_ghost(e.target.value)))
+        self.gui_rescan.on_click(guarded(lambda e: self.refresh()))
+        self.gui_frame.on_update(guarded(lambda e: self.set_frame(int(e.target.value))))
+        self.gui_prev.on_click(guarded(lambda e: self.step(-1)))
+        self.gui_next.on_click(guarded(lambda e: self.step(1)))
+        self.gui_play.on_click(guarded(lambda e: self.toggle_play()))
+        self.gui_speed.on_update(guarded(lambda e: self.set_speed(float(e.target.value))))
+        self.gui_loop.on_update(guarded(lambda e: setattr(self, "loop", bool(e.target.value))))
+        self.gui_follow.on_update(guarded(lambda e: self.set_follow(bool(e.target.value))))
+        for box in (
+            self.gui_skeleton,
+            self.gui_overlay,
+            self.gui_show_ghost,
+            self.gui_contacts,
+            self.gui_object,
+        ):
+            box.on_update(guarded(lambda e: self._on_view_options()))
+        self.gui_download.on_click(guarded(lambda e: self.download(e.client)))
+        self.gui_export.on_click(guarded(lambda e: self._export_in_background(e.client)))
+
+        @self._server.on_client_connect
+        def _(client) -> None:
+            if self.main is not None:
+                position, look_at = camera_pose(self.main, self.frame)
+                try:
+                    client.camera.position = position
+                    client.camera.look_at = look_at
+                except Exception:
+                    pass
+
+    def _sync(self, handle, **values) -> None:
+        """Set GUI values without running their callbacks' actions (viser runs the
+        callbacks of a value set from Python synchronously, in the same thread)."""
+        prev = getattr(self._local, "syncing", False)
+        self._local.syncing = True
+        try:
+            for key, value in values.items():
+                setattr(handle, key, value)
+        finally:
+            self._local.syncing = prev
+
+    def _report_error(self, message: str) -> None:
+        self.last_error = message
+        if self._server is not None:
+            self.gui_status.content = f"⚠ {_fmt(message)}"
+
+    # -- catalog -----------------------------------------------------------------------
+    def rescan(self) -> CatalogScan:
+        """Scan the roots again and refresh the clip list (keeps the current clip)."""
+        with self._lock:
+            self.scan = self.catalog.scan()
+            if self._server is not None:
+                names = self.scan.clip_names or [NO_CLIPS]
+                current = self.entry.name if self.entry is not None else names[0]
+                self._sync(
+                    self.gui_clip, options=names, value=current if current in names else names[0]
+                )
+                self.gui_catalog.content = catalog_markdown(self.scan)
+                if self.entry is not None and self.entry.name in self.scan.clips:
+                    self.entry = self.scan.clips[self.entry.name]
+                    self._sync_track_options()
+            return self.scan
+
+    def refresh(self) -> CatalogScan:
+        """Rescan (the Rescan button), and reload the shown clip if its files changed
+        (a rewritten motion, a new or updated quality, commands or contacts file)."""
+        with self._lock:
+            scan = self.rescan()
+            if self.entry is None or self.main is None or self.entry.name not in scan.clips:
+                return scan
+            if self._shown_key() != self._loaded_key:
+                entry = scan.clips[self.entry.name]
+                labels = [t.label for t in entry.tracks]
+                track = self.main.label if self.main.label in labels else None
+                ghost = self.ghost.label if self.ghost is not None else None
+                frame = self.frame
+                self.select_clip(entry.name, track=track, ghost=ghost if ghost in labels else None)
+                self.set_frame(frame)
+            return scan
+
+    def _shown_key(self) -> tuple | None:
+        if self.entry is None or self.main is None or self.scan is None:
+            return None
+        entry = self.scan.clips.get(self.entry.name)
+        if entry is None:
+            return None
+        keys = []
+        for track, own in ((self.main, False), (self.ghost, True)):
+            if track is None:
+                keys.append(None)
+                continue
+            try:
+                keys.append(self._track_key(entry.track(track.path), self.scan, own))
+            except VaicError:
+                keys.append(("gone", track.path))
+        return tuple(keys)
+
+    @property
+    def clip_names(self) -> list[str]:
+        return (self.scan or self.catalog.last_scan).clip_names
+
+    @property
+    def catalog_errors(self) -> list[str]:
+        return [e.line() for e in (self.scan or self.catalog.last_scan).errors]
+
+    def _sync_track_options(self) -> None:
+        entry = self.entry
+        if entry is None or self._server is None:
+            return
+        labels = [t.label for t in entry.tracks]
+        main = self.main.label if self.main is not None else labels[0]
+        self._sync(self.gui_track, options=labels, value=main if main in labels else labels[0])
+        ghosts = [NO_GHOST] + [lab for lab in labels if lab != self.gui_track.value]
+        g = self.ghost.label if self.ghost is not None else NO_GHOST
+        self._sync(self.gui_ghost, options=ghosts, value=g if g in ghosts else NO_GHOST)
+
+    @property
+    def simplify_mesh_m(self) -> float | None:
+        if self.options.simplify_mesh_m is not None:
+            return self.options.simplify_mesh_m or None
+        return TEST_MODE_MESH_CELL_M if self.options.test_mode else None
+
+    def _geoms_for(self, motion):
+        source = RobotSource(xml=self.options.robot_xml) if self.options.robot_xml else None
+        return robot_visual_geoms(source or robot_source_for(motion), self.simplify_mesh_m)
+
+    @staticmethod
+    def _track_key(mf: MotionFile, scan: CatalogScan, own_sidecars: bool) -> tuple:
+        """What a loaded track depends on: the motion file and its sidecars' versions."""
+        side = scan.own_sidecar if own_sidecars else scan.sidecar
+        parts: list[object] = [mf.path, mf.mtime_ns, mf.size, own_sidecars]
+        for kind in ("quality", "commands", "contacts"):
+            p = side(mf, kind)
+            try:
+                st = p.stat() if p is not None else None
+            except OSError:
+                st = None
+            parts.append((p, st.st_mtime_ns, st.st_size) if st is not None else None)
+        return tuple(parts)
+
+    def _load_track(self, mf: MotionFile, scan: CatalogScan, *, own_sidecars: bool) -> TrackData:
+        key = self._track_key(mf, scan, own_sidecars)
+        cached = self._track_cache.get(key)
+        if cached is not None:
+            self._track_cache.move_to_end(key)
+            return cached
+        motion = self.catalog.load_motion(mf.path)
+        geoms = self._geoms_for(motion)
+        side = scan.own_sidecar if own_sidecars else scan.sidecar
+        notes: list[str] = []
+
+        def read(kind, reader):
+            p = side(mf, kind)
+            if p is None:
+                return None, ""
+            try:
+                return reader(self.catalog.check_path(p)), self.catalog.label(p)
+            except VaicError as exc:
+                notes.append(str(exc))
+                return None, ""
+
+        quality, _ = read("quality", read_quality)
+        commands, _ = read("commands", read_commands)
+        contacts, contacts_name = read("contacts", read_contacts)
+        track = build_track(
+            motion,
+            geoms,
+            label=mf.label,
+            path=mf.path,
+            contacts=contacts,
+            contacts_name=contacts_name,
+            commands=commands,
+            quality=quality,
+            notes=tuple(notes),
+        )
+        self._track_cache[key] = track
+        while len(self._track_cache) > 6:
+            self._track_cache.popitem(last=False)
+        return track
+
+    # -- selection ---------------------------------------------------------------------
+    def _on_clip(self, name: str) -> None:
+        if name != NO_CLIPS:
+            self.select_clip(name)
+
+    def _on_track(self, label: str) -> None:
+        if self.entry is not None and label in [t.label for t in self.entry.tracks]:
+            ghost = (
+                self.ghost.label if self.ghost is not None and self.ghost.label != label else None
+            )
+            self.select_clip(self.entry.name, track=label, ghost=ghost)
+
+    def _on_ghost(self, label: str) -> None:
+        if self.entry is not None:
+            main = self.main.label if self.main is not None else None
+            self.select_clip(
+                self.entry.name, track=main, ghost=None if label == NO_GHOST else label
+            )
+
+    def select_clip(
+        self, name: str, track: str | None = None, ghost: str | None | bool = True
+    ) -> TrackData:
+        """Show clip `name`: its main track (`track`: a label or path; default the first)
+        and a ghost (a label or path; True: the clip's next file if any; None: no ghost)."""
+        with self._lock:
+            scan = self.scan or self.rescan()
+            if name not in scan.clips:
+                scan = self.rescan()
+            if name not in scan.clips:
+                raise VaicError(
+                    f"no clip '{name}' under the roots (clips: {', '.join(scan.clip_names) or 'none'})"
+                )
+            entry = scan.clips[name]
+            main_file = entry.track(track) if track is not None else entry.primary
+            ghost_file = None
+            if ghost is True:
+                ghost_file = next((t for t in entry.tracks if t != main_file), None)
+            elif ghost not in (None, False):
+                ghost_file = entry.track(ghost)
+                if ghost_file == main_file:
+                    ghost_file = None
+            try:
+                main = self._load_track(main_file, scan, own_sidecars=False)
+            except VaicError as exc:
+                self.rescan()  # the file now shows as an error line
+                raise VaicError(f"could not load {main_file.label}: {exc}") from None
+            ghost_track = None
+            notes = list(main.notes)
+            if ghost_file is not None:
+                try:
+                    ghost_track = self._load_track(ghost_file, scan, own_sidecars=True)
+                except VaicError as exc:
+                    notes.append(f"ghost not loaded: {exc}")
+                    self.rescan()
+            if ghost_track is not None and ghost_track.geoms is not main.geoms:
+                notes.append(f"ghost {ghost_track.label} is of another robot model: not drawn")
+                ghost_track = None
+            was_playing = self.playing
+            self.playing = False
+            self.entry, self.main, self.ghost = entry, main, ghost_track
+            self._loaded_key = self._shown_key()
+            if self._server is not None:
+                self._show_tracks(notes)
+            self.frame = min(self.frame, main.num_frames - 1) if was_playing else 0
+            self._follow_ref = None
+            if self._server is not None:
+                self._apply_frame(self.frame, force_plots=True)
+                if was_playing:
+                    self.play()
+            return main
+
+    def _show_tracks(self, notes: list[str]) -> None:
+        main, ghost = self.main, self.ghost
+        if self.view is None or self.view.geoms is not main.geoms:
+            if self.view is not None:
+                self.view.remove()
+            else:
+                self._floor = setup_scene(
+                    self._server,
+                    shadows=self.shadows,
+                    center_xy=main.pelvis_pos[:, :2].mean(axis=0),
+                )
+            self.view = SceneView(self._server.scene, main.geoms, shadows=self.shadows)
+            self._read_view_options()
+        center = main.pelvis_pos[:, :2].mean(axis=0)
+        self._floor.position = (float(center[0]), float(center[1]), 0.0)
+        self.view.frame = 0
+        self.view.set_tracks(main, ghost)
+        position, look_at = camera_pose(main, 0)
+        self._server.initial_camera.position = position
+        self._server.initial_camera.look_at = look_at
+        for client in self._server.get_clients().values():
+            try:
+                client.camera.position = position
+                client.camera.look_at = look_at
+            except Exception:
+                pass
+        self._sync(self.gui_clip, value=self.entry.name)
+        self._sync_track_options()
+        self._sync(self.gui_frame, max=max(1, main.num_frames - 1), value=0)
+        self.gui_quality.content = quality_markdown(
+            main.quality,
+            ghost.quality if ghost is not None else None,
+            main_label="main",
+            ghost_label="ghost",
+        )
+        self._build_plots()
+        sources = [f"main: {main.contact_source}"]
+        if ghost is not None:
+            sources.append(f"ghost: {ghost.contact_source}")
+        self._contact_sources = "; ".join(sources)
+        status = [f"**{self.entry.name}**: {main.num_frames} frames at {main.fps:g} fps"]
+        if ghost is not None:
+            status.append(f"ghost `{ghost.label}` ({ghost.num_frames} frames)")
+        status += [f"⚠ {_fmt(n)}" for n in notes]
+        self.gui_status.content = "\n\n".join(status)
+        self.last_error = None
+        files = self.catalog.clip_files(self._main_file(), self.scan)
+        self.gui_files.content = "Files: " + ", ".join(f"`{self.catalog.label(p)}`" for p in files)
+
+    def _main_file(self) -> MotionFile:
+        return self.entry.track(self.main.path)
+
+    def _build_plots(self) -> None:
+        for p in self.plots:
+            p.remove()
+        self.plots = []
+        main, ghost = self.main, self.ghost
+        gui = self._server.gui
+        with self.gui_plots:
+            cmd = main.commands
+            if cmd is not None:
+                self.plots.append(
+                    CursorPlot(
+                        gui,
+                        "commands v",
+                        cmd["t_s"],
+                        [cmd["v"][:, 0], cmd["v"][:, 1], cmd["v"][:, 2]],
+                        [
+                            {"label": "v_x m/s", "stroke": "#d62728", "width": 1.5},
+                            {"label": "v_y m/s", "stroke": "#2ca02c", "width": 1.5},
+                            {"label": "v_yaw rad/s", "stroke": "#1f77b4", "width": 1.5},
+                        ],
+                        order=1,
+                    )
+                )
+                self.plots.append(
+                    CursorPlot(
+                        gui,
+                        "contact phase c",
+                        cmd["t_s"],
+                        [cmd["c"]],
+                        [
+                            {
+                                "label": "c",
+                                "stroke": "#ff7f0e",
+                                "width": 2,
+                                "fill": "rgba(255,127,14,0.15)",
+                            }
+                        ],
+                        scales={"y": {"range": (-0.1, 1.1)}},
+                        height=110,
+                        order=2,
+                    )
+                )
+            else:
+                self.plots.append(
+                    _NoPlot(gui, "_No commands file (`<clip>.commands.npz`): run `vaic commands`._")
+                )
+            if main.object_pos is not None:
+                t = np.arange(main.num_frames) / main.fps
+                ys = [main.object_pos[:, 2], main.object_speed]
+                series = [
+                    {"label": "height m", "stroke": "#8c564b", "width": 1.5, "scale": "m"},
+                    {"label": "speed m/s", "stroke": "#9467bd", "width": 1.5, "scale": "mps"},
+                ]
+                if ghost is not None and ghost.object_pos is not None:
+                    tg = np.clip(np.rint(t * ghost.fps).astype(np.int64), 0, ghost.num_frames - 1)
+                    ys.append(ghost.object_pos[tg, 2])
+                    series.append(
+                        {
+                            "label": "ghost height m",
+                            "stroke": "#8c564b",
+                            "width": 1,
+                            "dash": [4, 4],
+                            "scale": "m",
+                        }
+                    )
+                self.plots.append(
+                    CursorPlot(
+                        gui,
+                        "object",
+                        t,
+                        ys,
+                        series,
+                        axes=(
+                            {},
+                            {"scale": "m", "label": "m"},
+                            {"scale": "mps", "side": 1, "label": "m/s", "grid": {"show": False}},
+                        ),
+                        order=3,
+                    )
+                )
+
+    def _read_view_options(self) -> None:
+        o = self.view.options
+        o.show_skeleton = bool(self.gui_skeleton.value)
+        o.overlay_skeleton = bool(self.gui_overlay.value)
+        o.show_ghost = bool(self.gui_show_ghost.value)
+        o.show_contacts = bool(self.gui_contacts.value)
+        o.show_object = bool(self.gui_object.value)
+        o.skeleton_offset_m = float(self.options.skeleton_offset_m)
+
+    def _on_view_options(self) -> None:
+        with self._lock:
+            if self.view is None:
+                return
+            self._read_view_options()
+            with self._server.atomic():
+                self.view.apply_options()
+            self._update_contact_info()
+
+    def set_view(self, **flags: bool) -> None:
+        """Set view toggles by name: follow, skeleton, overlay, ghost, contacts, object."""
+        boxes = {
+            "follow": self.gui_follow,
+            "skeleton": self.gui_skeleton,
+            "overlay": self.gui_overlay,
+            "ghost": self.gui_show_ghost,
+            "contacts": self.gui_contacts,
+            "object": self.gui_object,
+        }
+        for key, value in flags.items():
+            if key not in boxes:
+                raise VaicError(f"unknown view option '{key}' (one of {', '.join(boxes)})")
+            boxes[key].value = bool(value)  # runs the checkbox's callback
+
+    # -- timeline ----------------------------------------------------------------------
+    @property
+    def num_frames(self) -> int:
+        return self.main.num_frames if self.main is not None else 0
+
+    def set_frame(self, k: int) -> int:
+        """Show frame k (clamped); pauses playback. Returns the frame shown."""
+        with self._lock:
+            if self.main is None:
+                return 0
+            self.playing = False
+            self._sync_play_button()
+            return self._apply_frame(int(k), force_plots=True)
+
+    def step(self, n: int = 1) -> int:
+        """Step n frames (negative: back); pauses playback."""
+        with self._lock:
+            return self.set_frame(self.frame + int(n))
+
+    def play(self) -> None:
+        with self._lock:
+            if self.main is None:
+                return
+            if self.frame >= self.main.num_frames - 1:
+                self._apply_frame(0, force_plots=True)
+            self.playing = True
+            self._play_k0, self._play_t0 = self.frame, time.perf_counter()
+            self._sync_play_button()
+
+    def pause(self) -> None:
+        with self._lock:
+            self.playing = False
+            self._sync_play_button()
+            if self.main is not None:
+                self._apply_frame(self.frame, force_plots=True)
+
+    def toggle_play(self) -> None:
+        if self.playing:
+            self.pause()
+        else:
+            self.play()
+
+    def set_speed(self, speed: float) -> None:
+        with self._lock:
+            if not speed > 0:
+                raise VaicError(f"speed must be > 0, got {speed}")
+            self.speed = float(speed)
+            self._play_k0, self._play_t0 = self.frame, time.perf_counter()
+            if self._server is not None:
+                self._sync(self.gui_speed, value=self.speed)
+
+    def set_follow(self, follow: bool) -> None:
+        with self._lock:
+            self.follow = bool(follow)
+            self._follow_ref = None
+
+    def _sync_play_button(self) -> None:
+        if self._server is None:
+            return
+        import viser
+
+        want = "Pause" if self.playing else "Play"
+        if self.gui_play.label != want:
+            self.gui_play.label = want
+            self.gui_play.icon = viser.Icon.PLAYER_PAUSE if self.playing else viser.Icon.PLAYER_PLAY
+
+    def _apply_frame(self, k: int, *, force_plots: bool = False) -> int:
+        """Pose the scene at frame k and update the GUI (lock held)."""
+        main = self.main
+        k = int(np.clip(k, 0, main.num_frames - 1))
+        t0 = time.perf_counter()
+        self.frame = k
+        server = self._server
+        with server.atomic():
+            self.view.show_frame(k)
+            if self.follow:
+                self._move_cameras(main.pelvis_pos[k])
+        t_s = k / main.fps
+        self._sync(self.gui_frame, value=k)
+        self.gui_time.content = (
+            f"**t** {t_s:6.2f} / {main.duration_s:.2f} s · **frame** {k} / {main.num_frames - 1}"
+            f" · {main.fps:g} fps"
+        )
+        now = time.perf_counter()
+        if force_plots or not self.playing or now - self._last_plot_update >= self._plot_period():
+            for p in self.plots:
+                p.set_cursor(t_s)
+            self._last_plot_update = now
+            self._update_contact_info()
+        self.update_times_s.append(time.perf_counter() - t0)
+        del self.update_times_s[:-500]
+        return k
+
+    def _plot_period(self) -> float:
+        return PLOT_CURSOR_PERIOD_S * (3.0 if self.options.test_mode else 1.0)
+
+    def _update_contact_info(self) -> None:
+        if self.view is None:
+            return
+        touching = self.view.touching_bodies() if self.view.options.show_contacts else []
+        self.gui_contact_info.content = f"Contacts ({getattr(self, '_contact_sources', '')}): " + (
+            ", ".join(f"`{b}`" for b in touching) if touching else "none at this frame"
+        )
+
+    def _move_cameras(self, pelvis: np.ndarray) -> None:
+        ref = self._follow_ref
+        self._follow_ref = pelvis.copy()
+        if ref is None:
+            return
+        delta = pelvis - ref
+        if not np.any(delta):
+            return
+        for client in self._server.get_clients().values():
+            try:
+                client.camera.position = client.camera.position + delta
+            except Exception:  # no camera state from that client yet
+                pass
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            wait = 0.05
+            with self._lock:
+                main = self.main
+                if self.playing and main is not None and self._server is not None:
+                    rate = main.fps * self.speed
+                    now = time.perf_counter()
+                    k = self._play_k0 + int((now - self._play_t0) * rate)
+                    if k >= main.num_frames:
+                        if self.loop:
+                            self._play_k0, self._play_t0 = 0, now
+                            k = 0
+                        else:
+                            k = main.num_frames - 1
+                            self.playing = False
+                            self._sync_play_button()
+                    if k != self.frame or not self.playing:
+                        try:
+                            self._apply_frame(k, force_plots=not self.playing)
+                        except Exception as exc:  # never let the playback thread die
+                            self.playing = False
+                            self._report_error(f"playback stopped: {type(exc).__name__}: {exc}")
+                    if self.playing:
+                        next_t = self._play_t0 + (k - self._play_k0 + 1) / rate
+                        wait = min(0.05, max(0.0, next_t - time.perf_counter()))
+            self._stop.wait(wait)
+
+    # -- files -------------------------------------------------------------------------
+    def clip_archive(self) -> tuple[str, bytes]:
+        """(file name, bytes) of a zip of the current track's files (motion + sidecars)."""
+        with self._lock:
+            if self.main is None:
+                raise VaicError("no clip selected")
+            files = self.catalog.clip_files(self._main_file(), self.scan)
+            buf = io.BytesIO()
+            with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+                for p in files:
+                    zf.writestr(p.name, self.catalog.read_bytes(p))
+            return f"{self.entry.name}.zip", buf.getvalue()
+
+    def download(self, client=None) -> str:
+        """Send the current clip's files (a zip) to `client` (default: every client)."""
+        name, content = self.clip_archive()
+        target = client if client is not None else self.server
+        target.send_file_download(name, content)
+        self.gui_files.content = f"Sent `{name}` ({len(content) / 1e6:.1f} MB)."
+        return name
+
+    def export_html(self, path: str | Path | None = None) -> Path:
+        """Write a standalone HTML replay of the current clip (and ghost); returns its path."""
+        with self._lock:
+            if self.main is None:
+                raise VaicError("no clip selected")
+            main, ghost = self.main, self.ghost
+            options = dataclasses.replace(self.view.options) if self.view is not None else None
+            if options is not None and not options.show_ghost:
+                ghost = None
+            name = self.entry.name
+        target = Path(path) if path is not None else self.options.export_dir / f"{name}.html"
+        out = export_html(
+            main,
+            main.geoms,
+            target,
+            ghost=ghost,
+            options=options,
+            shadows=self.shadows,
+            fps_cap=self.options.export_fps,
+            max_frames=self.options.export_max_frames,
+        )
+        self.last_export = out
+        return out
+
+    def _export_in_background(self, client) -> None:
+        self.gui_files.content = "Exporting the HTML replay..."
+        self.gui_export.disabled = True
+
+        def work() -> None:
+            try:
+                out = self.export_html()
+                size = out.stat().st_size
+                msg = f"Wrote `{out}` ({size / 1e6:.1f} MB)."
+                if client is not None:
+                    client.send_file_download(out.name, out.read_bytes())
+                self.gui_files.content = msg
+            except Exception as exc:
+                self.gui_files.content = f"⚠ export failed: {_fmt(f'{type(exc).__name__}: {exc}')}"
+            finally:
+                self.gui_export.disabled = False
+
+        threading.Thread(target=work, name="vaic-view-export", daemon=True).start()
