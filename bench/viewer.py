@@ -73,7 +73,7 @@ def real_motion(path: Path | None, work: Path) -> RobotMotion:
 
 def long_motion(motion: RobotMotion, frames: int, fps: float) -> RobotMotion:
     """Resample to `fps` and tile ping-pong to `frames` frames."""
-    from retarget.export.resample import resample_motion
+    from hoidata.resample import resample_motion
 
     m = resample_motion(motion, fps) if abs(motion.fps - fps) > 1e-9 else motion
     n = m.num_frames

@@ -15,7 +15,7 @@ when any of its bodies does.
 
 The state keeps every robot body and the object (last): positions, orientations (wxyz)
 and world-frame linear and angular velocities by finite differences
-(`retarget.export.resample.linear_velocity` / `angular_velocity_w`: central inside,
+(`hoidata.resample.linear_velocity` / `angular_velocity_w`: central inside,
 one-sided at the ends).
 
 The labels are written beside the commands as `<clip>.contacts.npz` (atomically), see
@@ -34,9 +34,9 @@ import numpy as np
 from hoidata.atomic import atomic_path
 from hoidata.errors import ConfigError, MotionError, RobotError
 from hoidata.motion import RobotMotion
+from hoidata.resample import angular_velocity_w, linear_velocity
 from hoidata.robot import RobotSource
 from hoidata.scene import Scene, build_scene
-from retarget.export.resample import angular_velocity_w, linear_velocity
 
 CONTACTS_FORMAT = "vaic.contacts"
 CONTACTS_FORMAT_VERSION = 1

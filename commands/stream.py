@@ -35,8 +35,8 @@ from commands.phase import MIN_PHASE_S, contact_phase, min_phase_frames, raw_con
 from commands.velocity import RESOLUTION, SMOOTH_S, heading_velocity, quantize, smoothing_window
 from hoidata.atomic import atomic_path
 from hoidata.motion import RobotMotion
+from hoidata.resample import resample_motion
 from hoidata.robot import RobotSource
-from retarget.export.resample import resample_motion
 
 COMMANDS_FORMAT = "vaic.commands"
 COMMANDS_FORMAT_VERSION = 1

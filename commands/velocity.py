@@ -24,8 +24,8 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from hoidata.errors import ConfigError, MotionError
+from hoidata.resample import linear_velocity
 from hoidata.rotations import yaw_of_quat
-from retarget.export.resample import linear_velocity
 
 #: Default smoothing window, seconds.
 SMOOTH_S = 0.2

@@ -20,6 +20,7 @@ os.environ.setdefault(
 
 from hoidata.errors import ConfigError, MotionError  # noqa: E402
 from hoidata.motion import RobotMotion  # noqa: E402
+from hoidata.resample import quat_continuous, resample_times  # noqa: E402
 from hoidata.rotations import (  # noqa: E402
     quat_angle_between,
     quat_from_axis_angle,
@@ -39,7 +40,6 @@ from retarget.export import (  # noqa: E402
     write_gmr_pickle,
     write_mjlab_npz,
 )
-from retarget.export.resample import quat_continuous, resample_times  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 OMOMO_CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"

@@ -13,15 +13,15 @@ from pathlib import Path
 
 from hoidata.errors import ConfigError
 from hoidata.motion import RobotMotion
-from hoidata.robot import RobotSource
-from retarget.export.gmr import write_gmr_pickle
-from retarget.export.mjlab import MJLAB_FPS, write_mjlab_npz
-from retarget.export.resample import (
+from hoidata.resample import (
     angular_velocity_w,
     joint_velocity,
     linear_velocity,
     resample_motion,
 )
+from hoidata.robot import RobotSource
+from retarget.export.gmr import write_gmr_pickle
+from retarget.export.mjlab import MJLAB_FPS, write_mjlab_npz
 from retarget.export.usd import write_usd
 
 EXPORT_FORMATS = ("mjlab", "gmr", "usd")

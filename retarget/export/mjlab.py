@@ -10,7 +10,7 @@ import numpy as np
 from hoidata.atomic import atomic_path
 from hoidata.errors import MotionError
 from hoidata.motion import RobotMotion
-from retarget.export.resample import (
+from hoidata.resample import (
     angular_velocity_w,
     joint_velocity,
     linear_velocity,
