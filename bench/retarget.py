@@ -67,12 +67,11 @@ from rich.table import Table  # noqa: E402
 from rich.text import Text  # noqa: E402
 
 from hoidata.clip import HOIClip  # noqa: E402
-from hoidata.motion import RobotMotion  # noqa: E402
 from hoidata.readers import ClipOptions, load_clip  # noqa: E402
 from hoidata.robot import RobotSource  # noqa: E402
 from hoidata.rotations import quat_from_yaw, yaw_of_quat  # noqa: E402
 from retarget.config import RetargetConfig  # noqa: E402
-from retarget.pipeline import RetargetResult, prepare, retarget_clip  # noqa: E402
+from retarget.pipeline import RetargetResult, build_motion, prepare, retarget_clip  # noqa: E402
 from retarget.quality import (  # noqa: E402
     QualityReport,
     check_targets,
@@ -166,8 +165,6 @@ def retarget_baseline(
 
     timings: scene_s (model compile), targets_s, solve_s (the IK loop), post_s (body
     poses, keypoint errors)."""
-    obj = clip.object
-    with_object = obj is not None and obj.has_mesh
     scene, targets, timings = prepare(clip, cfg, robot=robot, frame_map=frame_map)
 
     model = scene.model
@@ -236,22 +233,13 @@ def retarget_baseline(
         for k, ((name, *_), (kind, idx)) in enumerate(zip(keypoints, site_or_body, strict=True)):
             p = data.site_xpos[idx] if kind == "site" else data.xpos[idx]
             errors[t, k] = np.linalg.norm(p - targets.positions[name][t])
-    motion = RobotMotion(
-        fps=clip.fps,
-        qpos=qpos,
-        joint_names=scene.robot.joint_names,
-        body_names=scene.robot.body_names,
-        body_pos_w=body_pos,
-        body_quat_w=body_quat,
-        object_name=obj.name if with_object else None,
-        object_pos_w=targets.object_pos_w,
-        object_quat_w=targets.object_quat_w,
-        object_mesh_vertices=obj.mesh_vertices if with_object else None,
-        object_mesh_faces=obj.mesh_faces if with_object else None,
-        human_joint_names=clip.joint_names,
-        human_joint_pos_w=clip.joint_pos_w,
-        robot=scene.robot.identifier,
-        source=clip.source,
+    motion = build_motion(
+        clip,
+        scene,
+        targets,
+        qpos,
+        body_pos,
+        body_quat,
         settings={
             "method": "mink baseline (GMR-style)",
             "retarget": dataclasses.asdict(cfg),

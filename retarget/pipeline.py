@@ -137,6 +137,42 @@ def _initial_batch_qpos(
     return q
 
 
+def build_motion(
+    clip: HOIClip,
+    scene: Scene,
+    targets: Targets,
+    qpos: np.ndarray,
+    body_pos_w: np.ndarray,
+    body_quat_w: np.ndarray,
+    *,
+    settings: dict,
+    extras: dict | None = None,
+) -> RobotMotion:
+    """The motion file's content: the robot's trajectory with the clip's object (mapped
+    into the robot's world by the targets) and source skeleton."""
+    obj = clip.object
+    with_object = obj is not None and obj.has_mesh
+    return RobotMotion(
+        fps=clip.fps,
+        qpos=qpos,
+        joint_names=scene.robot.joint_names,
+        body_names=scene.robot.body_names,
+        body_pos_w=body_pos_w,
+        body_quat_w=body_quat_w,
+        object_name=obj.name if with_object else None,
+        object_pos_w=targets.object_pos_w,
+        object_quat_w=targets.object_quat_w,
+        object_mesh_vertices=obj.mesh_vertices if with_object else None,
+        object_mesh_faces=obj.mesh_faces if with_object else None,
+        human_joint_names=clip.joint_names,
+        human_joint_pos_w=clip.joint_pos_w,
+        robot=scene.robot.identifier,
+        source=clip.source,
+        settings=settings,
+        extras=extras or {},
+    )
+
+
 def prepare(
     clip: HOIClip,
     cfg: RetargetConfig,
@@ -177,7 +213,6 @@ def retarget_clip(
     progress: Callable[[int, int], None] | None = None,
 ) -> RetargetResult:
     obj = clip.object
-    with_object = obj is not None and obj.has_mesh
     scene, targets, timings = prepare(clip, cfg, robot=robot, frame_map=frame_map)
     t_count = clip.num_frames
     tick = time.perf_counter()
@@ -220,22 +255,13 @@ def retarget_clip(
         "fps": clip.fps,
         "source_format": clip.source_format,
     }
-    motion = RobotMotion(
-        fps=clip.fps,
-        qpos=qpos,
-        joint_names=scene.robot.joint_names,
-        body_names=scene.robot.body_names,
-        body_pos_w=body_pos,
-        body_quat_w=body_quat,
-        object_name=obj.name if with_object else None,
-        object_pos_w=targets.object_pos_w,
-        object_quat_w=targets.object_quat_w,
-        object_mesh_vertices=obj.mesh_vertices if with_object else None,
-        object_mesh_faces=obj.mesh_faces if with_object else None,
-        human_joint_names=clip.joint_names,
-        human_joint_pos_w=clip.joint_pos_w,
-        robot=scene.robot.identifier,
-        source=clip.source,
+    motion = build_motion(
+        clip,
+        scene,
+        targets,
+        qpos,
+        body_pos,
+        body_quat,
         settings=settings,
         extras={
             "human_stance": targets.stance,
