@@ -1,0 +1,301 @@
+"""A batched CPU simulation backend: one MjModel, `num_envs` MjData, numpy in and out.
+
+The interface is deliberately narrow (rsl_rl style): `reset`, `step`, and batched state
+accessors returning numpy arrays with the environment index first. Shapes: N envs,
+nq / nv the scene's qpos / qvel sizes, B bodies (MuJoCo order without the world body,
+`body_names`), A = 23 actions, J = 29 joints.
+
+Per policy step, Python does one vectorized target computation for all envs, then per
+env one ctrl write and one `mj_step(model, data, nstep=decimation)` (on `num_threads`
+threads if asked): the PD law runs in
+MuJoCo's position actuators at every substep (see `sim.scene`), so no Python runs per
+physics substep. Body states are recomputed lazily (`mj_kinematics`, `mj_comPos`,
+`mj_comVel`) on the first body accessor after a step, so they match `qpos` / `qvel`.
+
+MuJoCo is deterministic on one thread: two backends with the same scene, seed, resets and
+actions hold bit-identical states. The seed drives `self.rng` (for randomized resets and
+later domain randomization); physics itself draws no random numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from hoidata.errors import ConfigError
+from sim.scene import SceneConfig, SimScene, build_scene
+
+
+class CpuBackend:
+    """`num_envs` copies of one scene, stepped on the CPU."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        scene_cfg: SceneConfig | None = None,
+        seed: int = 0,
+        *,
+        scene: SimScene | None = None,
+        num_threads: int = 1,
+    ) -> None:
+        """`scene_cfg` builds the scene (default `SceneConfig()`), or pass a built `scene`
+        to share one. `num_threads > 1` steps contiguous chunks of envs on a thread pool
+        (`mj_step` releases the GIL); each env's trajectory is the same either way."""
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.scene = scene if scene is not None else build_scene(scene_cfg or SceneConfig())
+        self.model = self.scene.model
+        self.num_envs = num_envs
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.decimation = self.scene.decimation
+        self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        m = self.model
+        self._jq = self.scene.joint_qpos_adr
+        self._act = self.scene.action_joint_ids
+        self._act_q = self._jq[self._act]
+        self._qpos = np.zeros((num_envs, m.nq))
+        self._qvel = np.zeros((num_envs, m.nv))
+        self._targets = np.zeros((num_envs, len(self._jq)))
+        self._bodies_fresh = False
+        self._contacts_fresh = False
+        self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
+        self._root = m.body_rootid[1:]
+        if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
+            raise ConfigError(f"num_threads must be an integer >= 1, got {num_threads!r}")
+        self.num_threads = min(num_threads, num_envs)
+        self._pool = None
+        self._chunks = [np.arange(num_envs)]
+        if self.num_threads > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(self.num_threads, thread_name_prefix="vaic-sim")
+            self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
+        self.reset()
+
+    def close(self) -> None:
+        """Stop the thread pool (if any)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __del__(self) -> None:
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
+    # -- sizes ----------------------------------------------------------------------
+
+    @property
+    def num_actions(self) -> int:
+        """A = 23."""
+        return len(self._act)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The J = 29 actuated joints, model order."""
+        return self.scene.joint_names
+
+    @property
+    def action_joint_names(self) -> tuple[str, ...]:
+        """The A = 23 joints of the action, model order without the wrists."""
+        return self.scene.action_joint_names
+
+    @property
+    def step_dt_s(self) -> float:
+        """Seconds of simulated time per `step` (0.02 s)."""
+        return self.scene.policy_dt_s
+
+    # -- reset and step -------------------------------------------------------------
+
+    def _ids(self, env_ids: Sequence[int] | np.ndarray | None) -> np.ndarray:
+        if env_ids is None:
+            return np.arange(self.num_envs)
+        ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_envs):
+            raise ConfigError(f"env_ids must be in [0, {self.num_envs}), got {ids.tolist()}")
+        return ids
+
+    def reset(
+        self,
+        env_ids: Sequence[int] | np.ndarray | None = None,
+        qpos: np.ndarray | None = None,
+        qvel: np.ndarray | None = None,
+    ) -> None:
+        """Reset envs `env_ids` (default all) to `qpos` (K, nq) or (nq,) and `qvel`
+        (K, nv) or (nv,) (defaults: the scene's qpos0, zero velocity). The joint targets
+        become the reset joint positions."""
+        ids = self._ids(env_ids)
+        m = self.model
+        qpos = np.broadcast_to(
+            m.qpos0 if qpos is None else np.asarray(qpos, float), (len(ids), m.nq)
+        )
+        qvel = np.broadcast_to(
+            np.zeros(m.nv) if qvel is None else np.asarray(qvel, float), (len(ids), m.nv)
+        )
+        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+            raise ConfigError("reset qpos / qvel must be finite")
+        for k, i in enumerate(ids):
+            d = self.datas[i]
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = qpos[k]
+            d.qvel[:] = qvel[k]
+            self._targets[i] = qpos[k][self._jq]
+            d.ctrl[:] = self._targets[i]
+            mujoco.mj_forward(m, d)
+            self._qpos[i] = d.qpos
+            self._qvel[i] = d.qvel
+        self._bodies_fresh = self._contacts_fresh = False
+
+    def step(self, actions: np.ndarray) -> None:
+        """One policy step (decimation physics substeps) with `actions` (N, A): joint
+        target residuals, q_target = q + actions for the action joints (q the joint
+        positions now); the wrist joints keep their targets."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ConfigError(
+                f"actions must have shape ({self.num_envs}, {self.num_actions}), got {actions.shape}"
+            )
+        self._targets[:, self._act] = self._qpos[:, self._act_q] + actions
+        self._advance()
+
+    def step_targets(self, q_target: np.ndarray) -> None:
+        """One policy step holding absolute joint targets `q_target` (N, J)."""
+        q_target = np.asarray(q_target, dtype=np.float64)
+        if q_target.shape != self._targets.shape:
+            raise ConfigError(
+                f"q_target must have shape {self._targets.shape}, got {q_target.shape}"
+            )
+        self._targets[:] = q_target
+        self._advance()
+
+    def _advance(self) -> None:
+        if not np.isfinite(self._targets).all():
+            raise ConfigError("joint targets must be finite")
+        if self._pool is None:
+            self._advance_envs(self._chunks[0])
+        else:
+            for _ in self._pool.map(self._advance_envs, self._chunks):
+                pass
+        self._bodies_fresh = self._contacts_fresh = False
+
+    def _advance_envs(self, ids: np.ndarray) -> None:
+        m, n, datas = self.model, self.decimation, self.datas
+        qpos, qvel, targets = self._qpos, self._qvel, self._targets
+        step = mujoco.mj_step
+        for i in ids:
+            d = datas[i]
+            d.ctrl[:] = targets[i]
+            step(m, d, n)
+            qpos[i] = d.qpos
+            qvel[i] = d.qvel
+
+    # -- state ----------------------------------------------------------------------
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """(N, nq) MuJoCo qpos (root pos, root quat wxyz, joints, then any object)."""
+        return self._qpos.copy()
+
+    @property
+    def qvel(self) -> np.ndarray:
+        """(N, nv) MuJoCo qvel (root linear velocity world, root angular velocity local)."""
+        return self._qvel.copy()
+
+    @property
+    def joint_pos(self) -> np.ndarray:
+        """(N, J) actuated joint positions, rad."""
+        return self._qpos[:, self._jq].copy()
+
+    @property
+    def joint_vel(self) -> np.ndarray:
+        """(N, J) actuated joint velocities, rad/s."""
+        return self._qvel[:, self.scene.joint_dof_adr].copy()
+
+    @property
+    def joint_targets(self) -> np.ndarray:
+        """(N, J) the PD targets of the last step."""
+        return self._targets.copy()
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """(N,) simulated time of each env."""
+        return np.array([d.time for d in self.datas])
+
+    def _refresh_bodies(self) -> None:
+        if self._bodies_fresh:
+            return
+        m = self.model
+        nb = m.nbody - 1
+        self._xpos = np.empty((self.num_envs, nb, 3))
+        self._xquat = np.empty((self.num_envs, nb, 4))
+        self._cvel = np.empty((self.num_envs, nb, 6))
+        self._subtree_com = np.empty((self.num_envs, nb, 3))
+        for i, d in enumerate(self.datas):
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_comVel(m, d)
+            self._xpos[i] = d.xpos[1:]
+            self._xquat[i] = d.xquat[1:]
+            self._cvel[i] = d.cvel[1:]
+            self._subtree_com[i] = d.subtree_com[self._root]
+        self._bodies_fresh = True
+
+    @property
+    def body_pos_w(self) -> np.ndarray:
+        """(N, B, 3) body frame origins, world, m."""
+        self._refresh_bodies()
+        return self._xpos.copy()
+
+    @property
+    def body_quat_w(self) -> np.ndarray:
+        """(N, B, 4) body orientations, world, wxyz."""
+        self._refresh_bodies()
+        return self._xquat.copy()
+
+    @property
+    def body_ang_vel_w(self) -> np.ndarray:
+        """(N, B, 3) body angular velocities, world axes, rad/s."""
+        self._refresh_bodies()
+        return self._cvel[..., :3].copy()
+
+    @property
+    def body_lin_vel_w(self) -> np.ndarray:
+        """(N, B, 3) linear velocities of the body frame origins, world, m/s."""
+        self._refresh_bodies()
+        w = self._cvel[..., :3]
+        return self._cvel[..., 3:] + np.cross(w, self._xpos - self._subtree_com)
+
+    def _refresh_contacts(self) -> None:
+        if self._contacts_fresh:
+            return
+        self._refresh_bodies()
+        m = self.model
+        self._cfrc = np.empty((self.num_envs, m.nbody - 1, 3))
+        self._ncon = np.empty(self.num_envs, dtype=np.int64)
+        for i, d in enumerate(self.datas):
+            mujoco.mj_rnePostConstraint(m, d)
+            self._cfrc[i] = d.cfrc_ext[1:, 3:]
+            self._ncon[i] = d.ncon
+        self._contacts_fresh = True
+
+    @property
+    def contact_force_w(self) -> np.ndarray:
+        """(N, B, 3) net contact force on each body, world, N (from the last physics
+        substep's constraint solve; `mj_rnePostConstraint`'s `cfrc_ext`)."""
+        self._refresh_contacts()
+        return self._cfrc.copy()
+
+    @property
+    def num_contacts(self) -> np.ndarray:
+        """(N,) number of active contacts in each env after the last substep."""
+        self._refresh_contacts()
+        return self._ncon.copy()
+
+    def body_index(self, name: str) -> int:
+        """Index of a body in the B axis (MuJoCo body id - 1)."""
+        if name not in self.body_names:
+            raise ConfigError(f"no body '{name}'; bodies: {', '.join(self.body_names)}")
+        return self.body_names.index(name)
