@@ -30,20 +30,10 @@ REPO = _HERE.parent
 DEFAULT_CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
 
 if __name__ == "__main__":
-    # One core: the BLAS pools must be sized before numpy is imported.
-    for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(_var, "1")
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    _menagerie = REPO.parent / "shared" / "menagerie"
-    if _menagerie.is_dir():
-        os.environ.setdefault("MENAGERIE_ROOT", str(_menagerie))
-    # Run as a script, sys.path[0] is bench/, where this file would shadow the `retarget`
-    # package: put the repository root there instead.
-    if sys.path and Path(sys.path[0] or ".").resolve() == _HERE:
-        sys.path[0] = str(REPO)
-    elif str(REPO) not in sys.path:
-        sys.path.insert(0, str(REPO))
+    sys.path.insert(0, str(_HERE))
+    import _env  # noqa: E402
+
+    _env.setup(one_core=True)
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402

@@ -27,7 +27,6 @@ The table goes to stdout. `MENAGERIE_ROOT` defaults to `../shared/menagerie`.
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -36,13 +35,10 @@ REPO = _HERE.parent
 DEFAULT_CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
 
 if __name__ == "__main__":
-    _menagerie = REPO.parent / "shared" / "menagerie"
-    if _menagerie.is_dir():
-        os.environ.setdefault("MENAGERIE_ROOT", str(_menagerie))
-    if sys.path and Path(sys.path[0] or ".").resolve() == _HERE:
-        sys.path[0] = str(REPO)
-    elif str(REPO) not in sys.path:
-        sys.path.insert(0, str(REPO))
+    sys.path.insert(0, str(_HERE))
+    import _env  # noqa: E402
+
+    _env.setup(one_core=False)
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
