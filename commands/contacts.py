@@ -33,7 +33,7 @@ import numpy as np
 
 from hoidata.atomic import atomic_path
 from hoidata.errors import ConfigError, MotionError, RobotError
-from hoidata.motion import RobotMotion
+from hoidata.motion import RobotMotion, read_npz
 from hoidata.resample import angular_velocity_w, linear_velocity
 from hoidata.robot import RobotSource
 from hoidata.scene import Scene, build_scene
@@ -255,15 +255,7 @@ def save_contacts(labels: ContactLabels, path: str | Path, *, source: str = "") 
 def load_contacts(path: str | Path) -> ContactLabels:
     """Read labels written by `save_contacts`; a MotionError names the file on bad input."""
     path = Path(path)
-    if not path.is_file():
-        raise MotionError("file not found", path=path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise MotionError(
-            f"not a readable .npz file: {type(exc).__name__}: {exc}", path=path
-        ) from None
+    data = read_npz(path)
     if str(data.get("format", "")) != CONTACTS_FORMAT:
         raise MotionError(
             f"not vaic contact labels (expected format '{CONTACTS_FORMAT}')",

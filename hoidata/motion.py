@@ -172,16 +172,7 @@ class RobotMotion:
     def load(cls, path: str | Path) -> RobotMotion:
         """Read a motion `.npz`; a MotionError names the file and field on bad input."""
         path = Path(path)
-        if not path.is_file():
-            raise MotionError("file not found", path=path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except Exception as exc:  # zipfile, zlib, OSError, ValueError (pickled arrays), ...
-            raise MotionError(
-                f"not a readable .npz file (truncated or corrupted?): {type(exc).__name__}: {exc}",
-                path=path,
-            ) from None
+        data = read_npz(path)
         if str(data.get("format", "")) != MOTION_FORMAT:
             raise MotionError(
                 f"not a vaic robot motion (expected format '{MOTION_FORMAT}', got '{data.get('format', 'none')}')",
@@ -248,6 +239,21 @@ class RobotMotion:
         except MotionError as exc:
             raise MotionError(exc.detail, path=path, field=exc.field) from None
         return motion
+
+
+def read_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """All arrays of an `.npz` (never unpickling); MotionError naming the file otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise MotionError("file not found", path=path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as exc:  # zipfile, zlib, OSError, ValueError (pickled arrays), ...
+        raise MotionError(
+            f"not a readable .npz file (truncated or corrupted?): {type(exc).__name__}: {exc}",
+            path=path,
+        ) from None
 
 
 def is_motion_file(path: str | Path) -> bool:
