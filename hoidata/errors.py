@@ -51,3 +51,7 @@ class MeshError(InputError):
 
 class ConfigError(VaicError):
     """A configuration value is out of its valid range or names an unknown option."""
+
+
+class OutputError(InputError):
+    """An output file or folder cannot be written where asked."""

@@ -142,8 +142,36 @@ def attach_meshes(clip: HOIClip, options: ClipOptions) -> HOIClip:
             objects.append(obj)
             continue
         vertices, faces = load_mesh(mesh_path)
+        _check_object_size(vertices, mesh_path)
         objects.append(obj.with_mesh(vertices, faces, str(mesh_path)))
     return clip.replace(objects=tuple(objects))
+
+
+#: Largest extent (metres) of an object a person handles; beyond it the mesh is taken to
+#: be in other units.
+MAX_OBJECT_EXTENT_M = 10.0
+
+
+def _check_object_size(vertices, mesh_path: Path) -> None:
+    """An object mesh must have a volume (MuJoCo collides it by its convex hull) and a
+    size in metres."""
+    import numpy as np
+
+    extent = np.ptp(vertices, axis=0)
+    if extent.max() > MAX_OBJECT_EXTENT_M:
+        raise MeshError(
+            f"the object is {extent.max():.4g} m across (over {MAX_OBJECT_EXTENT_M:g} m): "
+            "object meshes are in metres; rescale the mesh (cm: by 0.01, mm: by 0.001)",
+            path=mesh_path,
+        )
+    centered = vertices - vertices.mean(axis=0)
+    thickness = np.linalg.svd(centered, compute_uv=False)[-1] / np.sqrt(len(vertices))
+    if thickness <= 1e-9 * max(extent.max(), 1e-12):
+        raise MeshError(
+            "the mesh is flat (all its vertices lie in one plane): an object needs a volume, "
+            "as it collides by its convex hull",
+            path=mesh_path,
+        )
 
 
 def load_clip(path: str | Path, options: ClipOptions | None = None) -> HOIClip:

@@ -135,6 +135,20 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
         )
 
 
+def read_existing_quality(path: Path) -> dict | None:
+    """A quality report written by an earlier run, or None where it is unreadable or not a
+    whole report (then the clip is retargeted again)."""
+    from retarget.quality import QualityReport
+
+    try:
+        quality = json.loads(path.read_text())
+        fields = {f.name for f in dataclasses.fields(QualityReport)}
+        QualityReport.from_dict({k: v for k, v in quality.items() if k in fields})
+    except (OSError, ValueError, TypeError, AttributeError):  # JSONDecodeError is a ValueError
+        return None
+    return quality
+
+
 def run_batch(
     jobs: list[BatchJob],
     *,
@@ -147,13 +161,21 @@ def run_batch(
 
     outcomes: dict[int, ClipOutcome] = {}
     todo: list[tuple[int, BatchJob]] = []
+    claimed: dict[Path, Path] = {}
     for k, job in enumerate(jobs):
         motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+        first = claimed.setdefault(motion_path, job.clip_path)
+        if first != job.clip_path:
+            outcomes[k] = ClipOutcome(
+                str(job.clip_path),
+                job.clip_path.stem,
+                "failed",
+                error=f"{job.clip_path}: has the same clip name as {first}, whose outputs "
+                f"{motion_path} it would overwrite; retarget it into another --out",
+            )
+            continue
         if skip_existing and motion_path.is_file() and quality_path.is_file():
-            try:
-                quality = json.loads(quality_path.read_text())
-            except (OSError, json.JSONDecodeError):
-                quality = None
+            quality = read_existing_quality(quality_path)
             if quality is not None:
                 outcomes[k] = ClipOutcome(
                     str(job.clip_path),

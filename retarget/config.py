@@ -72,7 +72,8 @@ class RetargetConfig:
     stance_speed_mps: float = 0.25
     """... and whose horizontal speed is below this."""
     stance_blend_frames: int = 3
-    """Frames over which a locked stance foot blends in and out of its lock."""
+    """Frames over which a locked stance foot blends in and out of its lock (at 30 fps;
+    the same duration at other frame rates)."""
     object_moving_speed_mps: float = 0.03
     """The object counts as handled (follows the robot's hands) above this speed ..."""
     object_lifted_m: float = 0.01

@@ -23,6 +23,9 @@ from hoidata.rotations import quat_to_mat
 from hoidata.scene import Scene
 from hoidata.segments import closest_points_segments
 
+REFERENCE_FPS = 30.0
+"""The frame rate at which `SolverConfig.accel_weight` applies as given."""
+
 
 @dataclasses.dataclass(frozen=True)
 class SolverConfig:
@@ -36,7 +39,8 @@ class SolverConfig:
     """Largest step of one coordinate per iteration (m or rad)."""
     accel_weight: float = 3.0
     """Cost of the second differences in time of every coordinate (per rad or m per
-    frame squared), solved exactly with the tasks: the clip is one banded system."""
+    frame squared at 30 fps; scaled with the clip's fps so that its motion is as smooth at
+    any frame rate), solved exactly with the tasks: the clip is one banded system."""
     neutral_weight: float = 0.02
     """Pull of the joints towards the model's neutral pose (qpos0)."""
     floor_weight: float = 60.0
@@ -259,7 +263,10 @@ class BatchSolver:
             np.stack([o.weight for o in orientation_tasks], axis=1) if orientation_tasks else None
         )
         obj_rot = None if object_quat_w is None else quat_to_mat(object_quat_w)
-        banded = _BandedSystem(t_count, nv, cfg.accel_weight**2)
+        # A squared second difference per frame shrinks as dt^4 against a task residual:
+        # (fps / 30)^4 keeps the smoothing of a motion the same at any frame rate.
+        accel_w = cfg.accel_weight**2 * (fps / REFERENCE_FPS) ** 4
+        banded = _BandedSystem(t_count, nv, accel_w)
         planes = None
         if object_shape is not None:
             verts = object_shape.triangles.reshape(-1, 3)

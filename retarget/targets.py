@@ -82,6 +82,11 @@ def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
 
 
+def _frames_at(fps: float, frames_at_30: int) -> int:
+    """A span given in frames at 30 fps, in frames at `fps` (the same duration)."""
+    return max(int(round(frames_at_30 * fps / 30.0)), 1 if frames_at_30 > 0 else 0)
+
+
 def _drop_short(mask: np.ndarray, min_len: int) -> np.ndarray:
     """Remove True runs and then False runs shorter than min_len."""
     out = mask.copy()
@@ -125,7 +130,7 @@ def _foot_targets(
         center = 0.5 * (ankle + toe)
         speed = np.linalg.norm(np.gradient(center[:, :2], axis=0), axis=1) * fps
         stance = (clearance < cfg.stance_height_m) & (speed < cfg.stance_speed_mps)
-        stance = _drop_short(stance, 3)
+        stance = _drop_short(stance, _frames_at(fps, 3))
         stance_all[:, k] = stance
         xy = origin_xy + s * (center[:, :2] - origin_xy)
         fwd = toe[:, :2] - ankle[:, :2]
@@ -134,7 +139,7 @@ def _foot_targets(
         lock_w = np.zeros(clip.num_frames)
         locked_xy = xy.copy()
         locked_yaw = yaw.copy()
-        n_blend = max(cfg.stance_blend_frames, 0)
+        n_blend = _frames_at(fps, max(cfg.stance_blend_frames, 0))
         for a, b in _segments(stance):
             mid_xy = np.median(xy[a:b], axis=0)
             mid_yaw = float(np.median(yaw[a:b]))
@@ -164,7 +169,7 @@ def _object_map(
     lift = np.maximum(lowest, 0.0)
     speed = np.linalg.norm(np.gradient(pos, axis=0), axis=1) * clip.fps
     handled = (speed > cfg.object_moving_speed_mps) | (lift > cfg.object_lifted_m)
-    handled = _drop_short(handled, 3)
+    handled = _drop_short(handled, _frames_at(clip.fps, 3))
     pelvis_xy = clip.role_pos_w("pelvis")[:, :2]
     offset = (1.0 - s) * (pos[:, :2] - pelvis_xy)
     held = np.zeros_like(offset)

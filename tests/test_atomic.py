@@ -107,3 +107,24 @@ def test_atomic_path_writer_that_never_creates_the_file(tmp_path):
         tmp.unlink()
         raise Boom
     assert os.listdir(tmp_path) == []
+
+
+def test_unwritable_places_are_output_errors_naming_them(tmp_path):
+    """A file where the folder should be, or a folder where the file should be, is an
+    OutputError naming the path (once a bare FileExistsError / IsADirectoryError)."""
+    from hoidata.errors import OutputError
+
+    blocker = tmp_path / "taken"
+    blocker.write_text("a file")
+    with pytest.raises(OutputError, match=f"{blocker}: the output folder is a file"):
+        with atomic_open(blocker / "out.txt") as fh:
+            fh.write("x")
+    with pytest.raises(OutputError, match=f"{blocker}.*cannot create the output folder"):
+        with atomic_open(blocker / "sub" / "out.txt") as fh:
+            fh.write("x")
+    folder = tmp_path / "out.txt"
+    folder.mkdir()
+    with pytest.raises(OutputError, match=f"{folder}: cannot write here"):
+        with atomic_open(folder) as fh:
+            fh.write("x")
+    assert sorted(os.listdir(tmp_path)) == ["out.txt", "taken"]  # no temporary left

@@ -171,3 +171,57 @@ def test_commands_subcommand(tmp_path, omomo_retarget, capsys):
     with np.load(out / "sub3_largebox_003.commands.npz", allow_pickle=False) as z:
         assert float(z["fps"]) == 50.0 and z["v"].shape[1] == 3
         assert set(np.unique(z["c"])) == {0, 1}
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", '{"clip": "take"}', '{"num_frames": "x"}', "{bad"])
+def test_skip_existing_redoes_a_clip_whose_report_is_not_whole(tmp_path, capsys, text):
+    """A quality.json that is not a whole report (cut short, edited, older) is no reason to
+    skip the clip, nor to crash the summary: the clip is retargeted again (here it fails,
+    its file being gone)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "take.npz").write_bytes(b"x")
+    (out / "take.quality.json").write_text(text)
+    code = main(["retarget", str(tmp_path / "take.bvh"), "--out", str(out), "--skip-existing", "--no-progress"])  # fmt: skip
+    printed = capsys.readouterr().out
+    assert code == 1 and "0 retargeted, 0 skipped, 1 failed" in printed and "not found" in printed
+
+
+@pytest.mark.parametrize("command", ["retarget", "export"])
+def test_an_output_folder_that_cannot_be_made_is_a_clear_error(tmp_path, capsys, command):
+    """--out naming a file: a clear error before any work (once, for retarget, each clip was
+    retargeted and then failed with 'unexpected FileExistsError'; export: a traceback)."""
+    taken = tmp_path / "taken"
+    taken.write_text("a file")
+    clip = tmp_path / "take.npz"
+    clip.write_bytes(b"x")
+    code = main([command, str(clip), "--out", str(taken)])
+    err = capsys.readouterr().err
+    assert code == 2 and f"{taken}: the output folder is a file" in err
+
+
+@pytest.mark.slow
+def test_two_clips_of_one_name_do_not_overwrite_each_other(tmp_path, capsys):
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        shutil.copy(OMOMO_CLIP, tmp_path / sub / OMOMO_CLIP.name)
+    out = tmp_path / "out"
+    code = main(
+        [
+            "retarget",
+            str(tmp_path / "a"),
+            str(tmp_path / "b"),
+            "--out",
+            str(out),
+            "--objects",
+            str(OMOMO_DIR),
+            "--human-height",
+            "1.94",
+            "--no-progress",
+        ]
+    )
+    printed = capsys.readouterr().out
+    assert code == 1
+    assert "same clip name" in printed and "1 retargeted, 0 skipped, 1 failed" in printed
+    motion = RobotMotion.load(out / "sub3_largebox_003.npz")
+    assert motion.source == str(tmp_path / "a" / OMOMO_CLIP.name)

@@ -290,6 +290,27 @@ def test_label_contacts_without_an_object_names_the_file(g1_standing_motion):
     assert info.value.path == "some/clip.npz" and info.value.field == "object_name"
 
 
+def test_two_motions_of_one_clip_name_do_not_overwrite_each_other(g1_standing_motion, tmp_path):
+    """`vaic commands out/gt out/pred`: both hold <clip>.npz; the second must not silently
+    replace the first one's outputs (it is reported and the exit code is 1)."""
+    from vaic.commands_cli import CommandsCommand, run_commands
+
+    first = g1_standing_motion.save(tmp_path / "gt" / "clip.npz")
+    second = g1_standing_motion.save(tmp_path / "pred" / "clip.npz")
+    out = tmp_path / "out"
+    cmd = CommandsCommand(
+        paths=(str(tmp_path / "gt"), str(tmp_path / "pred")),
+        out=out,
+        no_plot=True,
+        no_mcap=True,
+        no_progress=True,
+    )
+    assert run_commands(cmd) == 1
+    with np.load(out / "clip.commands.npz", allow_pickle=False) as z:
+        assert str(z["source"]) == str(first)
+    assert str(second) != str(first)
+
+
 # -- the shared OMOMO clip -------------------------------------------------------------
 OMOMO_CLIP = SHARED / "data" / "omomo" / "sub3_largebox_003.pt"
 #: The human "is in contact" when a wrist joint is within this of the box's surface: the

@@ -418,6 +418,36 @@ def test_load_clip_finds_the_spec_beside_the_file(tmp_path: Path) -> None:
     assert clip.objects[0].has_mesh and clip.objects[0].mesh_vertices.shape == (8, 3)
 
 
+@pytest.mark.parametrize(
+    ("scale", "flatten", "message"),
+    [(100.0, False, "20 m across"), (1000.0, False, "rescale the mesh"), (1.0, True, "flat")],
+)
+def test_object_mesh_in_other_units_or_flat_is_a_clear_error(
+    tmp_path: Path, scale: float, flatten: bool, message: str
+) -> None:
+    """A mesh in cm or mm (once retargeted silently, the robot inside a 100 m box) or a
+    flat one (once an 'unexpected ValueError' from MuJoCo) is a MeshError naming it."""
+    from hoidata.errors import MeshError
+
+    write_spec(tmp_path, spec_dict(object={"name": "box"}))
+    np.savez(
+        tmp_path / "take.npz",
+        joint_pos=joints_w(),
+        object_pos=np.tile([0.5, 0.0, 0.5], (T, 1)),
+        object_quat=np.tile([1.0, 0.0, 0.0, 0.0], (T, 1)),
+    )
+    lines = []
+    for line in BOX_OBJ.splitlines():
+        if line.startswith("v "):
+            x, y, z = (float(c) * scale for c in line.split()[1:])
+            line = f"v {x} {y} {0.0 if flatten else z}"
+        lines.append(line)
+    mesh = tmp_path / "box.obj"
+    mesh.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MeshError, match=re.escape(str(mesh)) + ".*" + message):
+        load_clip(tmp_path / "take.npz")
+
+
 def test_load_clip_prefers_the_clip_specific_spec(tmp_path: Path) -> None:
     write_spec(tmp_path, spec_dict(units="cm"))
     write_spec(tmp_path, spec_dict(units="mm", fps=25), "run.skeleton.yaml")

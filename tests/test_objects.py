@@ -455,3 +455,22 @@ def test_cli_build_list_show(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--template-points" in err
     assert run_objects(ObjectsCommand(action="list", out=tmp_path / "none")) == 2
+
+
+def test_cli_build_two_inputs_of_one_name_keeps_the_first(tmp_path, capsys):
+    """`build a/box.stl b/box.ply`: both are named 'box'; the second must not silently
+    replace the first (it is reported as failed, exit code 1)."""
+    from vaic.objects_cli import ObjectsCommand, run_objects
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    trimesh.creation.box(extents=(0.3, 0.2, 0.1)).export(tmp_path / "a" / "box.stl")
+    trimesh.creation.box(extents=(0.6, 0.2, 0.1)).export(tmp_path / "b" / "box.ply")
+    out = tmp_path / "lib"
+    inputs = (str(tmp_path / "a" / "box.stl"), str(tmp_path / "b" / "box.ply"))
+    assert run_objects(ObjectsCommand(action="build", inputs=inputs, out=out)) == 1
+    captured = capsys.readouterr()
+    assert "1 built, 1 failed" in captured.out
+    failed = [line for line in captured.err.splitlines() if line.startswith("failed")]
+    assert len(failed) == 1 and "box.ply" in failed[0] and "'box'" in failed[0]
+    assert load_object(out / "box").source == str((tmp_path / "a" / "box.stl").resolve())

@@ -154,3 +154,63 @@ def test_scale_is_the_height_ratio(omomo_clip, omomo_retarget):
     expected = omomo_retarget.scene.robot.standing_height_m / omomo_clip.subject_height_m
     assert omomo_retarget.targets.scale == pytest.approx(expected)
     assert 0.6 < expected < 0.75
+
+
+def _upsampled(clip, factor: int):
+    """The clip at `factor` times its frame rate, joints and object linearly interpolated."""
+    import dataclasses
+
+    from hoidata.resample import _slerp, quat_continuous
+
+    t = clip.num_frames
+    s = np.linspace(0, t - 1, (t - 1) * factor + 1)
+    i0 = np.minimum(np.floor(s).astype(int), t - 2)
+    a = s - i0
+    obj = clip.object
+    return clip.replace(
+        fps=clip.fps * factor,
+        joint_pos_w=clip.joint_pos_w[i0] * (1 - a)[:, None, None]
+        + clip.joint_pos_w[i0 + 1] * a[:, None, None],
+        objects=(
+            dataclasses.replace(
+                obj,
+                pos_w=obj.pos_w[i0] * (1 - a)[:, None] + obj.pos_w[i0 + 1] * a[:, None],
+                quat_wxyz=_slerp(quat_continuous(obj.quat_wxyz), i0, i0 + 1, a),
+            ),
+        ),
+    )
+
+
+def test_smoothing_does_not_depend_on_the_frame_rate(omomo_clip):
+    """The same motion captured at 120 fps is retargeted as smoothly as at 30 fps (the
+    temporal smoothing once weakened with fps^4: 13 times the jerk at 120 fps)."""
+    import dataclasses
+
+    from retarget.pipeline import retarget_clip
+    from retarget.quality import compute_quality
+
+    obj = omomo_clip.object
+    clip = omomo_clip.replace(
+        joint_pos_w=omomo_clip.joint_pos_w[40:120],
+        objects=(
+            dataclasses.replace(obj, pos_w=obj.pos_w[40:120], quat_wxyz=obj.quat_wxyz[40:120]),
+        ),
+    )
+    jerk = {}
+    for factor in (1, 4):
+        result = retarget_clip(_upsampled(clip, factor))
+        jerk[factor] = compute_quality(result.scene, result.motion).joint_jerk_mean_radps3
+    assert jerk[4] < 1.5 * jerk[1], jerk
+
+
+def test_stance_timing_does_not_depend_on_the_frame_rate(omomo_clip):
+    """Stance runs and the lock's blend last as long at 120 fps as at 30 fps."""
+    from retarget.config import RetargetConfig
+    from retarget.targets import build_targets
+
+    kw = dict(robot_height_m=1.33, sole_offset_m=0.03, hand_radius_m=0.03)
+    slow = build_targets(omomo_clip, RetargetConfig(), **kw)
+    fast = build_targets(_upsampled(omomo_clip, 4), RetargetConfig(), **kw)
+    for side in ("left_foot", "right_foot"):
+        gap = np.linalg.norm(slow.positions[side] - fast.positions[side][::4], axis=-1)
+        assert np.percentile(gap, 99) < 0.01, side

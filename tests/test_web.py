@@ -408,6 +408,16 @@ def test_view_cli_dataclass_and_export(tree, tmp_path, capsys):
     assert code == 0 and out.is_file()
     with pytest.raises(VaicError):
         run_view(ViewCommand(paths=(str(tmp_path / "nothing_here"),)))
+    # A folder as --export-html: a one-line error naming it, not an IsADirectoryError.
+    with pytest.raises(VaicError, match="is a folder") as info:
+        run_view(dataclasses.replace(cmd, export_html=tmp_path))
+    assert str(tmp_path) in str(info.value)
+    assert not list(tmp_path.parent.glob(f".{tmp_path.name}.*"))
+    # Export settings are checked before serving, by their option names.
+    with pytest.raises(VaicError, match="--export-fps"):
+        run_view(dataclasses.replace(cmd, export_fps=0.0))
+    with pytest.raises(VaicError, match="--export-max-frames"):
+        run_view(dataclasses.replace(cmd, export_max_frames=0))
 
 
 def test_reads_the_files_of_vaic_commands(tmp_path, motion):

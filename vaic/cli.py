@@ -15,6 +15,7 @@ from typing import Annotated
 
 import tyro
 
+from hoidata.atomic import ensure_writable_dir
 from hoidata.errors import VaicError
 from hoidata.readers import ClipOptions
 from hoidata.robot import DEFAULT_ENTRY, DEFAULT_ROBOT, RobotSource
@@ -109,6 +110,7 @@ def run_retarget(cmd: RetargetCommand) -> int:
         raise VaicError(f"{cmd.objects}: --objects: folder not found")
     if not cmd.paths:
         raise VaicError("give at least one clip file, folder or glob (see vaic retarget --help)")
+    ensure_writable_dir(cmd.out)  # before any clip is retargeted
     clips = expand_inputs(list(cmd.paths))
     if not clips:
         raise VaicError(f"no clip files found in {', '.join(cmd.paths)}")
@@ -176,6 +178,7 @@ def run_export(cmd: ExportCommand) -> int:
             files += sorted(p for p in m.rglob("*.npz") if is_motion_file(p)) if m.is_dir() else [m]
     if not files:
         raise VaicError(f"no motion files found in {', '.join(cmd.paths)}")
+    ensure_writable_dir(cmd.out)
     robot = RobotSource(xml=cmd.robot_xml)
     failed = []
     for path in files:

@@ -145,9 +145,17 @@ def run_commands(cmd: CommandsCommand) -> int:
         transient=True,
     ) as progress:
         task = progress.add_task("", total=len(files))
+        claimed: dict[str, Path] = {}
         for path in files:
             progress.update(task, description=path.name)
             try:
+                clip = path.name.removesuffix(".npz")
+                if clip in claimed:  # its outputs would silently replace the first one's
+                    raise VaicError(
+                        f"{path}: clip name '{clip}' is also {claimed[clip]}'s, whose outputs "
+                        f"in {cmd.out} it would overwrite; run it with another --out"
+                    )
+                claimed[clip] = path
                 stream = extract_commands(
                     path,
                     fps=cmd.fps,

@@ -115,7 +115,7 @@ def _build(cmd: ObjectsCommand, console, err) -> int:
     from rich.table import Table
     from rich.text import Text
 
-    from hoidata.objects.library import build_object, is_procedural
+    from hoidata.objects.library import build_object, default_name, is_procedural
 
     params = _check_options(cmd)
     if not cmd.inputs:
@@ -126,7 +126,19 @@ def _build(cmd: ObjectsCommand, console, err) -> int:
     for column in ("name", "kind", "mass kg", "collision parts", "template", "notes"):
         table.add_column(column)
     failed: list[tuple[str, str]] = []
+    claimed: dict[str, str] = {}
     for source in cmd.inputs:
+        asset_name = cmd.name if cmd.name is not None else default_name(source, cmd.seed)
+        if asset_name in claimed:  # it would silently replace the asset just built
+            failed.append(
+                (
+                    source,
+                    f"its asset name '{asset_name}' is also {claimed[asset_name]}'s, which it "
+                    "would replace; build it on its own with --name",
+                )
+            )
+            continue
+        claimed[asset_name] = source
         try:
             asset = build_object(
                 source,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import math
 import signal
 import sys
 import threading
@@ -72,6 +73,10 @@ def run_view(cmd: ViewCommand) -> int:
         raise VaicError("give at least one motion file or folder (see vaic view --help)")
     if not 0 <= cmd.port <= 65535:
         raise VaicError(f"--port must be in 0..65535, got {cmd.port}")
+    if not (math.isfinite(cmd.export_fps) and cmd.export_fps > 0):
+        raise VaicError(f"--export-fps must be > 0, got {cmd.export_fps}")
+    if cmd.export_max_frames < 1:
+        raise VaicError(f"--export-max-frames must be >= 1, got {cmd.export_max_frames}")
     options = ViewerOptions(
         test_mode=cmd.test_mode,
         shadows=False if cmd.no_shadows else None,

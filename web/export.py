@@ -89,6 +89,8 @@ def export_html(
 ) -> Path:
     """Write a standalone HTML replay of `main` (and the translucent `ghost`) to `path`."""
     path = Path(path)
+    if path.is_dir():
+        raise VaicError(f"{path}: is a folder; give the HTML replay's file name")
     frames, dt = export_frames(main, fps_cap, max_frames)
     server = quiet_server()
     try:
