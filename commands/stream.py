@@ -132,33 +132,13 @@ def commands_from_motion(
     )
 
 
-def extract_commands(
-    motion_path: str | Path,
-    *,
-    fps: float = POLICY_FPS,
-    resolution: float = RESOLUTION,
-    min_phase_s: float = MIN_PHASE_S,
-    smooth_s: float = SMOOTH_S,
-    hands: str = "either",
-    body_object_threshold_m: float = BODY_OBJECT_THRESHOLD_M,
-    foot_floor_threshold_m: float = FOOT_FLOOR_THRESHOLD_M,
-    robot: RobotSource = RobotSource(),
-) -> CommandStream:
-    """Load a motion file and extract its commands at `fps` (docs/commands.md)."""
+def extract_commands(motion_path: str | Path, **settings) -> CommandStream:
+    """Load a motion file and extract its commands (docs/commands.md); `settings` are the
+    keyword arguments of `commands_from_motion` (fps, resolution, min_phase_s, ...)."""
     motion_path = Path(motion_path)
     motion = RobotMotion.load(motion_path)
     return commands_from_motion(
-        motion,
-        clip=motion_path.name.removesuffix(".npz"),
-        fps=fps,
-        resolution=resolution,
-        min_phase_s=min_phase_s,
-        smooth_s=smooth_s,
-        hands=hands,
-        body_object_threshold_m=body_object_threshold_m,
-        foot_floor_threshold_m=foot_floor_threshold_m,
-        robot=robot,
-        path=motion_path,
+        motion, clip=motion_path.name.removesuffix(".npz"), path=motion_path, **settings
     )
 
 

@@ -42,6 +42,17 @@ class Scene:
             data.mocap_quat[self.object_mocap_id] = quat_wxyz
 
 
+def add_floor(spec: mujoco.MjSpec, name: str = FLOOR_GEOM) -> None:
+    """A floor plane at z = 0, unless `spec` already has a geom called `name`."""
+    if spec.geom(name) is None:
+        spec.worldbody.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[0.0, 0.0, 0.05],
+            rgba=[0.8, 0.8, 0.8, 1.0],
+        )
+
+
 def build_scene(
     source: RobotSource = RobotSource(),
     object_vertices: np.ndarray | None = None,
@@ -61,12 +72,7 @@ def build_scene(
                 f"no body '{body_name}' to attach site '{site_name}' to", field="sites"
             )
         body.add_site(name=site_name, pos=list(map(float, site_pos)), size=[0.005, 0.005, 0.005])
-    spec.worldbody.add_geom(
-        name=FLOOR_GEOM,
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[0.0, 0.0, 0.05],
-        rgba=[0.8, 0.8, 0.8, 1.0],
-    )
+    add_floor(spec)
     has_object = object_vertices is not None and object_faces is not None
     if has_object:
         spec.add_mesh(

@@ -26,13 +26,13 @@ import numpy as np
 
 from hoidata.errors import ConfigError
 from hoidata.robot import RobotSource, robot_spec
+from hoidata.scene import FLOOR_GEOM, add_floor
 from sim.actuation import ActuationTable
 from sim.terrain import TerrainConfig, add_terrain
 
 TIMESTEP_S = 0.005
 DECIMATION = 4
 POLICY_DT_S = TIMESTEP_S * DECIMATION
-FLOOR_GEOM = "floor"
 WRIST_TOKEN = "_wrist_"
 
 
@@ -123,13 +123,7 @@ def build_spec(cfg: SceneConfig) -> tuple[mujoco.MjSpec, ActuationTable, list[st
         a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         a.forcerange = [-act.effort_limit, act.effort_limit]
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-    if spec.geom(FLOOR_GEOM) is None:
-        spec.worldbody.add_geom(
-            name=FLOOR_GEOM,
-            type=mujoco.mjtGeom.mjGEOM_PLANE,
-            size=[0.0, 0.0, 0.05],
-            rgba=[0.8, 0.8, 0.8, 1.0],
-        )
+    add_floor(spec)
     terrain = add_terrain(spec, cfg.terrain) if cfg.terrain is not None else []
     if cfg.object_folder is not None:
         from hoidata.objects.library import attach_to_scene, load_object

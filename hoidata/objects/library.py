@@ -35,11 +35,11 @@ from hoidata.atomic import atomic_open
 from hoidata.errors import ConfigError, InputError, MeshError
 from hoidata.objects import mesh_asset
 from hoidata.objects.procedural import MASS_FIELD, PROCEDURAL_KINDS, param_ranges
+from hoidata.scene import add_floor
 
 FORMAT_VERSION = 1
 META_FILE = "object.json"
 TEMPLATE_FILE = "template.npy"
-FLOOR_GEOM = "floor"
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 
 
@@ -579,17 +579,6 @@ def attach_to_scene(
     if body is None:  # pragma: no cover - attach always adds the root body
         raise MeshError(f"could not attach '{asset.name}' to the scene", path=asset.xml_path)
     return body
-
-
-def add_floor(spec: mujoco.MjSpec, name: str = FLOOR_GEOM) -> None:
-    """A floor plane at z = 0 (as in `hoidata.scene`), unless `spec` already has `name`."""
-    if spec.geom(name) is None:
-        spec.worldbody.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_PLANE,
-            size=[0.0, 0.0, 0.05],
-            rgba=[0.8, 0.8, 0.8, 1.0],
-        )
 
 
 def scene_with_object(
