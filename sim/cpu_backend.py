@@ -23,9 +23,11 @@ from collections.abc import Sequence
 
 import mujoco
 import numpy as np
+import torch
 
 from hoidata.errors import ConfigError
 from sim.scene import SceneConfig, SimScene, build_scene
+from sim.state import SimState
 
 
 class CpuBackend:
@@ -293,6 +295,32 @@ class CpuBackend:
         """(N,) number of active contacts in each env after the last substep."""
         self._refresh_contacts()
         return self._ncon.copy()
+
+    @property
+    def joint_torque(self) -> np.ndarray:
+        """(N, J) actuator torques of the last physics substep, N m."""
+        return np.stack([d.actuator_force for d in self.datas])
+
+    def state(self, dtype: torch.dtype = torch.float32) -> SimState:
+        """The batched state as torch tensors on the CPU (`sim.state.SimState`)."""
+
+        def t(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(a)).to(dtype)
+
+        return SimState(
+            qpos=t(self._qpos),
+            qvel=t(self._qvel),
+            joint_pos=t(self._qpos[:, self._jq]),
+            joint_vel=t(self._qvel[:, self.scene.joint_dof_adr]),
+            joint_targets=t(self._targets),
+            joint_torque=t(self.joint_torque),
+            body_pos_w=t(self.body_pos_w),
+            body_quat_w=t(self.body_quat_w),
+            body_lin_vel_w=t(self.body_lin_vel_w),
+            body_ang_vel_w=t(self.body_ang_vel_w),
+            contact_force_w=t(self.contact_force_w),
+            time_s=t(self.time_s),
+        )
 
     def body_index(self, name: str) -> int:
         """Index of a body in the B axis (MuJoCo body id - 1)."""
