@@ -22,6 +22,7 @@ from hoidata.kinematics import Kinematics, KinematicTree, mat_log
 from hoidata.rotations import quat_to_mat
 from hoidata.scene import Scene
 from hoidata.segments import closest_points_segments
+from retarget import _kernels as _k
 
 REFERENCE_FPS = 30.0
 """The frame rate at which `SolverConfig.accel_weight` applies as given."""
@@ -167,61 +168,51 @@ def _self_pairs(model: mujoco.MjModel, geoms: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass
 class _Rows:
-    """Scalar or 3-vector residual rows of some (frame, point) combinations."""
+    """Penalty rows: normal . (J(p1 on body1) - J(p2 on body2)) in some frames (body2 -1:
+    no second point), with their residuals and weights."""
 
-    frame: list[np.ndarray] = dataclasses.field(default_factory=list)
-    jac: list[np.ndarray] = dataclasses.field(default_factory=list)  # (N, nv) one row each
-    err: list[np.ndarray] = dataclasses.field(default_factory=list)  # (N,)
-    weight: list[np.ndarray] = dataclasses.field(default_factory=list)
+    parts: list[tuple[np.ndarray, ...]] = dataclasses.field(default_factory=list)
 
-    def add(self, frame, jac, err, weight):
+    def add(self, frame, body1, p1, normal, err, weight, body2=None, p2=None):
         if len(frame):
-            self.frame.append(frame)
-            self.jac.append(jac)
-            self.err.append(err)
-            self.weight.append(weight)
+            if body2 is None:
+                body2, p2 = np.full(len(frame), -1), p1
+            self.parts.append((frame, body1, p1, body2, p2, normal, err, weight))
 
-    def accumulate(self, hess: np.ndarray, grad: np.ndarray, scale: float = 1.0) -> None:
-        if not self.frame:
+    def accumulate(self, ab, grad, kin: Kinematics, chain, chain_len, scale: float = 1.0) -> None:
+        if not self.parts:
             return
-        frame = np.concatenate(self.frame)
-        jac = np.concatenate(self.jac)
-        err = np.concatenate(self.err)
-        w = np.concatenate(self.weight) * scale
-        # Scatter the rows into a (T, R_max, nv) array, then one batched product.
-        order = np.argsort(frame, kind="stable")
-        frame, jac, err, w = frame[order], jac[order], err[order], w[order]
-        counts = np.bincount(frame, minlength=hess.shape[0])
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        slot = np.arange(len(frame)) - starts[frame]
-        padded = np.zeros((hess.shape[0], int(counts.max()), jac.shape[1]))
-        padded[frame, slot] = jac * np.sqrt(w)[:, None]
-        resid = np.zeros((hess.shape[0], int(counts.max())))
-        resid[frame, slot] = err * np.sqrt(w)
-        hess += np.swapaxes(padded, 1, 2) @ padded
-        grad += np.einsum("tra,tr->ta", padded, resid)
+        frame, body1, p1, body2, p2, normal, err, w = (
+            np.concatenate([p[k] for p in self.parts]) for k in range(8)
+        )
+        _k.accumulate_contact_rows(
+            ab,
+            grad,
+            kin.xpos,
+            kin.joint_anchor_w,
+            kin.joint_axis_w,
+            chain,
+            chain_len,
+            frame.astype(np.int64),
+            body1.astype(np.int64),
+            np.ascontiguousarray(p1, dtype=np.float64),
+            body2.astype(np.int64),
+            np.ascontiguousarray(p2, dtype=np.float64),
+            np.ascontiguousarray(normal, dtype=np.float64),
+            err.astype(np.float64),
+            w.astype(np.float64) * scale,
+        )
 
 
-def _flat_point_jacobian(
-    tree: KinematicTree, kin: Kinematics, frame: np.ndarray, body: np.ndarray, point_w: np.ndarray
-) -> np.ndarray:
-    """(N, 3, nv) Jacobians of N world points, each on its own frame and body."""
-    n = len(frame)
-    jac = np.zeros((n, 3, tree.nv))
-    jac[:, 0, 0] = jac[:, 1, 1] = jac[:, 2, 2] = 1.0
-    rel = point_w - kin.xpos[frame, 0]
-    x, y, z = rel[:, 0], rel[:, 1], rel[:, 2]
-    jac[:, 0, 4], jac[:, 0, 5] = z, -y
-    jac[:, 1, 3], jac[:, 1, 5] = -z, x
-    jac[:, 2, 3], jac[:, 2, 4] = y, -x
-    mask = tree.body_ancestor_joints[body]  # (N, n)
-    rows, joints = np.nonzero(mask)
-    cols = np.cross(
-        kin.joint_axis_w[frame[rows], joints],
-        point_w[rows] - kin.joint_anchor_w[frame[rows], joints],
-    )
-    jac[rows, :, 6 + joints] = cols
-    return jac
+def _ancestor_chains(tree: KinematicTree) -> tuple[np.ndarray, np.ndarray]:
+    """(B, depth) the hinges moving each body, padded with -1, and (B,) their counts."""
+    mask = tree.body_ancestor_joints
+    chain_len = mask.sum(axis=1).astype(np.int64)
+    chain = np.full((len(mask), max(1, int(chain_len.max(initial=0)))), -1, dtype=np.int64)
+    for b in range(len(mask)):
+        joints = np.nonzero(mask[b])[0]
+        chain[b, : len(joints)] = joints
+    return chain, chain_len
 
 
 class BatchSolver:
@@ -257,10 +248,20 @@ class BatchSolver:
         t_count, nv = q.shape[0], tree.nv
         task_body = np.array([p.body for p in point_tasks], dtype=int)
         task_local = np.array([p.local for p in point_tasks]).reshape(-1, 3)
-        task_target = np.stack([p.target_w for p in point_tasks], axis=1) if point_tasks else None
-        task_weight = np.stack([p.weight for p in point_tasks], axis=1) if point_tasks else None
+        task_target = (
+            np.stack([p.target_w for p in point_tasks], axis=1).astype(np.float64)
+            if point_tasks
+            else None
+        )
+        task_weight = (
+            np.stack([p.weight for p in point_tasks], axis=1).astype(np.float64)
+            if point_tasks
+            else None
+        )
         ori_weight = (
-            np.stack([o.weight for o in orientation_tasks], axis=1) if orientation_tasks else None
+            np.stack([o.weight for o in orientation_tasks], axis=1).astype(np.float64)
+            if orientation_tasks
+            else None
         )
         obj_rot = None if object_quat_w is None else quat_to_mat(object_quat_w)
         # A squared second difference per frame shrinks as dt^4 against a task residual:
@@ -277,34 +278,53 @@ class BatchSolver:
                 float(np.linalg.norm(verts - center_o, axis=-1).max()),
             )
         lo, hi = self.joint_range[:, 0], self.joint_range[:, 1]
+        tr = tree
+        chain, chain_len = _ancestor_chains(tr)
+        ori_body = np.array([o.body for o in orientation_tasks], dtype=np.int64)
+        diag = np.full((t_count, nv), cfg.damping)
+        wn = cfg.neutral_weight**2
+        diag[:, 6:] += wn
         for it in range(cfg.iterations):
-            kin = tree.forward(q)
-            hess = np.zeros((t_count, nv, nv))
-            grad = np.zeros((t_count, nv))
-            # Point tasks, all frames.
-            if point_tasks:
-                pw = kin.points_w(task_body, task_local)
-                jac = tree.point_jacobian(kin, pw, task_body)  # (T, P, 3, nv)
-                err = task_target - pw
-                sw = np.repeat(task_weight, 3, axis=1)[..., None]  # (T, 3P, 1)
-                jf = jac.reshape(t_count, -1, nv) * sw
-                hess += np.swapaxes(jf, 1, 2) @ jf
-                grad += np.einsum("tra,tr->ta", jf, err.reshape(t_count, -1) * sw[..., 0])
-            if orientation_tasks:
-                jac = np.concatenate(
-                    [tree.angular_jacobian(kin, o.body) for o in orientation_tasks], axis=1
+            kin = Kinematics(
+                *_k.forward_kinematics(
+                    q,
+                    tr.parent,
+                    tr.pos_local,
+                    tr.rot_local,
+                    tr.body_joint,
+                    tr.joint_axis,
+                    tr.joint_anchor,
+                    tr.joint_ref,
                 )
-                err = np.concatenate(
+            )
+            ab = banded.start()
+            grad = np.zeros((t_count, nv))
+            if point_tasks:
+                _k.accumulate_point_tasks(
+                    ab,
+                    grad,
+                    kin.xpos,
+                    kin.xmat,
+                    kin.joint_anchor_w,
+                    kin.joint_axis_w,
+                    chain,
+                    chain_len,
+                    task_body,
+                    task_local,
+                    task_target,
+                    task_weight,
+                )
+            if orientation_tasks:
+                err = np.stack(
                     [
                         mat_log(o.target_mat @ np.swapaxes(kin.xmat[:, o.body], -1, -2))
                         for o in orientation_tasks
                     ],
                     axis=1,
                 )
-                sw = np.repeat(ori_weight, 3, axis=1)[..., None]
-                jf = jac * sw
-                hess += np.swapaxes(jf, 1, 2) @ jf
-                grad += np.einsum("tra,tr->ta", jf, err * sw[..., 0])
+                _k.accumulate_orientation_tasks(
+                    ab, grad, kin.joint_axis_w, chain, chain_len, ori_body, err, ori_weight
+                )
             ramp = min(1.0, max(0.0, (it - cfg.penalty_start + 1) / max(cfg.penalty_start, 1)))
             if ramp > 0:
                 rows = _Rows()
@@ -312,13 +332,11 @@ class BatchSolver:
                 if planes is not None:
                     self._object_rows(kin, rows, object_shape, planes, object_pos_w, obj_rot)
                 self._self_rows(kin, rows)
-                rows.accumulate(hess, grad, scale=ramp)
+                rows.accumulate(ab, grad, kin, chain, chain_len, scale=ramp)
             # A weak neutral pose, LM damping, and smoothness in time (banded solve).
-            hess[:, np.arange(nv), np.arange(nv)] += cfg.damping
-            wn = cfg.neutral_weight**2
-            hess[:, 6 + np.arange(tree.num_joints), 6 + np.arange(tree.num_joints)] += wn
+            _k.add_diagonal(ab, diag)
             grad[:, 6:] += wn * (self.qpos0[7:] - q[:, 7:])
-            step = banded.solve(hess, grad, _tangent_velocity(q))
+            step = banded.solve(ab, grad, _tangent_velocity(q))
             step = np.clip(step, -cfg.max_step, cfg.max_step)
             q = tree.integrate(q, step)
             q[:, 7:] = np.clip(q[:, 7:], lo, hi)
@@ -342,9 +360,10 @@ class BatchSolver:
         frame, geom = np.nonzero(gap < 0.0)  # a plane: no chattering normals, no band
         if len(frame) == 0:
             return
-        jac = _flat_point_jacobian(self.tree, kin, frame, g.body[geom], low[frame, geom])
         err = np.maximum(0.0, -gap[frame, geom])
-        rows.add(frame, jac[:, 2, :], err, np.full(len(frame), self.cfg.floor_weight**2))
+        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (len(frame), 3))
+        w = np.full(len(frame), self.cfg.floor_weight**2)
+        rows.add(frame, g.body[geom], low[frame, geom], up, err, w)
 
     def _object_rows(self, kin, rows, shape, planes, obj_pos, obj_rot) -> None:
         """Penalties on capsule axis samples closer to the object than the margin. Planes
@@ -385,10 +404,9 @@ class BatchSolver:
             if len(frame) == 0:
                 continue
             n_w = np.einsum("nij,nj->ni", obj_rot[frame], n_o)
-            jac = _flat_point_jacobian(self.tree, kin, frame, g.body[geom], point_w)
-            row = np.einsum("ni,nia->na", n_w, jac)
             err = np.maximum(0.0, margin - sdist)
-            rows.add(frame, row, err, self._band_weights(err, self.cfg.object_weight))
+            w = self._band_weights(err, self.cfg.object_weight)
+            rows.add(frame, g.body[geom], point_w, n_w, err, w)
 
     def _self_rows(self, kin: Kinematics, rows: _Rows) -> None:
         g = self.geometry
@@ -418,11 +436,9 @@ class BatchSolver:
             return
         frame, gi, gj, c1, c2, gap = frame[keep], gi[keep], gj[keep], c1[keep], c2[keep], gap[keep]
         n = delta[keep] / np.maximum(dist[keep], 1e-9)[:, None]
-        j1 = _flat_point_jacobian(self.tree, kin, frame, g.body[gi], c1)
-        j2 = _flat_point_jacobian(self.tree, kin, frame, g.body[gj], c2)
-        row = np.einsum("ni,nia->na", n, j1 - j2)
         err = np.maximum(0.0, self.cfg.self_margin_m - gap)
-        rows.add(frame, row, err, self._band_weights(err, self.cfg.self_weight))
+        w = self._band_weights(err, self.cfg.self_weight)
+        rows.add(frame, g.body[gi], c1, n, err, w, body2=g.body[gj], p2=c2)
 
 
 def _unique_planes(
@@ -461,12 +477,7 @@ class _BandedSystem:
     def __init__(self, t_count: int, nv: int, accel_w: float):
         self.t_count, self.nv, self.accel_w = t_count, nv, accel_w
         self.u = 2 * nv
-        iu, ju = np.triu_indices(nv)
-        frames = np.arange(t_count)
-        self.iu, self.ju = iu, ju
-        self.rows = np.broadcast_to(self.u + iu - ju, (t_count, len(iu)))
-        self.cols = frames[:, None] * nv + ju[None, :]
-        base = np.zeros((self.u + 1, t_count * nv), dtype=np.float32)
+        base = np.zeros((self.u + 1, t_count * nv))
         if t_count >= 3 and accel_w > 0:
             d0, d1, d2 = np.zeros(t_count), np.zeros(t_count - 1), np.zeros(t_count - 2)
             d0[:-2] += 1.0
@@ -480,20 +491,24 @@ class _BandedSystem:
             base[self.u - 2 * nv, 2 * nv :] = accel_w * np.repeat(d2, nv)
         self.base = base
 
-    def solve(self, hess: np.ndarray, grad: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    def start(self) -> np.ndarray:
+        """A fresh (u + 1, T nv) float64 upper band holding the smoothness term, to add
+        the iteration's normal equations to."""
+        return self.base.copy()
+
+    def solve(self, ab: np.ndarray, grad: np.ndarray, vel: np.ndarray) -> np.ndarray:
         t_count, nv = self.t_count, self.nv
-        if t_count < 3 or self.accel_w <= 0:
-            return np.linalg.solve(hess, grad[..., None])[..., 0]
         acc = np.diff(vel, axis=0)  # (T - 2, nv)
         dta = np.zeros((t_count, nv))
-        dta[:-2] += acc
-        dta[1:-1] -= 2 * acc
-        dta[2:] += acc
+        if t_count >= 3 and self.accel_w > 0:
+            dta[:-2] += acc
+            dta[1:-1] -= 2 * acc
+            dta[2:] += acc
         rhs = (grad - self.accel_w * dta).reshape(-1).astype(np.float32)
-        ab = self.base.copy()
-        ab[self.rows, self.cols] += hess[:, self.iu, self.ju]
         # Single precision: a Gauss-Newton step needs no more, and it halves the time.
-        x = solveh_banded(ab, rhs, lower=False, check_finite=False, overwrite_ab=True)
+        x = solveh_banded(
+            ab.astype(np.float32), rhs, lower=False, check_finite=False, overwrite_ab=True
+        )
         return x.reshape(t_count, nv).astype(np.float64)
 
 
