@@ -14,12 +14,19 @@ physics substep. Body states are recomputed lazily (`mj_kinematics`, `mj_comPos`
 
 MuJoCo is deterministic on one thread: two backends with the same scene, seed, resets and
 actions hold bit-identical states. The seed drives `self.rng` (for randomized resets and
-later domain randomization); physics itself draws no random numbers.
+domain randomization); physics itself draws no random numbers.
+
+Domain randomization (`sim.randomization`): by default all envs share the scene's one
+model. `CpuBackend(..., randomization=cfg)` or `set_dynamics(params)` gives each env its own
+`MjModel` copy (`self.models[i]`) with its randomized dynamics; `apply_push` adds a root
+velocity change. Without randomization `self.models` holds the shared model N times.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -28,6 +35,9 @@ import torch
 from hoidata.errors import ConfigError
 from sim.scene import SceneConfig, SimScene, build_scene
 from sim.state import SimState
+
+if TYPE_CHECKING:
+    from sim.randomization import DynamicsParams, RandomizationConfig
 
 
 class CpuBackend:
@@ -41,10 +51,14 @@ class CpuBackend:
         *,
         scene: SimScene | None = None,
         num_threads: int = 1,
+        randomization: RandomizationConfig | None = None,
     ) -> None:
         """`scene_cfg` builds the scene (default `SceneConfig()`), or pass a built `scene`
         to share one. `num_threads > 1` steps contiguous chunks of envs on a thread pool
-        (`mj_step` releases the GIL); each env's trajectory is the same either way."""
+        (`mj_step` releases the GIL); each env's trajectory is the same either way.
+        `randomization`: draw per-env dynamics from it with `self.rng`
+        (`sim.randomization.sample_params`) and give each env its own model
+        (`set_dynamics`); the draws are in `self.params`."""
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.scene = scene if scene is not None else build_scene(scene_cfg or SceneConfig())
@@ -54,6 +68,10 @@ class CpuBackend:
         self.rng = np.random.default_rng(seed)
         self.decimation = self.scene.decimation
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        self.models: list[mujoco.MjModel] = [self.model] * num_envs
+        """The model of each env (the shared `self.model` unless `set_dynamics` ran)."""
+        self.params: DynamicsParams | None = None
+        self._info = None
         m = self.model
         self._jq = self.scene.joint_qpos_adr
         self._act = self.scene.action_joint_ids
@@ -75,6 +93,17 @@ class CpuBackend:
 
             self._pool = ThreadPoolExecutor(self.num_threads, thread_name_prefix="vaic-sim")
             self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
+        self._root_dof = None
+        for j in range(m.njnt):
+            if (
+                m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+                and m.jnt_bodyid[j] == self.scene.robot_body_ids[0]
+            ):
+                self._root_dof = int(m.jnt_dofadr[j])
+        if randomization is not None:
+            from sim.randomization import sample_params
+
+            self.set_dynamics(sample_params(randomization, self.model_info, self.rng, num_envs))
         self.reset()
 
     def close(self) -> None:
@@ -110,6 +139,59 @@ class CpuBackend:
         """Seconds of simulated time per `step` (0.02 s)."""
         return self.scene.policy_dt_s
 
+    # -- domain randomization -------------------------------------------------------
+
+    @property
+    def model_info(self):
+        """`sim.randomization.ModelInfo` of the scene (built once, from the shared model)."""
+        if self._info is None:
+            from sim.randomization import model_info
+
+            self._info = model_info(self.scene)
+        return self._info
+
+    def set_dynamics(
+        self, params: DynamicsParams, env_ids: Sequence[int] | np.ndarray | None = None
+    ) -> None:
+        """Give envs `env_ids` (default all) their own model copy with `params`' values
+        (`params` holds all N envs; `sim.randomization.apply_params`). It takes effect at
+        the next step; `reset` starts from the new model's qpos0 (e.g. a scaled object's
+        height). Joint offsets and the action delay are the task's (see `sim.randomization`)."""
+        from sim.randomization import apply_params
+
+        if params.num_envs != self.num_envs:
+            raise ConfigError(
+                f"params hold {params.num_envs} envs, the backend has {self.num_envs}"
+            )
+        ids = self._ids(env_ids)
+        models = list(self.models)
+        for i in ids:
+            if models[i] is self.model:
+                models[i] = copy.copy(self.model)
+            apply_params(models[i], params, int(i))
+        self.models = models
+        self.params = params
+        self._bodies_fresh = self._contacts_fresh = False
+
+    def apply_push(
+        self, env_ids: Sequence[int] | np.ndarray | None, delta_lin_vel_w: np.ndarray
+    ) -> None:
+        """Add `delta_lin_vel_w` (K, 3) or (3,), world, m/s, to the robot root's linear
+        velocity in envs `env_ids` (None: all): the whole robot gets this velocity change
+        (joint velocities are relative). Takes effect at the next step."""
+        if self._root_dof is None:
+            raise ConfigError("apply_push needs a floating-base robot (fixed_base=False)")
+        ids = self._ids(env_ids)
+        dv = np.broadcast_to(np.asarray(delta_lin_vel_w, dtype=np.float64), (len(ids), 3))
+        if not np.isfinite(dv).all():
+            raise ConfigError("delta_lin_vel_w must be finite")
+        a = self._root_dof
+        for k, i in enumerate(ids):
+            d = self.datas[i]
+            d.qvel[a : a + 3] += dv[k]
+            self._qvel[i] = d.qvel
+        self._bodies_fresh = self._contacts_fresh = False
+
     # -- reset and step -------------------------------------------------------------
 
     def _ids(self, env_ids: Sequence[int] | np.ndarray | None) -> np.ndarray:
@@ -131,6 +213,7 @@ class CpuBackend:
         become the reset joint positions."""
         ids = self._ids(env_ids)
         m = self.model
+        default = qpos is None
         qpos = np.broadcast_to(
             m.qpos0 if qpos is None else np.asarray(qpos, float), (len(ids), m.nq)
         )
@@ -140,13 +223,13 @@ class CpuBackend:
         if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
             raise ConfigError("reset qpos / qvel must be finite")
         for k, i in enumerate(ids):
-            d = self.datas[i]
-            mujoco.mj_resetData(m, d)
-            d.qpos[:] = qpos[k]
+            d, mi = self.datas[i], self.models[i]
+            mujoco.mj_resetData(mi, d)
+            d.qpos[:] = mi.qpos0 if default else qpos[k]
             d.qvel[:] = qvel[k]
-            self._targets[i] = qpos[k][self._jq]
+            self._targets[i] = d.qpos[self._jq]
             d.ctrl[:] = self._targets[i]
-            mujoco.mj_forward(m, d)
+            mujoco.mj_forward(mi, d)
             self._qpos[i] = d.qpos
             self._qvel[i] = d.qvel
         self._bodies_fresh = self._contacts_fresh = False
@@ -184,13 +267,13 @@ class CpuBackend:
         self._bodies_fresh = self._contacts_fresh = False
 
     def _advance_envs(self, ids: np.ndarray) -> None:
-        m, n, datas = self.model, self.decimation, self.datas
+        models, n, datas = self.models, self.decimation, self.datas
         qpos, qvel, targets = self._qpos, self._qvel, self._targets
         step = mujoco.mj_step
         for i in ids:
             d = datas[i]
             d.ctrl[:] = targets[i]
-            step(m, d, n)
+            step(models[i], d, n)
             qpos[i] = d.qpos
             qvel[i] = d.qvel
 
@@ -236,9 +319,10 @@ class CpuBackend:
         self._cvel = np.empty((self.num_envs, nb, 6))
         self._subtree_com = np.empty((self.num_envs, nb, 3))
         for i, d in enumerate(self.datas):
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            mujoco.mj_comVel(m, d)
+            mi = self.models[i]
+            mujoco.mj_kinematics(mi, d)
+            mujoco.mj_comPos(mi, d)
+            mujoco.mj_comVel(mi, d)
             self._xpos[i] = d.xpos[1:]
             self._xquat[i] = d.xquat[1:]
             self._cvel[i] = d.cvel[1:]
@@ -278,7 +362,7 @@ class CpuBackend:
         self._cfrc = np.empty((self.num_envs, m.nbody - 1, 3))
         self._ncon = np.empty(self.num_envs, dtype=np.int64)
         for i, d in enumerate(self.datas):
-            mujoco.mj_rnePostConstraint(m, d)
+            mujoco.mj_rnePostConstraint(self.models[i], d)
             self._cfrc[i] = d.cfrc_ext[1:, 3:]
             self._ncon[i] = d.ncon
         self._contacts_fresh = True

@@ -1,0 +1,328 @@
+"""Domain randomization: sampling, per-env models, action delay, pushes."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from hoidata.errors import ConfigError
+from sim.cpu_backend import CpuBackend
+from sim.randomization import (
+    ActionDelay,
+    PushSchedule,
+    RandomizationConfig,
+    apply_params,
+    delay_step_range,
+    model_info,
+    privileged_vector,
+    restitution_to_dampratio,
+    sample_params,
+)
+from sim.scene import SceneConfig, build_scene
+
+
+@pytest.fixture(scope="module")
+def objects(tmp_path_factory):
+    from hoidata.objects.library import build_object
+
+    folder = tmp_path_factory.mktemp("objects")
+    return {k: build_object(k, folder, seed=1, template_points=16) for k in ("box", "cart")}
+
+
+@pytest.fixture(scope="module")
+def box_scene(objects):
+    return build_scene(SceneConfig(object_folder=objects["box"].folder))
+
+
+@pytest.fixture(scope="module")
+def cart_scene(objects):
+    return build_scene(SceneConfig(object_folder=objects["cart"].folder))
+
+
+def _fresh(scene):
+    import copy
+
+    return copy.copy(scene.model)
+
+
+def test_config_validation_names_field_and_range():
+    with pytest.raises(ConfigError, match=r"robot_friction.*low <= high"):
+        RandomizationConfig(robot_friction=(1.6, 0.3))
+    with pytest.raises(ConfigError, match="object_restitution"):
+        RandomizationConfig(object_restitution=(0.0, 1.5))
+    with pytest.raises(ConfigError, match="push_duration_s"):
+        RandomizationConfig(push_duration_s=0.0)
+    with pytest.raises(ConfigError, match="kp_scale"):
+        RandomizationConfig(kp_scale=3.0)
+    with pytest.raises(ConfigError, match="whole policy step"):
+        delay_step_range((41.0, 59.0), 0.02)
+    assert delay_step_range((40.0, 120.0), 0.02) == (2, 6)
+    d = RandomizationConfig.disabled()
+    assert all(
+        getattr(d, f.name) is None for f in dataclasses.fields(d) if f.name != "push_duration_s"
+    )
+
+
+def test_ranges_respected_and_seeded(box_scene):
+    info = model_info(box_scene)
+    cfg = RandomizationConfig()
+    p = sample_params(cfg, info, np.random.default_rng(3), 200)
+    q = sample_params(cfg, info, np.random.default_rng(3), 200)
+    for f in dataclasses.fields(p):
+        if f.name not in ("info", "randomize_friction"):
+            np.testing.assert_array_equal(getattr(p, f.name), getattr(q, f.name))
+    nb, nj = len(info.robot_body_ids), 29
+    assert p.robot_mass_scale.shape == (200, nb) and p.kp_scale.shape == (200, nj)
+    assert p.torso_com_offset_m.shape == (200, 3) and p.joint_offset_rad.shape == (200, nj)
+    for name in (
+        "robot_friction",
+        "robot_mass_scale",
+        "torso_com_offset_m",
+        "joint_offset_rad",
+        "kp_scale",
+        "kd_scale",
+        "object_friction",
+        "object_restitution",
+        "object_mass_scale",
+        "object_scale",
+        "wheel_frictionloss_scale",
+        "wheel_damping_scale",
+        "wheel_armature_kg_m2",
+    ):
+        lo, hi = getattr(cfg, name)
+        x = getattr(p, name)
+        assert x.min() >= lo and x.max() <= hi and x.std() > 0, name
+    assert set(p.action_delay_steps.tolist()) == {2, 3, 4, 5, 6}
+    vec, names = privileged_vector(p)
+    assert vec.shape == (200, len(names)) and vec.dtype == np.float32
+    assert np.isfinite(vec).all() and names[0] == "robot_friction"
+    assert len(set(names)) == len(names)
+    r = sample_params(cfg, info, np.random.default_rng(4), 200)
+    assert not np.array_equal(p.kp_scale, r.kp_scale)
+
+
+def test_disabled_gives_nominal_model(box_scene):
+    info = model_info(box_scene)
+    p = sample_params(RandomizationConfig.disabled(), info, np.random.default_rng(0), 2)
+    assert (p.action_delay_steps == 0).all() and (p.object_scale == 1).all()
+    assert (p.joint_offset_rad == 0).all() and (p.kp_scale == 1).all()
+    m0, m = box_scene.model, _fresh(box_scene)
+    apply_params(m, p, 1)
+    for key in (
+        "geom_friction",
+        "geom_priority",
+        "geom_solref",
+        "geom_size",
+        "body_mass",
+        "body_inertia",
+        "body_ipos",
+        "actuator_gainprm",
+        "actuator_biasprm",
+        "dof_damping",
+        "qpos0",
+        "body_subtreemass",
+    ):
+        np.testing.assert_allclose(getattr(m, key), getattr(m0, key), err_msg=key)
+    vec, names = privileged_vector(p)
+    assert vec[0, names.index("robot_friction")] == pytest.approx(1.0)
+
+
+def test_applied_robot_values(box_scene):
+    info = model_info(box_scene)
+    p = sample_params(RandomizationConfig(), info, np.random.default_rng(1), 2)
+    p.robot_mass_scale[0] = 1.1
+    p.robot_mass_scale[1] = 0.9
+    p.kp_scale[0] = 1.1
+    p.kp_scale[1] = 1.0
+    m0 = box_scene.model
+    ma, mb = _fresh(box_scene), _fresh(box_scene)
+    apply_params(ma, p, 0)
+    apply_params(ma, p, 0)  # idempotent: set from the nominal values
+    apply_params(mb, p, 1)
+    root = info.robot_body_ids[0]
+    total = m0.body_subtreemass[root]
+    assert ma.body_subtreemass[root] == pytest.approx(1.1 * total)
+    assert mb.body_subtreemass[root] == pytest.approx(0.9 * total)
+    rg = info.robot_geom_ids
+    np.testing.assert_allclose(ma.geom_friction[rg, 0], p.robot_friction[0])
+    assert (ma.geom_priority[rg] == 1).all() and (ma.geom_priority[info.object_geom_ids[0]] == 2)
+    torso = info.torso_body_id
+    np.testing.assert_allclose(ma.body_ipos[torso], m0.body_ipos[torso] + p.torso_com_offset_m[0])
+    # kp: MuJoCo's actuator force for one position error scales with it.
+    forces = []
+    for m in (m0, ma):
+        d = mujoco.MjData(m)
+        d.ctrl[:] = m.qpos0[box_scene.joint_qpos_adr] + 0.01
+        mujoco.mj_forward(m, d)
+        forces.append(d.actuator_force.copy())
+    np.testing.assert_allclose(forces[1], 1.1 * forces[0], rtol=1e-9)
+    # The foot-floor contact uses the robot's friction (priority over the floor).
+    d = mujoco.MjData(ma)
+    d.ctrl[:] = ma.qpos0[box_scene.joint_qpos_adr]
+    mujoco.mj_step(ma, d, 10)
+    feet = [c for c in d.contact[: d.ncon] if box_scene.floor_geom_id in (c.geom1, c.geom2)]
+    robot_contacts = [c for c in feet if c.geom1 in rg or c.geom2 in rg]
+    assert robot_contacts
+    for c in robot_contacts:
+        assert c.friction[0] == pytest.approx(p.robot_friction[0])
+
+
+def test_applied_object_values_box(box_scene):
+    info = model_info(box_scene)
+    assert info.object_scalable and info.object_rest_drop_m > 0.1
+    p = sample_params(RandomizationConfig(), info, np.random.default_rng(2), 1)
+    p.object_scale[0], p.object_mass_scale[0], p.object_restitution[0] = 1.2, 1.0, 0.3
+    m0, m = box_scene.model, _fresh(box_scene)
+    apply_params(m, p, 0)
+    ob = info.object_body_ids[0]
+    g = info.object_collision_geom_ids[0]
+    np.testing.assert_allclose(m.geom_size[g], 1.2 * m0.geom_size[g])
+    assert m.body_mass[ob] == pytest.approx(1.2**3 * m0.body_mass[ob])
+    np.testing.assert_allclose(m.body_inertia[ob], 1.2**5 * m0.body_inertia[ob])
+    assert m.geom_friction[g, 0] == pytest.approx(p.object_friction[0])
+    assert m.geom_solref[g, 1] == pytest.approx(restitution_to_dampratio(0.3))
+    assert 0.3 < restitution_to_dampratio(0.3) < 0.4 and restitution_to_dampratio(0.0) == 1
+    # Still resting on the floor: the lowest point stays at the same height.
+    z = box_scene.object_qpos_adr + 2
+    assert m.qpos0[z] - m0.qpos0[z] == pytest.approx(0.2 * info.object_rest_drop_m)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    bottom = d.geom_xpos[g, 2] - m.geom_size[g, 2]
+    assert bottom == pytest.approx(m0.qpos0[z] - m0.geom_size[g, 2], abs=1e-9)
+
+
+def test_applied_object_values_cart_wheels(cart_scene):
+    info = model_info(cart_scene)
+    assert len(info.object_hinge_dof_ids) == 4
+    p = sample_params(RandomizationConfig(), info, np.random.default_rng(5), 1)
+    m0, m = cart_scene.model, _fresh(cart_scene)
+    apply_params(m, p, 0)
+    dof = info.object_hinge_dof_ids
+    np.testing.assert_allclose(
+        m.dof_frictionloss[dof], m0.dof_frictionloss[dof] * p.wheel_frictionloss_scale[0]
+    )
+    np.testing.assert_allclose(m.dof_damping[dof], m0.dof_damping[dof] * p.wheel_damping_scale[0])
+    np.testing.assert_allclose(
+        m.dof_armature[dof], m0.dof_armature[dof] + p.wheel_armature_kg_m2[0]
+    )
+    s = p.object_scale[0]
+    wheel = info.object_body_ids[1]
+    np.testing.assert_allclose(m.body_pos[wheel], s * m0.body_pos[wheel])
+    total = m0.body_subtreemass[info.object_body_ids[0]]
+    assert m.body_subtreemass[info.object_body_ids[0]] == pytest.approx(
+        total * p.object_mass_scale[0] * s**3
+    )
+
+
+def test_action_delay_exact_k_steps():
+    n, a = 5, 3
+    delay = ActionDelay(n, a, 0, 6, generator=torch.Generator().manual_seed(0))
+    delay.reset(delays=torch.tensor([0, 1, 2, 4, 6]))
+    outs = []
+    for t in range(12):
+        outs.append(delay.delay(torch.full((n, a), float(t + 1))))
+    outs = torch.stack(outs)  # (T, N, A)
+    for e, k in enumerate([0, 1, 2, 4, 6]):
+        for t in range(12):
+            expected = 0.0 if t < k else float(t + 1 - k)
+            assert (outs[t, e] == expected).all(), (e, k, t)
+    # Resetting one env clears only its history.
+    delay.reset(torch.tensor([3]), delays=torch.tensor([2]))
+    out = delay.delay(torch.full((n, a), 100.0))
+    assert (out[3] == 0).all() and (out[1] == 12.0).all()
+    d = ActionDelay.from_config(RandomizationConfig(), 64, a, 0.02)
+    assert d.delays.min() >= 2 and d.delays.max() <= 6 and len(set(d.delays.tolist())) > 1
+    none = ActionDelay.from_config(RandomizationConfig(action_delay_ms=None), 2, a, 0.02)
+    x = torch.randn(2, a)
+    assert torch.equal(none.delay(x), x)
+
+
+def test_push_schedule_spacing_and_magnitude():
+    cfg = RandomizationConfig()
+    n, dt = 32, 0.02
+    sched = PushSchedule(n, cfg, dt, generator=torch.Generator().manual_seed(0))
+    last = torch.full((n,), -math.inf)
+    gaps, speeds = [], []
+    for step in range(1, 1001):  # 20 s
+        pushed, dv = sched.step()
+        t = step * dt
+        assert (dv[~pushed] == 0).all() and (dv[:, 2] == 0).all()
+        if pushed.any():
+            gaps += (t - last[pushed])[torch.isfinite(last[pushed])].tolist()
+            speeds += dv[pushed].norm(dim=1).tolist()
+            last[pushed] = t
+    assert min(gaps) >= 2.0 - 1e-6 and max(gaps) <= 4.0 + dt + 1e-6
+    g_t = 9.81 * cfg.push_duration_s
+    assert min(speeds) >= 0.2 * g_t - 1e-6 and max(speeds) <= 0.5 * g_t + 1e-6
+    assert len(speeds) > 3 * n
+    off = PushSchedule(n, RandomizationConfig(push_body_weight=None), dt)
+    assert not off.step()[0].any()
+
+
+def test_backend_per_env_models_and_push():
+    cfg = dataclasses.replace(RandomizationConfig(), robot_mass_scale=(1.05, 1.1))
+    env = CpuBackend(2, randomization=cfg, seed=0)
+    assert env.params is not None and env.models[0] is not env.models[1]
+    assert env.models[0] is not env.model
+    root = env.scene.robot_body_ids[0]
+    assert env.models[0].body_subtreemass[root] > 1.04 * env.model.body_subtreemass[root]
+    assert env.model.body_subtreemass[root] == pytest.approx(33.341142, abs=1e-3)
+    # The two envs run different dynamics from the same state.
+    env.step(np.zeros((2, env.num_actions)))
+    assert not np.array_equal(env.qpos[0], env.qpos[1])
+    # A push: the root linear velocity changes by dv (to within a step of gravity/contacts).
+    env.reset()
+    env.step(np.zeros((2, env.num_actions)))
+    before = env.qvel[:, :3]
+    dv = np.array([0.4, -0.2, 0.0])
+    env.apply_push([1], dv)
+    np.testing.assert_allclose(env.qvel[1, :3], before[1] + dv)
+    np.testing.assert_allclose(env.qvel[0, :3], before[0])
+    pelvis = env.body_index("pelvis")
+    np.testing.assert_allclose(env.body_lin_vel_w[1, pelvis], before[1] + dv, atol=1e-9)
+    env.step(np.zeros((2, env.num_actions)))
+    assert np.linalg.norm(env.qvel[1, :2] - before[1, :2] - dv[:2]) < 0.1
+    assert np.linalg.norm(env.qvel[0, :2] - before[0, :2]) < 0.05
+    with pytest.raises(ConfigError, match="fixed_base"):
+        CpuBackend(1, SceneConfig(fixed_base=True)).apply_push(None, dv)
+
+
+def test_backend_without_randomization_shares_one_model():
+    env = CpuBackend(3)
+    assert env.params is None and all(m is env.model for m in env.models)
+
+
+def test_restitution_makes_the_object_bounce_higher(objects):
+    scene = build_scene(
+        SceneConfig(object_folder=objects["box"].folder, object_pos=(1.5, 0, 0.5), fixed_base=True)
+    )
+    info = model_info(scene)
+    og = set(info.object_collision_geom_ids.tolist())
+    dof = scene.model.jnt_dofadr[scene.model.body_jntadr[scene.object_body_id]] + 2
+    ratios = []
+    for e in (0.0, 0.3):
+        p = sample_params(RandomizationConfig(), info, np.random.default_rng(0), 1)
+        p.object_restitution[0], p.object_scale[0] = e, 1.0
+        m = _fresh(scene)
+        apply_params(m, p, 0)
+        d = mujoco.MjData(m)
+        v_in, v_out, prev = None, 0.0, 0.0
+        for _ in range(250):
+            mujoco.mj_step(m, d)
+            contacts = [c for c in d.contact[: d.ncon] if c.geom1 in og or c.geom2 in og]
+            if contacts and v_in is None:
+                v_in = prev
+                c = contacts[0]
+                # Object geoms have priority: the contact takes their solref and friction.
+                assert c.solref[1] == pytest.approx(restitution_to_dampratio(e))
+                assert c.friction[0] == pytest.approx(p.object_friction[0])
+            if v_in is not None:
+                v_out = max(v_out, d.qvel[dof])
+            prev = d.qvel[dof]
+        ratios.append(v_out / -v_in)
+    assert ratios[0] < 0.2 and 0.3 < ratios[1] < 0.5
