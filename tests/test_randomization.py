@@ -326,3 +326,22 @@ def test_restitution_makes_the_object_bounce_higher(objects):
             prev = d.qvel[dof]
         ratios.append(v_out / -v_in)
     assert ratios[0] < 0.2 and 0.3 < ratios[1] < 0.5
+
+
+def test_mesh_object_is_not_scaled_but_mass_is(tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    from hoidata.objects.library import build_object
+
+    path = tmp_path / "crate.stl"
+    trimesh.creation.box(extents=(0.4, 0.3, 0.2)).export(path)
+    asset = build_object(path, tmp_path / "lib", density=500.0, template_points=16)
+    scene = build_scene(SceneConfig(object_folder=asset.folder))
+    info = model_info(scene)
+    assert not info.object_scalable
+    p = sample_params(RandomizationConfig(), info, np.random.default_rng(0), 8)
+    assert (p.object_scale == 1.0).all() and p.object_mass_scale.std() > 0
+    m = _fresh(scene)
+    apply_params(m, p, 3)
+    ob = info.object_body_ids[0]
+    assert m.body_mass[ob] == pytest.approx(scene.model.body_mass[ob] * p.object_mass_scale[3])
+    np.testing.assert_array_equal(m.geom_size, scene.model.geom_size)
