@@ -163,6 +163,11 @@ class CpuBackend:
             raise ConfigError(
                 f"params hold {params.num_envs} envs, the backend has {self.num_envs}"
             )
+        nominal = params.info.nominal
+        if any(nominal[k].shape != getattr(self.model, k).shape for k in nominal) or (
+            params.info.joint_names != self.scene.joint_names
+        ):
+            raise ConfigError("params were sampled for another scene (see env.model_info)")
         ids = self._ids(env_ids)
         models = list(self.models)
         for i in ids:

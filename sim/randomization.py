@@ -168,6 +168,10 @@ class ModelInfo:
 
     robot_body_ids: np.ndarray
     """(Br,) robot body ids."""
+    robot_body_names: tuple[str, ...]
+    """(Br,) their names."""
+    joint_names: tuple[str, ...]
+    """(J,) the actuated joints, model order."""
     robot_geom_ids: np.ndarray
     """(Gr,) robot collision geoms."""
     torso_body_id: int
@@ -270,6 +274,8 @@ def model_info(scene) -> ModelInfo:
     }
     return ModelInfo(
         robot_body_ids=robot_bodies,
+        robot_body_names=tuple(m.body(int(b)).name for b in robot_bodies),
+        joint_names=tuple(scene.joint_names),
         robot_geom_ids=robot_geoms,
         torso_body_id=int(torso),
         actuator_ids=act,
@@ -476,15 +482,17 @@ def privileged_vector(params: DynamicsParams) -> tuple[np.ndarray, tuple[str, ..
         ("robot_friction", fill(params.robot_friction, info.robot_geom_ids)[:, None]),
         *(
             (f"robot_mass_scale/{b}", params.robot_mass_scale[:, k : k + 1])
-            for k, b in enumerate(info.robot_body_ids.tolist())
+            for k, b in enumerate(info.robot_body_names)
         ),
         *(
             (f"torso_com_offset_m/{ax}", params.torso_com_offset_m[:, k : k + 1])
             for k, ax in enumerate("xyz")
         ),
-        *((f"joint_offset_rad/{j}", params.joint_offset_rad[:, j : j + 1]) for j in range(nj)),
-        *((f"kp_scale/{j}", params.kp_scale[:, j : j + 1]) for j in range(nj)),
-        *((f"kd_scale/{j}", params.kd_scale[:, j : j + 1]) for j in range(nj)),
+        *(
+            (f"{field}/{name}", getattr(params, field)[:, j : j + 1])
+            for field in ("joint_offset_rad", "kp_scale", "kd_scale")
+            for j, name in enumerate(info.joint_names)
+        ),
         ("action_delay_steps", params.action_delay_steps[:, None].astype(np.float64)),
         ("object_friction", fill(params.object_friction, info.object_collision_geom_ids)[:, None]),
         ("object_restitution", params.object_restitution[:, None]),

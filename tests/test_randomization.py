@@ -101,6 +101,9 @@ def test_ranges_respected_and_seeded(box_scene):
     vec, names = privileged_vector(p)
     assert vec.shape == (200, len(names)) and vec.dtype == np.float32
     assert np.isfinite(vec).all() and names[0] == "robot_friction"
+    assert "robot_mass_scale/pelvis" in names and "kp_scale/left_knee_joint" in names
+    k = names.index("kd_scale/waist_yaw_joint")
+    np.testing.assert_array_equal(vec[:, k], p.kd_scale[:, 12].astype(np.float32))
     assert len(set(names)) == len(names)
     r = sample_params(cfg, info, np.random.default_rng(4), 200)
     assert not np.array_equal(p.kp_scale, r.kp_scale)
@@ -345,3 +348,26 @@ def test_mesh_object_is_not_scaled_but_mass_is(tmp_path):
     ob = info.object_body_ids[0]
     assert m.body_mass[ob] == pytest.approx(scene.model.body_mass[ob] * p.object_mass_scale[3])
     np.testing.assert_array_equal(m.geom_size, scene.model.geom_size)
+
+
+def test_backend_randomized_is_deterministic_threaded():
+    cfg = RandomizationConfig()
+    a = CpuBackend(4, randomization=cfg, seed=7)
+    b = CpuBackend(4, randomization=cfg, seed=7, num_threads=2)
+    np.testing.assert_array_equal(a.params.kp_scale, b.params.kp_scale)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        act = rng.normal(0, 0.05, (4, a.num_actions))
+        a.step(act)
+        b.step(act)
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    b.close()
+    # Re-drawing a subset changes only those envs' models.
+    before = [m.geom_friction.copy() for m in a.models]
+    p = sample_params(cfg, a.model_info, np.random.default_rng(1), 4)
+    a.set_dynamics(p, [2])
+    assert not np.array_equal(a.models[2].geom_friction, before[2])
+    np.testing.assert_array_equal(a.models[1].geom_friction, before[1])
+    other = build_scene(SceneConfig(fixed_base=True))
+    with pytest.raises(ConfigError, match="another scene"):
+        a.set_dynamics(sample_params(cfg, model_info(other), np.random.default_rng(0), 4))
