@@ -1,8 +1,9 @@
-"""Batched forward kinematics and point Jacobians of a floating-base tree, in numpy.
+"""Batched forward kinematics and point Jacobians of a floating-base tree.
 
-Vectorized over T frames at once, from a MuJoCo model's kinematic data (body offsets,
-hinge axes and anchors), so that a whole clip is one set of array operations. It agrees
-with `mujoco.mj_kinematics` (tested) for a free-joint root and 1-DoF hinge joints.
+Over T frames at once (forward kinematics and integration compiled with numba in
+`hoidata._kernels`, the Jacobians in numpy), from a MuJoCo model's kinematic data (body
+offsets, hinge axes and anchors). It agrees with `mujoco.mj_kinematics` (tested) for a
+free-joint root and 1-DoF hinge joints.
 
 Tangent space of a configuration (nv = 6 + n): [d_root_pos_w (3), d_root_rot_w (3),
 d_joints (n)], where the root rotation is perturbed on the left in the world frame:
@@ -17,6 +18,7 @@ import functools
 import mujoco
 import numpy as np
 
+from hoidata import _kernels
 from hoidata.errors import RobotError
 from hoidata.rotations import quat_to_mat
 
@@ -171,6 +173,23 @@ class KinematicTree:
 
     def forward(self, qpos: np.ndarray) -> Kinematics:
         """Body frames, joint anchors and axes in the world for qpos (T, 7 + n)."""
+        q = np.ascontiguousarray(qpos, dtype=np.float64)
+        return Kinematics(
+            *_kernels.forward_kinematics(
+                q,
+                self.parent,
+                self.pos_local,
+                self.rot_local,
+                self.body_joint,
+                self.joint_axis,
+                self.joint_anchor,
+                self.joint_ref,
+            )
+        )
+
+    def forward_numpy(self, qpos: np.ndarray) -> Kinematics:
+        """`forward` in numpy, batched over frames and one tree level at a time (the
+        reference the compiled kernel is tested against)."""
         q = np.asarray(qpos, dtype=np.float64)
         t = q.shape[0]
         nb = len(self.body_ids)
@@ -232,6 +251,12 @@ class KinematicTree:
 
     def integrate(self, qpos: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """qpos (T, 7 + n) moved along tangent steps dq (T, nv)."""
+        return _kernels.integrate(
+            np.ascontiguousarray(qpos, dtype=np.float64), np.ascontiguousarray(dq, dtype=np.float64)
+        )
+
+    def integrate_numpy(self, qpos: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """`integrate` in numpy (the reference of the compiled kernel)."""
         out = np.array(qpos, dtype=np.float64, copy=True)
         out[:, 0:3] += dq[:, 0:3]
         rot = rotvec_to_mat(dq[:, 3:6]) @ quat_to_mat(out[:, 3:7])

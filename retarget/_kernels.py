@@ -4,8 +4,8 @@ Per Gauss-Newton iteration: forward kinematics of all frames, and the normal equ
 of every residual row accumulated straight into the upper band of the clip's banded
 system. A row's Jacobian is sparse: the root's six columns and the hinges that move its
 body, so each row costs (6 + depth)^2 instead of nv^2, and no (T, R, nv) arrays are
-built. The numpy versions these replace are `hoidata.kinematics.KinematicTree.forward`
-and `point_jacobian` (the tests check that they agree).
+built. The rows are those of `hoidata.kinematics.KinematicTree.point_jacobian` and
+`angular_jacobian` (the tests check that they agree).
 
 Compiled on first use and cached on disk (`cache=True`): the first call in a fresh
 environment takes a few seconds to compile, later processes load the cache.
@@ -20,156 +20,87 @@ _JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 
 
 @njit(**_JIT)
-def forward_kinematics(q, parent, pos_local, rot_local, body_joint, joint_axis, joint_anchor, ref):
-    """Body frames, hinge anchors and axes in the world for qpos (T, 7 + n); bodies in
-    tree order (parents first). Same as `KinematicTree.forward`."""
-    t_count, nb, nj = q.shape[0], parent.shape[0], joint_axis.shape[0]
-    xpos = np.empty((t_count, nb, 3))
-    xmat = np.empty((t_count, nb, 3, 3))
-    anchor = np.empty((t_count, nj, 3))
-    axis = np.empty((t_count, nj, 3))
-    rot = np.empty((3, 3))
-    jr = np.empty((3, 3))
-    for t in range(t_count):
-        w, x, y, z = q[t, 3], q[t, 4], q[t, 5], q[t, 6]
-        s = 1.0 / np.sqrt(w * w + x * x + y * y + z * z)
-        w, x, y, z = w * s, x * s, y * s, z * s
-        xpos[t, 0, 0], xpos[t, 0, 1], xpos[t, 0, 2] = q[t, 0], q[t, 1], q[t, 2]
-        m = xmat[t, 0]
-        m[0, 0] = 1 - 2 * (y * y + z * z)
-        m[0, 1] = 2 * (x * y - w * z)
-        m[0, 2] = 2 * (x * z + w * y)
-        m[1, 0] = 2 * (x * y + w * z)
-        m[1, 1] = 1 - 2 * (x * x + z * z)
-        m[1, 2] = 2 * (y * z - w * x)
-        m[2, 0] = 2 * (x * z - w * y)
-        m[2, 1] = 2 * (y * z + w * x)
-        m[2, 2] = 1 - 2 * (x * x + y * y)
-        for b in range(1, nb):
-            p = parent[b]
-            pm = xmat[t, p]
-            for i in range(3):
-                for k in range(3):
-                    rot[i, k] = (
-                        pm[i, 0] * rot_local[b, 0, k]
-                        + pm[i, 1] * rot_local[b, 1, k]
-                        + pm[i, 2] * rot_local[b, 2, k]
-                    )
-                xpos[t, b, i] = xpos[t, p, i] + (
-                    pm[i, 0] * pos_local[b, 0]
-                    + pm[i, 1] * pos_local[b, 1]
-                    + pm[i, 2] * pos_local[b, 2]
-                )
-            j = body_joint[b]
-            if j >= 0:
-                la = joint_anchor[j]
-                ax = joint_axis[j]
-                for i in range(3):
-                    anchor[t, j, i] = xpos[t, b, i] + (
-                        rot[i, 0] * la[0] + rot[i, 1] * la[1] + rot[i, 2] * la[2]
-                    )
-                    axis[t, j, i] = rot[i, 0] * ax[0] + rot[i, 1] * ax[1] + rot[i, 2] * ax[2]
-                # Rodrigues: c I + s [a]x + (1 - c) a a^T
-                angle = q[t, 7 + j] - ref[j]
-                c, sn = np.cos(angle), np.sin(angle)
-                ux, uy, uz = ax[0], ax[1], ax[2]
-                jr[0, 0] = c + (1 - c) * ux * ux
-                jr[0, 1] = -sn * uz + (1 - c) * ux * uy
-                jr[0, 2] = sn * uy + (1 - c) * ux * uz
-                jr[1, 0] = sn * uz + (1 - c) * uy * ux
-                jr[1, 1] = c + (1 - c) * uy * uy
-                jr[1, 2] = -sn * ux + (1 - c) * uy * uz
-                jr[2, 0] = -sn * uy + (1 - c) * uz * ux
-                jr[2, 1] = sn * ux + (1 - c) * uz * uy
-                jr[2, 2] = c + (1 - c) * uz * uz
-                out = xmat[t, b]
-                for i in range(3):
-                    for k in range(3):
-                        out[i, k] = (
-                            rot[i, 0] * jr[0, k] + rot[i, 1] * jr[1, k] + rot[i, 2] * jr[2, k]
-                        )
-                for i in range(3):
-                    xpos[t, b, i] = anchor[t, j, i] - (
-                        out[i, 0] * la[0] + out[i, 1] * la[1] + out[i, 2] * la[2]
-                    )
-            else:
-                xmat[t, b] = rot
-    return xpos, xmat, anchor, axis
-
-
-@njit(**_JIT)
-def _point_row(row, t, body, p, n, sign, xpos, anchor, axis, chain, chain_len):
-    """Adds sign * n^T J(p) of the point p fixed to `body` in frame t to the dense row."""
-    rx, ry, rz = p[0] - xpos[t, 0, 0], p[1] - xpos[t, 0, 1], p[2] - xpos[t, 0, 2]
-    row[0] += sign * n[0]
-    row[1] += sign * n[1]
-    row[2] += sign * n[2]
-    # d p / d root_rot_w: columns e_k x rel, so n . (e_k x rel) = (rel x n)_k
-    row[3] += sign * (ry * n[2] - rz * n[1])
-    row[4] += sign * (rz * n[0] - rx * n[2])
-    row[5] += sign * (rx * n[1] - ry * n[0])
-    for k in range(chain_len[body]):
-        j = chain[body, k]
-        a = axis[t, j]
-        dx, dy, dz = p[0] - anchor[t, j, 0], p[1] - anchor[t, j, 1], p[2] - anchor[t, j, 2]
-        cx = a[1] * dz - a[2] * dy
-        cy = a[2] * dx - a[0] * dz
-        cz = a[0] * dy - a[1] * dx
-        row[6 + j] += sign * (n[0] * cx + n[1] * cy + n[2] * cz)
-
-
-@njit(**_JIT)
-def _add_row(ab, grad, t, nv, u, row, body1, body2, chain, chain_len, err, w):
-    """ab (upper band) += w row row^T and grad += w err row over the row's nonzero
-    columns (the root's six and the two bodies' hinges); clears the row."""
-    base = t * nv
-    n1, n2 = chain_len[body1], 0 if body2 < 0 else chain_len[body2]
-    m = 6 + n1 + n2
-    idx = np.empty(m, dtype=np.int64)
+def _columns(idx, body1, body2, chain, chain_len):
+    """The nonzero columns of a row on body1 (and body2 >= 0) into idx; their count."""
     for k in range(6):
         idx[k] = k
     cnt = 6
+    n1 = chain_len[body1]
     for k in range(n1):
         idx[cnt] = 6 + chain[body1, k]
         cnt += 1
-    for k in range(n2):
-        c = 6 + chain[body2, k]
-        dup = False
-        for x in range(6, 6 + n1):
-            if idx[x] == c:
-                dup = True
-                break
-        if not dup:
-            idx[cnt] = c
-            cnt += 1
+    if body2 >= 0:
+        for k in range(chain_len[body2]):
+            c = 6 + chain[body2, k]
+            dup = False
+            for x in range(6, 6 + n1):
+                if idx[x] == c:
+                    dup = True
+                    break
+            if not dup:
+                idx[cnt] = c
+                cnt += 1
+    return cnt
+
+
+@njit(**_JIT)
+def _point_row(row, t, body, p, n0, n1, n2, sign, xpos, anchor, axis, chain, chain_len):
+    """Adds sign * n^T J(p) of the point p fixed to `body` in frame t to the dense row."""
+    rx, ry, rz = p[0] - xpos[t, 0, 0], p[1] - xpos[t, 0, 1], p[2] - xpos[t, 0, 2]
+    row[0] += sign * n0
+    row[1] += sign * n1
+    row[2] += sign * n2
+    # d p / d root_rot_w: columns e_k x rel, so n . (e_k x rel) = (rel x n)_k
+    row[3] += sign * (ry * n2 - rz * n1)
+    row[4] += sign * (rz * n0 - rx * n2)
+    row[5] += sign * (rx * n1 - ry * n0)
+    for k in range(chain_len[body]):
+        j = chain[body, k]
+        dx, dy, dz = p[0] - anchor[t, j, 0], p[1] - anchor[t, j, 1], p[2] - anchor[t, j, 2]
+        ax, ay, az = axis[t, j, 0], axis[t, j, 1], axis[t, j, 2]
+        cx = ay * dz - az * dy
+        cy = az * dx - ax * dz
+        cz = ax * dy - ay * dx
+        row[6 + j] += sign * (n0 * cx + n1 * cy + n2 * cz)
+
+
+@njit(**_JIT)
+def _add_row(hess, grad, t, row, idx, cnt, err, w):
+    """hess[t] (upper triangle) += w row row^T and grad[t] += w err row over the row's
+    columns idx[:cnt]; clears the row."""
+    h = hess[t]
     for x in range(cnt):
         a = idx[x]
         va = w * row[a]
-        if va == 0.0:
-            continue
         grad[t, a] += va * err
-        for y in range(cnt):
+        for y in range(x, cnt):
             b = idx[y]
             if a <= b:
-                ab[u + a - b, base + b] += va * row[b]
+                h[a, b] += va * row[b]
+            else:
+                h[b, a] += va * row[b]
     for x in range(cnt):
         row[idx[x]] = 0.0
 
 
 @njit(**_JIT)
 def accumulate_point_tasks(
-    ab, grad, xpos, xmat, anchor, axis, chain, chain_len, task_body, task_local, target, weight
+    hess, grad, xpos, xmat, anchor, axis, chain, chain_len, task_body, task_local, target, weight
 ):
     """Point tasks: per frame t and task k, the three rows of target - p with cost
     weight[t, k] per metre."""
     t_count, nv = grad.shape
-    u = ab.shape[0] - 1
-    row = np.zeros(nv)
+    jac = np.zeros((3, nv))
+    idx = np.empty(nv, dtype=np.int64)
     p = np.empty(3)
-    n = np.zeros(3)
+    e = np.empty(3)
     for t in range(t_count):
+        h = hess[t]
         for k in range(task_body.shape[0]):
             b = task_body[k]
+            w = weight[t, k] * weight[t, k]
+            if w == 0.0:
+                continue
             loc = task_local[k]
             for i in range(3):
                 p[i] = xpos[t, b, i] + (
@@ -177,58 +108,400 @@ def accumulate_point_tasks(
                     + xmat[t, b, i, 1] * loc[1]
                     + xmat[t, b, i, 2] * loc[2]
                 )
-            w = weight[t, k] * weight[t, k]
-            for c in range(3):
-                n[0] = n[1] = n[2] = 0.0
-                n[c] = 1.0
-                _point_row(row, t, b, p, n, 1.0, xpos, anchor, axis, chain, chain_len)
-                _add_row(
-                    ab, grad, t, nv, u, row, b, -1, chain, chain_len, target[t, k, c] - p[c], w
-                )
+                e[i] = target[t, k, i] - p[i]
+            rx, ry, rz = p[0] - xpos[t, 0, 0], p[1] - xpos[t, 0, 1], p[2] - xpos[t, 0, 2]
+            # columns: root translation (identity), root rotation (-[rel]x), the hinges
+            jac[0, 0], jac[1, 1], jac[2, 2] = 1.0, 1.0, 1.0
+            jac[0, 3], jac[0, 4], jac[0, 5] = 0.0, rz, -ry
+            jac[1, 3], jac[1, 4], jac[1, 5] = -rz, 0.0, rx
+            jac[2, 3], jac[2, 4], jac[2, 5] = ry, -rx, 0.0
+            cnt = _columns(idx, b, -1, chain, chain_len)
+            for x in range(6, cnt):
+                j = idx[x] - 6
+                dx, dy, dz = p[0] - anchor[t, j, 0], p[1] - anchor[t, j, 1], p[2] - anchor[t, j, 2]
+                ax, ay, az = axis[t, j, 0], axis[t, j, 1], axis[t, j, 2]
+                jac[0, x] = ay * dz - az * dy
+                jac[1, x] = az * dx - ax * dz
+                jac[2, x] = ax * dy - ay * dx
+            # idx is ascending: the upper triangle is y >= x
+            for x in range(cnt):
+                a = idx[x]
+                j0, j1, j2 = w * jac[0, x], w * jac[1, x], w * jac[2, x]
+                grad[t, a] += j0 * e[0] + j1 * e[1] + j2 * e[2]
+                for y in range(x, cnt):
+                    h[a, idx[y]] += j0 * jac[0, y] + j1 * jac[1, y] + j2 * jac[2, y]
+            for x in range(cnt):
+                jac[0, x] = jac[1, x] = jac[2, x] = 0.0
 
 
 @njit(**_JIT)
-def accumulate_orientation_tasks(ab, grad, axis, chain, chain_len, task_body, err, weight):
+def accumulate_orientation_tasks(hess, grad, axis, chain, chain_len, task_body, err, weight):
     """Orientation tasks: the three rows of the rotation error err (T, O, 3) of each
     body's world angular velocity, cost weight[t, k] per radian."""
     t_count, nv = grad.shape
-    u = ab.shape[0] - 1
     row = np.zeros(nv)
+    idx = np.empty(nv, dtype=np.int64)
     for t in range(t_count):
         for k in range(task_body.shape[0]):
             b = task_body[k]
             w = weight[t, k] * weight[t, k]
             for c in range(3):
                 row[3 + c] = 1.0
-                for x in range(chain_len[b]):
-                    j = chain[b, x]
-                    row[6 + j] = axis[t, j, c]
-                _add_row(ab, grad, t, nv, u, row, b, -1, chain, chain_len, err[t, k, c], w)
+                cnt = _columns(idx, b, -1, chain, chain_len)
+                for x in range(6, cnt):
+                    row[idx[x]] = axis[t, idx[x] - 6, c]
+                _add_row(hess, grad, t, row, idx, cnt, err[t, k, c], w)
 
 
 @njit(**_JIT)
 def accumulate_contact_rows(
-    ab, grad, xpos, anchor, axis, chain, chain_len, frame, body1, p1, body2, p2, normal, err, w
+    hess, grad, xpos, anchor, axis, chain, chain_len, frame, body1, p1, body2, p2, normal, err, w
 ):
     """Penalty rows: normal . (J(p1 on body1) - J(p2 on body2)) (no second point where
     body2 < 0), residual err, weight w."""
     nv = grad.shape[1]
-    u = ab.shape[0] - 1
     row = np.zeros(nv)
+    idx = np.empty(2 * nv, dtype=np.int64)
     for r in range(frame.shape[0]):
         t = frame[r]
-        _point_row(row, t, body1[r], p1[r], normal[r], 1.0, xpos, anchor, axis, chain, chain_len)
+        n = normal[r]
+        _point_row(
+            row, t, body1[r], p1[r], n[0], n[1], n[2], 1.0, xpos, anchor, axis, chain, chain_len
+        )
         if body2[r] >= 0:
             _point_row(
-                row, t, body2[r], p2[r], normal[r], -1.0, xpos, anchor, axis, chain, chain_len
+                row,
+                t,
+                body2[r],
+                p2[r],
+                n[0],
+                n[1],
+                n[2],
+                -1.0,
+                xpos,
+                anchor,
+                axis,
+                chain,
+                chain_len,
             )
-        _add_row(ab, grad, t, nv, u, row, body1[r], body2[r], chain, chain_len, err[r], w[r])
+        cnt = _columns(idx, body1[r], body2[r], chain, chain_len)
+        _add_row(hess, grad, t, row, idx, cnt, err[r], w[r])
 
 
 @njit(**_JIT)
-def add_diagonal(ab, diag):
-    """ab's main diagonal (the band's last row) += diag (T, nv) flattened."""
+def geom_segments(xpos, xmat, body, a_local, b_local):
+    """(T, G, 3) world ends a and b of the collision geoms' axes."""
+    t_count, g_count = xpos.shape[0], body.shape[0]
+    a_w = np.empty((t_count, g_count, 3))
+    b_w = np.empty((t_count, g_count, 3))
+    for t in range(t_count):
+        for g in range(g_count):
+            m = xmat[t, body[g]]
+            for i in range(3):
+                o = xpos[t, body[g], i]
+                a_w[t, g, i] = (
+                    o + m[i, 0] * a_local[g, 0] + m[i, 1] * a_local[g, 1] + m[i, 2] * a_local[g, 2]
+                )
+                b_w[t, g, i] = (
+                    o + m[i, 0] * b_local[g, 0] + m[i, 1] * b_local[g, 1] + m[i, 2] * b_local[g, 2]
+                )
+    return a_w, b_w
+
+
+@njit(**_JIT)
+def floor_rows(hess, grad, xpos, anchor, axis, chain, chain_len, a_w, b_w, body, radius, weight):
+    """The floor penalty: the lower end of each geom's axis, one radius above z = 0.
+    A plane: no chattering normals, no zero-residual band."""
+    t_count, g_count = a_w.shape[0], a_w.shape[1]
+    nv = grad.shape[1]
+    row = np.zeros(nv)
+    idx = np.empty(nv, dtype=np.int64)
+    for t in range(t_count):
+        for g in range(g_count):
+            low = a_w[t, g] if a_w[t, g, 2] < b_w[t, g, 2] else b_w[t, g]
+            gap = low[2] - radius[g]
+            if gap < 0.0:
+                _point_row(
+                    row, t, body[g], low, 0.0, 0.0, 1.0, 1.0, xpos, anchor, axis, chain, chain_len
+                )
+                cnt = _columns(idx, body[g], -1, chain, chain_len)
+                _add_row(hess, grad, t, row, idx, cnt, -gap, weight)
+
+
+@njit(**_JIT)
+def object_rows(
+    hess,
+    grad,
+    xpos,
+    anchor,
+    axis,
+    chain,
+    chain_len,
+    a_w,
+    b_w,
+    body,
+    radius,
+    half,
+    obj_pos,
+    obj_rot,
+    normals,
+    offsets,
+    center_o,
+    radius_o,
+    margin,
+    reach,
+    weight,
+    band_weight,
+):
+    """The object penalty on three samples of each geom's axis (its ends and middle)
+    near the object, by the hull's face planes: the distance is the largest plane
+    distance less the radius, the normal that plane's. Rows within `reach` of the
+    surface enter; those outside the margin with zero residual and `band_weight`."""
+    t_count, g_count = a_w.shape[0], a_w.shape[1]
+    nv = grad.shape[1]
+    row = np.zeros(nv)
+    idx = np.empty(nv, dtype=np.int64)
+    p = np.empty(3)
+    po = np.empty(3)
+    cw = np.empty(3)
+    for t in range(t_count):
+        rot = obj_rot[t]
+        for i in range(3):
+            cw[i] = (
+                obj_pos[t, i]
+                + rot[i, 0] * center_o[0]
+                + rot[i, 1] * center_o[1]
+                + rot[i, 2] * center_o[2]
+            )
+        for g in range(g_count):
+            d2 = 0.0
+            for i in range(3):
+                d = 0.5 * (a_w[t, g, i] + b_w[t, g, i]) - cw[i]
+                d2 += d * d
+            if np.sqrt(d2) >= radius_o + half[g] + radius[g] + reach:
+                continue
+            for s in range(3):
+                frac = 0.5 * s
+                for i in range(3):
+                    p[i] = a_w[t, g, i] + frac * (b_w[t, g, i] - a_w[t, g, i])
+                for i in range(3):
+                    po[i] = (
+                        rot[0, i] * (p[0] - obj_pos[t, 0])
+                        + rot[1, i] * (p[1] - obj_pos[t, 1])
+                        + rot[2, i] * (p[2] - obj_pos[t, 2])
+                    )
+                best, arg = -np.inf, 0
+                for f in range(normals.shape[0]):
+                    dist = (
+                        normals[f, 0] * po[0]
+                        + normals[f, 1] * po[1]
+                        + normals[f, 2] * po[2]
+                        + offsets[f]
+                    )
+                    if dist > best:
+                        best, arg = dist, f
+                sdist = best - radius[g]
+                if not sdist < reach:
+                    continue
+                no = normals[arg]
+                n0 = rot[0, 0] * no[0] + rot[0, 1] * no[1] + rot[0, 2] * no[2]
+                n1 = rot[1, 0] * no[0] + rot[1, 1] * no[1] + rot[1, 2] * no[2]
+                n2 = rot[2, 0] * no[0] + rot[2, 1] * no[1] + rot[2, 2] * no[2]
+                err = max(0.0, margin - sdist)
+                _point_row(
+                    row, t, body[g], p, n0, n1, n2, 1.0, xpos, anchor, axis, chain, chain_len
+                )
+                cnt = _columns(idx, body[g], -1, chain, chain_len)
+                _add_row(hess, grad, t, row, idx, cnt, err, weight if err > 0 else band_weight)
+
+
+@njit(**_JIT)
+def _clamp01(x):
+    return min(1.0, max(0.0, x))
+
+
+@njit(**_JIT)
+def _safe_div(num, den):
+    return num / (den if abs(den) > 1e-12 else 1.0)
+
+
+@njit(**_JIT)
+def self_rows(
+    hess,
+    grad,
+    xpos,
+    anchor,
+    axis,
+    chain,
+    chain_len,
+    a_w,
+    b_w,
+    body,
+    radius,
+    half,
+    pairs,
+    margin,
+    reach,
+    weight,
+    band_weight,
+):
+    """The self penalty on MuJoCo's collision pairs: bounding spheres first, then the
+    closest points of the two axes (`hoidata.segments.closest_points_segments`)."""
+    t_count = a_w.shape[0]
+    nv = grad.shape[1]
+    row = np.zeros(nv)
+    idx = np.empty(2 * nv, dtype=np.int64)
+    c1 = np.empty(3)
+    c2 = np.empty(3)
+    for t in range(t_count):
+        for k in range(pairs.shape[0]):
+            gi, gj = pairs[k, 0], pairs[k, 1]
+            lim = radius[gi] + half[gi] + radius[gj] + half[gj] + reach
+            d2 = 0.0
+            for i in range(3):
+                d = 0.5 * (a_w[t, gi, i] + b_w[t, gi, i] - a_w[t, gj, i] - b_w[t, gj, i])
+                d2 += d * d
+            if not d2 < lim * lim:
+                continue
+            p1, q1, p2, q2 = a_w[t, gi], b_w[t, gi], a_w[t, gj], b_w[t, gj]
+            a = e = f = c = bb = 0.0
+            for i in range(3):
+                d1, dd2, r = q1[i] - p1[i], q2[i] - p2[i], p1[i] - p2[i]
+                a += d1 * d1
+                e += dd2 * dd2
+                f += dd2 * r
+                c += d1 * r
+                bb += d1 * dd2
+            if a <= 1e-12:
+                s = 0.0
+                u = 0.0 if e <= 1e-12 else _clamp01(_safe_div(f, e))
+            elif e <= 1e-12:
+                s = _clamp01(_safe_div(-c, a))
+                u = 0.0
+            else:
+                denom = a * e - bb * bb
+                s = _clamp01(_safe_div(bb * f - c * e, denom)) if denom > 1e-12 else 0.0
+                u = _safe_div(bb * s + f, e)
+                if u < 0.0:
+                    s = _clamp01(_safe_div(-c, a))
+                elif u > 1.0:
+                    s = _clamp01(_safe_div(bb - c, a))
+                u = _clamp01(u)
+            dist2 = 0.0
+            for i in range(3):
+                c1[i] = p1[i] + (q1[i] - p1[i]) * s
+                c2[i] = p2[i] + (q2[i] - p2[i]) * u
+                dist2 += (c1[i] - c2[i]) ** 2
+            dist = np.sqrt(dist2)
+            gap = dist - radius[gi] - radius[gj]
+            if not gap < reach:
+                continue
+            inv = 1.0 / max(dist, 1e-9)
+            n0, n1, n2 = (c1[0] - c2[0]) * inv, (c1[1] - c2[1]) * inv, (c1[2] - c2[2]) * inv
+            err = max(0.0, margin - gap)
+            _point_row(row, t, body[gi], c1, n0, n1, n2, 1.0, xpos, anchor, axis, chain, chain_len)
+            _point_row(row, t, body[gj], c2, n0, n1, n2, -1.0, xpos, anchor, axis, chain, chain_len)
+            cnt = _columns(idx, body[gi], body[gj], chain, chain_len)
+            _add_row(hess, grad, t, row, idx, cnt, err, weight if err > 0 else band_weight)
+
+
+@njit(**_JIT)
+def assemble_band(ab, hess, diag):
+    """ab (u + 1, T nv) upper band, holding the smoothness term, += the per-frame blocks
+    hess (T, nv, nv) (upper triangles) and diag (T, nv) on the main diagonal."""
+    t_count, nv = diag.shape
     u = ab.shape[0] - 1
-    flat = diag.reshape(-1)
-    for i in range(flat.shape[0]):
-        ab[u, i] += flat[i]
+    for t in range(t_count):
+        base = t * nv
+        h = hess[t]
+        for b in range(nv):
+            col = base + b
+            ab[u, col] += h[b, b] + diag[t, b]
+            for a in range(b):
+                ab[u + a - b, col] += h[a, b]
+
+
+@njit(**_JIT)
+def _log3(m, out):
+    """Rotation vector of the 3x3 rotation m into out: `hoidata.kinematics.mat_log`."""
+    cos = min(1.0, max(-1.0, (m[0, 0] + m[1, 1] + m[2, 2] - 1.0) * 0.5))
+    angle = np.arccos(cos)
+    wx, wy, wz = m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]
+    sin = np.sin(angle)
+    scale = 0.5 + angle * angle / 12.0 if sin < 1e-6 else angle / (2.0 * sin)
+    out[0], out[1], out[2] = wx * scale, wy * scale, wz * scale
+    if angle > np.pi - 1e-3:
+        # The antisymmetric part vanishes: the axis from the symmetric part.
+        best, col = -1.0, 0
+        for c in range(3):
+            norm = 0.0
+            for r in range(3):
+                v = 0.5 * (m[r, c] + m[c, r]) - (cos if r == c else 0.0)
+                norm += v * v
+            if norm > best:
+                best, col = norm, c
+        ax = np.empty(3)
+        for r in range(3):
+            ax[r] = 0.5 * (m[r, col] + m[col, r]) - (cos if r == col else 0.0)
+        norm = np.sqrt(ax[0] ** 2 + ax[1] ** 2 + ax[2] ** 2)
+        dot = ax[0] * wx + ax[1] * wy + ax[2] * wz
+        sign = -1.0 if dot < 0 else 1.0
+        for r in range(3):
+            out[r] = ax[r] / norm * angle * sign
+
+
+@njit(**_JIT)
+def orientation_errors(target_mat, xmat, task_body):
+    """(T, O, 3) log(target R^T) of each orientation task (target_mat (O, T, 3, 3))."""
+    o_count, t_count = target_mat.shape[0], target_mat.shape[1]
+    err = np.empty((t_count, o_count, 3))
+    m = np.empty((3, 3))
+    for t in range(t_count):
+        for k in range(o_count):
+            a, r = target_mat[k, t], xmat[t, task_body[k]]
+            for i in range(3):
+                for j in range(3):
+                    m[i, j] = a[i, 0] * r[j, 0] + a[i, 1] * r[j, 1] + a[i, 2] * r[j, 2]
+            _log3(m, err[t, k])
+    return err
+
+
+@njit(**_JIT)
+def tangent_velocity(q):
+    """(T - 1, nv) differences of consecutive frames in the tangent space (the root
+    rotation's as log(R[t + 1] R[t]^T))."""
+    t_count, nq = q.shape
+    vel = np.empty((max(t_count - 1, 0), nq - 1))
+    rot = np.empty((t_count, 3, 3))
+    for t in range(t_count):
+        w, x, y, z = q[t, 3], q[t, 4], q[t, 5], q[t, 6]
+        s = 1.0 / np.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w * s, x * s, y * s, z * s
+        r = rot[t]
+        r[0, 0], r[0, 1], r[0, 2] = (
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+        )
+        r[1, 0], r[1, 1], r[1, 2] = (
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+        )
+        r[2, 0], r[2, 1], r[2, 2] = (
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        )
+    m = np.empty((3, 3))
+    for t in range(t_count - 1):
+        for i in range(3):
+            vel[t, i] = q[t + 1, i] - q[t, i]
+        a, b = rot[t + 1], rot[t]
+        for i in range(3):
+            for j in range(3):
+                m[i, j] = a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
+        _log3(m, vel[t, 3:6])
+        for j in range(7, nq):
+            vel[t, j - 1] = q[t + 1, j] - q[t, j]
+    return vel

@@ -18,10 +18,9 @@ from scipy.linalg import solveh_banded
 from scipy.ndimage import gaussian_filter1d
 
 from hoidata.geometry import ConvexShape
-from hoidata.kinematics import Kinematics, KinematicTree, mat_log
+from hoidata.kinematics import Kinematics, KinematicTree
 from hoidata.rotations import quat_to_mat
 from hoidata.scene import Scene
-from hoidata.segments import closest_points_segments
 from retarget import _kernels as _k
 
 REFERENCE_FPS = 30.0
@@ -145,25 +144,17 @@ class CollisionGeometry:
 def _self_pairs(model: mujoco.MjModel, geoms: np.ndarray) -> np.ndarray:
     """Geom pairs MuJoCo's collision filter admits: compatible contype/conaffinity, other
     bodies, not parent and child, not excluded."""
-    excluded = set()
-    for k in range(model.nexclude):
-        excluded.add(int(model.exclude_signature[k]))
-    out = []
-    for i, g1 in enumerate(geoms):
-        for g2 in geoms[i + 1 :]:
-            b1, b2 = int(model.geom_bodyid[g1]), int(model.geom_bodyid[g2])
-            if b1 == b2 or model.body_parentid[b1] == b2 or model.body_parentid[b2] == b1:
-                continue
-            lo, hi = min(b1, b2), max(b1, b2)
-            if ((lo << 16) + hi) in excluded:
-                continue
-            if not (
-                (model.geom_contype[g1] & model.geom_conaffinity[g2])
-                or (model.geom_contype[g2] & model.geom_conaffinity[g1])
-            ):
-                continue
-            out.append((list(geoms).index(g1), list(geoms).index(g2)))
-    return np.array(out, dtype=int).reshape(-1, 2)
+    geoms = np.asarray(geoms, dtype=int)
+    i, j = np.triu_indices(len(geoms), k=1)
+    g1, g2 = geoms[i], geoms[j]
+    b1, b2 = model.geom_bodyid[g1], model.geom_bodyid[g2]
+    parent = model.body_parentid
+    keep = (b1 != b2) & (parent[b1] != b2) & (parent[b2] != b1)
+    signature = (np.minimum(b1, b2).astype(np.int64) << 16) + np.maximum(b1, b2)
+    keep &= ~np.isin(signature, model.exclude_signature[: model.nexclude])
+    ct, ca = model.geom_contype, model.geom_conaffinity
+    keep &= ((ct[g1] & ca[g2]) != 0) | ((ct[g2] & ca[g1]) != 0)
+    return np.stack([i[keep], j[keep]], axis=1).astype(int).reshape(-1, 2)
 
 
 @dataclasses.dataclass
@@ -278,30 +269,19 @@ class BatchSolver:
                 float(np.linalg.norm(verts - center_o, axis=-1).max()),
             )
         lo, hi = self.joint_range[:, 0], self.joint_range[:, 1]
-        tr = tree
-        chain, chain_len = _ancestor_chains(tr)
+        chain, chain_len = _ancestor_chains(tree)
         ori_body = np.array([o.body for o in orientation_tasks], dtype=np.int64)
+        ori_target = np.array([o.target_mat for o in orientation_tasks], dtype=np.float64)
         diag = np.full((t_count, nv), cfg.damping)
         wn = cfg.neutral_weight**2
         diag[:, 6:] += wn
         for it in range(cfg.iterations):
-            kin = Kinematics(
-                *_k.forward_kinematics(
-                    q,
-                    tr.parent,
-                    tr.pos_local,
-                    tr.rot_local,
-                    tr.body_joint,
-                    tr.joint_axis,
-                    tr.joint_anchor,
-                    tr.joint_ref,
-                )
-            )
-            ab = banded.start()
+            kin = tree.forward(q)
+            hess = np.zeros((t_count, nv, nv))  # upper triangles
             grad = np.zeros((t_count, nv))
             if point_tasks:
                 _k.accumulate_point_tasks(
-                    ab,
+                    hess,
                     grad,
                     kin.xpos,
                     kin.xmat,
@@ -315,28 +295,27 @@ class BatchSolver:
                     task_weight,
                 )
             if orientation_tasks:
-                err = np.stack(
-                    [
-                        mat_log(o.target_mat @ np.swapaxes(kin.xmat[:, o.body], -1, -2))
-                        for o in orientation_tasks
-                    ],
-                    axis=1,
-                )
+                err = _k.orientation_errors(ori_target, kin.xmat, ori_body)
                 _k.accumulate_orientation_tasks(
-                    ab, grad, kin.joint_axis_w, chain, chain_len, ori_body, err, ori_weight
+                    hess, grad, kin.joint_axis_w, chain, chain_len, ori_body, err, ori_weight
                 )
             ramp = min(1.0, max(0.0, (it - cfg.penalty_start + 1) / max(cfg.penalty_start, 1)))
             if ramp > 0:
-                rows = _Rows()
-                self._floor_rows(kin, rows)
-                if planes is not None:
-                    self._object_rows(kin, rows, object_shape, planes, object_pos_w, obj_rot)
-                self._self_rows(kin, rows)
-                rows.accumulate(ab, grad, kin, chain, chain_len, scale=ramp)
+                self._penalties(
+                    kin,
+                    hess,
+                    grad,
+                    ramp,
+                    chain,
+                    chain_len,
+                    planes,
+                    object_shape,
+                    object_pos_w,
+                    obj_rot,
+                )
             # A weak neutral pose, LM damping, and smoothness in time (banded solve).
-            _k.add_diagonal(ab, diag)
             grad[:, 6:] += wn * (self.qpos0[7:] - q[:, 7:])
-            step = banded.solve(ab, grad, _tangent_velocity(q))
+            step = banded.solve(hess, diag, grad, _k.tangent_velocity(q))
             step = np.clip(step, -cfg.max_step, cfg.max_step)
             q = tree.integrate(q, step)
             q[:, 7:] = np.clip(q[:, 7:], lo, hi)
@@ -348,30 +327,63 @@ class BatchSolver:
     def _band_weights(self, err: np.ndarray, weight: float) -> np.ndarray:
         return np.where(err > 0, weight**2, self.cfg.band_weight_fraction * weight**2)
 
-    def _geom_segments(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        g = self.geometry
-        return kin.points_w(g.body, g.a_local), kin.points_w(g.body, g.b_local)
+    def _penalties(
+        self, kin, hess, grad, ramp, chain, chain_len, planes, shape, obj_pos, obj_rot
+    ) -> None:
+        """The floor, object and self penalties' rows, scaled by `ramp`, into hess, grad."""
+        cfg, g = self.cfg, self.geometry
+        a_w, b_w = _k.geom_segments(kin.xpos, kin.xmat, g.body, g.a_local, g.b_local)
+        half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
+        common = (hess, grad, kin.xpos, kin.joint_anchor_w, kin.joint_axis_w, chain, chain_len)
+        _k.floor_rows(*common, a_w, b_w, g.body, g.radius, ramp * cfg.floor_weight**2)
+        if planes is not None:
+            if cfg.exact_object_distance:
+                rows = _Rows()
+                self._object_rows(kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot)
+                rows.accumulate(hess, grad, kin, chain, chain_len, scale=ramp)
+            else:
+                normals, offsets, center_o, radius_o = planes
+                w = ramp * cfg.object_weight**2
+                _k.object_rows(
+                    *common,
+                    a_w,
+                    b_w,
+                    g.body,
+                    g.radius,
+                    half,
+                    obj_pos,
+                    obj_rot,
+                    normals,
+                    offsets,
+                    center_o,
+                    radius_o,
+                    cfg.object_margin_m,
+                    cfg.object_margin_m + cfg.penalty_band_m,
+                    w,
+                    cfg.band_weight_fraction * w,
+                )
+        if len(g.pairs):
+            w = ramp * cfg.self_weight**2
+            _k.self_rows(
+                *common,
+                a_w,
+                b_w,
+                g.body,
+                g.radius,
+                half,
+                g.pairs,
+                cfg.self_margin_m,
+                cfg.self_margin_m + cfg.penalty_band_m,
+                w,
+                cfg.band_weight_fraction * w,
+            )
 
-    def _floor_rows(self, kin: Kinematics, rows: _Rows) -> None:
+    def _object_rows(self, kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot) -> None:
+        """`exact_object_distance`: penalties on capsule axis samples closer to the
+        object than the margin. Planes pick the candidates cheaply (a plane distance never
+        exceeds the true distance); the exact closest points on the hull then give a
+        distance and normal that are continuous across edges and corners."""
         g = self.geometry
-        a_w, b_w = self._geom_segments(kin)
-        low = np.where((a_w[..., 2] < b_w[..., 2])[..., None], a_w, b_w)  # (T, G, 3)
-        gap = low[..., 2] - g.radius
-        frame, geom = np.nonzero(gap < 0.0)  # a plane: no chattering normals, no band
-        if len(frame) == 0:
-            return
-        err = np.maximum(0.0, -gap[frame, geom])
-        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (len(frame), 3))
-        w = np.full(len(frame), self.cfg.floor_weight**2)
-        rows.add(frame, g.body[geom], low[frame, geom], up, err, w)
-
-    def _object_rows(self, kin, rows, shape, planes, obj_pos, obj_rot) -> None:
-        """Penalties on capsule axis samples closer to the object than the margin. Planes
-        pick the candidates cheaply (a plane distance never exceeds the true distance);
-        the exact closest points on the hull then give a distance and normal that are
-        continuous across edges and corners."""
-        g = self.geometry
-        a_w, b_w = self._geom_segments(kin)
         normals, offsets, center_o, radius_o = planes
         margin = self.cfg.object_margin_m
         reach = margin + self.cfg.penalty_band_m
@@ -408,38 +420,6 @@ class BatchSolver:
             w = self._band_weights(err, self.cfg.object_weight)
             rows.add(frame, g.body[geom], point_w, n_w, err, w)
 
-    def _self_rows(self, kin: Kinematics, rows: _Rows) -> None:
-        g = self.geometry
-        if len(g.pairs) == 0:
-            return
-        a_w, b_w = self._geom_segments(kin)
-        i, j = g.pairs[:, 0], g.pairs[:, 1]
-        reach = self.cfg.self_margin_m + self.cfg.penalty_band_m
-        # Broad phase on bounding spheres of the capsules, exact segments for the rest.
-        mid = 0.5 * (a_w + b_w)
-        half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
-        bound = g.radius + half
-        sep = mid[:, i] - mid[:, j]
-        near = np.einsum("tki,tki->tk", sep, sep) < (bound[i] + bound[j] + reach) ** 2
-        frame, pair = np.nonzero(near)
-        if len(frame) == 0:
-            return
-        gi, gj = i[pair], j[pair]
-        c1, c2 = closest_points_segments(
-            a_w[frame, gi], b_w[frame, gi], a_w[frame, gj], b_w[frame, gj]
-        )
-        delta = c1 - c2
-        dist = np.linalg.norm(delta, axis=-1)
-        gap = dist - g.radius[gi] - g.radius[gj]
-        keep = np.nonzero(gap < reach)[0]
-        if len(keep) == 0:
-            return
-        frame, gi, gj, c1, c2, gap = frame[keep], gi[keep], gj[keep], c1[keep], c2[keep], gap[keep]
-        n = delta[keep] / np.maximum(dist[keep], 1e-9)[:, None]
-        err = np.maximum(0.0, self.cfg.self_margin_m - gap)
-        w = self._band_weights(err, self.cfg.self_weight)
-        rows.add(frame, g.body[gi], c1, n, err, w, body2=g.body[gj], p2=c2)
-
 
 def _unique_planes(
     normals: np.ndarray, offsets: np.ndarray, count: int = 64
@@ -459,16 +439,6 @@ def _unique_planes(
     return normals[chosen], offsets[chosen]
 
 
-def _tangent_velocity(q: np.ndarray) -> np.ndarray:
-    """(T - 1, nv) differences of consecutive frames in the tangent space."""
-    vel = np.empty((q.shape[0] - 1, q.shape[1] - 1))
-    vel[:, 0:3] = np.diff(q[:, 0:3], axis=0)
-    rot = quat_to_mat(q[:, 3:7])
-    vel[:, 3:6] = mat_log(rot[1:] @ np.swapaxes(rot[:-1], -1, -2))
-    vel[:, 6:] = np.diff(q[:, 7:], axis=0)
-    return vel
-
-
 class _BandedSystem:
     """(blockdiag(hess) + w kron(D^T D, I)) x = grad - w D^T a for the whole clip, with D
     the second difference in time and a the current accelerations: a symmetric banded
@@ -477,7 +447,7 @@ class _BandedSystem:
     def __init__(self, t_count: int, nv: int, accel_w: float):
         self.t_count, self.nv, self.accel_w = t_count, nv, accel_w
         self.u = 2 * nv
-        base = np.zeros((self.u + 1, t_count * nv))
+        base = np.zeros((self.u + 1, t_count * nv), dtype=np.float32)
         if t_count >= 3 and accel_w > 0:
             d0, d1, d2 = np.zeros(t_count), np.zeros(t_count - 1), np.zeros(t_count - 2)
             d0[:-2] += 1.0
@@ -491,12 +461,11 @@ class _BandedSystem:
             base[self.u - 2 * nv, 2 * nv :] = accel_w * np.repeat(d2, nv)
         self.base = base
 
-    def start(self) -> np.ndarray:
-        """A fresh (u + 1, T nv) float64 upper band holding the smoothness term, to add
-        the iteration's normal equations to."""
-        return self.base.copy()
-
-    def solve(self, ab: np.ndarray, grad: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    def solve(
+        self, hess: np.ndarray, diag: np.ndarray, grad: np.ndarray, vel: np.ndarray
+    ) -> np.ndarray:
+        """The step for the per-frame blocks hess (T, nv, nv, upper triangles used), the
+        extra diagonal diag (T, nv) and the gradient grad (T, nv)."""
         t_count, nv = self.t_count, self.nv
         acc = np.diff(vel, axis=0)  # (T - 2, nv)
         dta = np.zeros((t_count, nv))
@@ -506,9 +475,9 @@ class _BandedSystem:
             dta[2:] += acc
         rhs = (grad - self.accel_w * dta).reshape(-1).astype(np.float32)
         # Single precision: a Gauss-Newton step needs no more, and it halves the time.
-        x = solveh_banded(
-            ab.astype(np.float32), rhs, lower=False, check_finite=False, overwrite_ab=True
-        )
+        ab = self.base.copy()
+        _k.assemble_band(ab, hess, diag)
+        x = solveh_banded(ab, rhs, lower=False, check_finite=False, overwrite_ab=True)
         return x.reshape(t_count, nv).astype(np.float64)
 
 

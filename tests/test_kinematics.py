@@ -86,3 +86,14 @@ def test_segments_closest_points_against_sampling():
     sampled = np.linalg.norm(a[:, :, None] - b[:, None], axis=-1).min(axis=(1, 2))
     assert (d <= sampled + 1e-12).all()
     assert (sampled - d).max() < 0.02  # the sampling grid's resolution
+
+
+def test_compiled_forward_and_integrate_match_numpy(g1):
+    model, info, tree = g1
+    q = _random_qpos(model, info, 9, 3)
+    kin, ref = tree.forward(q), tree.forward_numpy(q)
+    for name in ("xpos", "xmat", "joint_anchor_w", "joint_axis_w"):
+        np.testing.assert_allclose(getattr(kin, name), getattr(ref, name), atol=1e-12)
+    dq = np.random.default_rng(4).normal(scale=0.3, size=(len(q), tree.nv))
+    dq[0] = 0.0  # a zero step keeps the pose
+    np.testing.assert_allclose(tree.integrate(q, dq), tree.integrate_numpy(q, dq), atol=1e-12)

@@ -214,3 +214,152 @@ def test_stance_timing_does_not_depend_on_the_frame_rate(omomo_clip):
     for side in ("left_foot", "right_foot"):
         gap = np.linalg.norm(slow.positions[side] - fast.positions[side][::4], axis=-1)
         assert np.percentile(gap, 99) < 0.01, side
+
+
+def _g1_tree():
+    from hoidata.kinematics import KinematicTree
+    from hoidata.robot import load_robot
+
+    model, info = load_robot()
+    tree = KinematicTree.from_model(model, info.body_names)
+    rng = np.random.default_rng(7)
+    q = np.tile(model.qpos0, (4, 1))
+    q[:, 0:3] = rng.normal(size=(4, 3))
+    quat = rng.normal(size=(4, 4))
+    q[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    q[:, 7:] = rng.uniform(info.joint_range[:, 0], info.joint_range[:, 1], size=(4, 29))
+    return tree, q, rng
+
+
+def _one_point_jacobian(tree, kin, body, point):
+    """(T, 3, nv) Jacobian of the world point `point` fixed to `body` in every frame."""
+    t_count = kin.xpos.shape[0]
+    return tree.point_jacobian(kin, np.broadcast_to(point, (t_count, 1, 3)), np.array([body]))[:, 0]
+
+
+def _upper(hess):
+    return np.triu(hess) + np.swapaxes(np.triu(hess, 1), -1, -2)
+
+
+def test_normal_equation_kernels_match_dense_jacobians():
+    """The compiled sparse accumulation of point, orientation and two-point contact rows
+    equals the dense J^T W J and J^T W r of `KinematicTree`'s Jacobians."""
+    from hoidata.kinematics import mat_log
+    from retarget import _kernels as k
+    from retarget.solver import _ancestor_chains
+
+    tree, q, rng = _g1_tree()
+    t_count, nv = len(q), tree.nv
+    kin = tree.forward(q)
+    chain, chain_len = _ancestor_chains(tree)
+    common = (kin.xpos, kin.joint_anchor_w, kin.joint_axis_w, chain, chain_len)
+    # Point tasks.
+    body = np.array([0, 3, 12, 20, 29])
+    local = rng.normal(scale=0.05, size=(len(body), 3))
+    target = rng.normal(size=(t_count, len(body), 3))
+    weight = rng.uniform(0.5, 2.0, size=(t_count, len(body)))
+    hess, grad = np.zeros((t_count, nv, nv)), np.zeros((t_count, nv))
+    k.accumulate_point_tasks(
+        hess, grad, kin.xpos, kin.xmat, *common[1:], body, local, target, weight
+    )
+    pw = kin.points_w(body, local)
+    jac = tree.point_jacobian(kin, pw, body).reshape(t_count, -1, nv)
+    w = np.repeat(weight**2, 3, axis=1)
+    ref_h = np.einsum("tra,tr,trb->tab", jac, w, jac)
+    ref_g = np.einsum("tra,tr->ta", jac, w * (target - pw).reshape(t_count, -1))
+    np.testing.assert_allclose(_upper(hess), ref_h, atol=1e-9)
+    np.testing.assert_allclose(grad, ref_g, atol=1e-9)
+    # Orientation tasks.
+    ori_body = np.array([0, 15])
+    target_mat = np.stack([kin.xmat[::-1, b] for b in ori_body])
+    err = k.orientation_errors(target_mat, kin.xmat, ori_body)
+    for i, b in enumerate(ori_body):
+        ref = mat_log(target_mat[i] @ np.swapaxes(kin.xmat[:, b], -1, -2))
+        np.testing.assert_allclose(err[:, i], ref, atol=1e-9)
+    ow = rng.uniform(0.5, 2.0, size=(t_count, 2))
+    hess, grad = np.zeros((t_count, nv, nv)), np.zeros((t_count, nv))
+    k.accumulate_orientation_tasks(
+        hess, grad, kin.joint_axis_w, chain, chain_len, ori_body, err, ow
+    )
+    jac = np.concatenate([tree.angular_jacobian(kin, int(b)) for b in ori_body], axis=1)
+    w = np.repeat(ow**2, 3, axis=1)
+    np.testing.assert_allclose(_upper(hess), np.einsum("tra,tr,trb->tab", jac, w, jac), atol=1e-9)
+    np.testing.assert_allclose(
+        grad, np.einsum("tra,tr->ta", jac, w * err.reshape(t_count, -1)), atol=1e-9
+    )
+    # Contact rows: one point, and two points on two bodies (shared ancestors).
+    n_rows = 12
+    frame = rng.integers(0, t_count, n_rows)
+    b1, b2 = rng.integers(0, len(tree.parent), n_rows), rng.integers(-1, len(tree.parent), n_rows)
+    p1, p2 = rng.normal(size=(n_rows, 3)), rng.normal(size=(n_rows, 3))
+    normal = rng.normal(size=(n_rows, 3))
+    r, rw = rng.normal(size=n_rows), rng.uniform(0.5, 2.0, n_rows)
+    hess, grad = np.zeros((t_count, nv, nv)), np.zeros((t_count, nv))
+    k.accumulate_contact_rows(hess, grad, *common, frame, b1, p1, b2, p2, normal, r, rw)
+    ref_h, ref_g = np.zeros((t_count, nv, nv)), np.zeros((t_count, nv))
+    for i in range(n_rows):
+        t = frame[i]
+        row = normal[i] @ _one_point_jacobian(tree, kin, b1[i], p1[i])[t]
+        if b2[i] >= 0:
+            row -= normal[i] @ _one_point_jacobian(tree, kin, b2[i], p2[i])[t]
+        ref_h[t] += rw[i] * np.outer(row, row)
+        ref_g[t] += rw[i] * r[i] * row
+    np.testing.assert_allclose(_upper(hess), ref_h, atol=1e-9)
+    np.testing.assert_allclose(grad, ref_g, atol=1e-9)
+    # Tangent velocity.
+    vel = k.tangent_velocity(q)
+    rot = quat_to_mat(q[:, 3:7])
+    np.testing.assert_allclose(vel[:, 0:3], np.diff(q[:, 0:3], axis=0), atol=1e-12)
+    np.testing.assert_allclose(
+        vel[:, 3:6], mat_log(rot[1:] @ np.swapaxes(rot[:-1], -1, -2)), atol=1e-9
+    )
+    np.testing.assert_allclose(vel[:, 6:], np.diff(q[:, 7:], axis=0), atol=1e-12)
+
+
+def test_self_rows_kernel_matches_segment_distances():
+    """The compiled self penalty: the rows of the geom pairs within reach, from
+    `closest_points_segments`, with the band weight outside the margin."""
+    from hoidata.segments import closest_points_segments
+    from retarget import _kernels as k
+    from retarget.solver import _ancestor_chains
+
+    tree, q, rng = _g1_tree()
+    t_count, nv = len(q), tree.nv
+    kin = tree.forward(q)
+    chain, chain_len = _ancestor_chains(tree)
+    g_count = 10
+    body = rng.integers(1, len(tree.parent), g_count)
+    a_loc = rng.normal(scale=0.1, size=(g_count, 3))
+    b_loc = a_loc + rng.normal(scale=0.1, size=(g_count, 3))
+    b_loc[0] = a_loc[0]  # a sphere
+    radius = rng.uniform(0.02, 0.1, g_count)
+    half = 0.5 * np.linalg.norm(b_loc - a_loc, axis=-1)
+    pairs = np.array([(i, j) for i in range(g_count) for j in range(i + 1, g_count)])
+    a_w, b_w = k.geom_segments(kin.xpos, kin.xmat, body, a_loc, b_loc)
+    margin, reach, weight, band = 0.004, 0.3, 4.0, 0.4
+    hess, grad = np.zeros((t_count, nv, nv)), np.zeros((t_count, nv))
+    common = (kin.xpos, kin.joint_anchor_w, kin.joint_axis_w, chain, chain_len)
+    k.self_rows(
+        hess, grad, *common, a_w, b_w, body, radius, half, pairs, margin, reach, weight, band
+    )
+    ref_h, ref_g, rows = np.zeros((t_count, nv, nv)), np.zeros((t_count, nv)), 0
+    for t in range(t_count):
+        for i, j in pairs:
+            c1, c2 = closest_points_segments(a_w[t, i], b_w[t, i], a_w[t, j], b_w[t, j])
+            dist = np.linalg.norm(c1 - c2)
+            gap = dist - radius[i] - radius[j]
+            if gap >= reach:
+                continue
+            rows += 1
+            n = (c1 - c2) / max(dist, 1e-9)
+            row = n @ (
+                _one_point_jacobian(tree, kin, body[i], c1)[t]
+                - _one_point_jacobian(tree, kin, body[j], c2)[t]
+            )
+            err = max(0.0, margin - gap)
+            w = weight if err > 0 else band
+            ref_h[t] += w * np.outer(row, row)
+            ref_g[t] += w * err * row
+    assert rows > 5
+    np.testing.assert_allclose(_upper(hess), ref_h, atol=1e-8)
+    np.testing.assert_allclose(grad, ref_g, atol=1e-8)
