@@ -1,0 +1,427 @@
+"""A batched GPU simulation backend on MuJoCo Warp, with the CPU backend's interface.
+
+`WarpBackend` holds the same scene as `sim.cpu_backend.CpuBackend` (one `MjModel`, put on the
+device once with `mujoco_warp.put_model`) and `num_envs` worlds in one `mujoco_warp.Data`
+(`make_data(nworld=num_envs)`). Everything in the loop stays on the device: actions come in
+as torch tensors (numpy is accepted and copied over), the joint targets are computed in
+torch on the device, written into `Data.ctrl` through a zero-copy `wp.to_torch` view, and the
+`decimation` physics substeps run as `mujoco_warp.step` calls, captured once into a CUDA graph
+on a GPU (one graph launch per policy step). The PD law runs in MuJoCo's position actuators
+at every substep, as on the CPU (`sim.scene`).
+
+Accessors return torch tensors on the device (copies; `state(copy=False)` gives the live
+views). Body states are recomputed lazily (`kinematics`, `com_pos`, `com_vel` and, for the
+contact forces, `rne_postconstraint`; a second CUDA graph) on the first body accessor after a
+step, exactly like the CPU backend, so they match `qpos` / `qvel`.
+
+Differences from the CPU backend: float32 instead of float64 (trajectories agree to float32
+accuracy over short horizons, then drift apart as any two float implementations of a
+contact-rich system do; `tests/test_warp_backend.py`), accessors return device tensors, and
+the contact and constraint buffers have fixed sizes (`nconmax` contacts and `njmax` constraint
+rows per world): `overflow` reports a world that ran out. The CPU device of Warp runs the same
+code (slowly), which is how the tests check it without a GPU. See docs/warp.md.
+
+Warp and MuJoCo Warp are imported when a `WarpBackend` is made, never by `sim` itself; a
+missing install raises `ConfigError` naming the `gpu` extra.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from hoidata.errors import ConfigError
+from sim.scene import SceneConfig, SimScene, build_scene
+from sim.state import SimState
+
+DEFAULT_NCONMAX = 96
+"""Contacts per world: the standing G1 on a floor has 28 (4 rows each, pyramidal cones)."""
+DEFAULT_NJMAX = 384
+"""Constraint rows per world (the standing G1: 112 contact rows plus joint limits)."""
+
+
+def _import_warp() -> tuple[Any, Any]:
+    try:
+        import mujoco_warp as mjw
+        import warp as wp
+    except ImportError as exc:
+        raise ConfigError(
+            f"the GPU backend needs MuJoCo Warp ({exc}); install it with pip install -e '.[gpu]'"
+        ) from None
+    return wp, mjw
+
+
+class WarpBackend:
+    """`num_envs` copies of one scene, stepped by MuJoCo Warp on one device."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        scene_cfg: SceneConfig | None = None,
+        seed: int = 0,
+        *,
+        scene: SimScene | None = None,
+        device: str | None = None,
+        nconmax: int = DEFAULT_NCONMAX,
+        njmax: int = DEFAULT_NJMAX,
+        use_graph: bool | None = None,
+        deterministic: bool = False,
+        check_finite: bool = True,
+    ) -> None:
+        """`scene_cfg` / `scene` / `seed` as for `CpuBackend`. `device`: a Warp device
+        ("cuda", "cuda:1", "cpu"; default Warp's preferred device, a GPU when there is one).
+        `nconmax` / `njmax`: contacts / constraint rows allocated per world. `use_graph`:
+        capture the substeps in a CUDA graph (default: on a GPU). `deterministic`: MuJoCo
+        Warp's sorted contacts and invariant atomics (`DeterminismType.ALL`; the CPU device
+        is deterministic anyway). `check_finite`: raise `ConfigError` on non-finite targets
+        like the CPU backend (one device-to-host sync per step; False skips it)."""
+        wp, mjw = _import_warp()
+        self._wp, self._mjw = wp, mjw
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        for name, value in (("nconmax", nconmax), ("njmax", njmax)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"{name} must be an integer >= 1, got {value!r}")
+        self.scene = scene if scene is not None else build_scene(scene_cfg or SceneConfig())
+        self.model = self.scene.model
+        m = self.model
+        if m.nu != len(self.scene.joint_names):
+            raise ConfigError(f"the scene has {m.nu} actuators, expected one per joint")
+        self.num_envs = num_envs
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.decimation = self.scene.decimation
+        self.check_finite = check_finite
+        wp.init()
+        try:
+            self.device = wp.get_device(device)
+        except (RuntimeError, ValueError) as exc:
+            raise ConfigError(f"no Warp device {device!r}: {exc}") from None
+        self.torch_device = torch.device(wp.device_to_torch(self.device))
+        self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
+        if self.use_graph and not self.device.is_cuda:
+            raise ConfigError("use_graph needs a CUDA device")
+        with wp.ScopedDevice(self.device):
+            self.wp_model = mjw.put_model(m)
+            if deterministic:
+                self.wp_model.opt.deterministic = int(mjw.DeterminismType.ALL)
+            self.wp_data = mjw.make_data(m, nworld=num_envs, nconmax=nconmax, njmax=njmax)
+        self.nconmax, self.njmax = nconmax, njmax
+        d, dev = self.wp_data, self.torch_device
+        view = wp.to_torch
+        # Zero-copy views of the device arrays (MuJoCo Warp updates them in place).
+        self._qpos = view(d.qpos)
+        self._qvel = view(d.qvel)
+        self._ctrl = view(d.ctrl)
+        self._time = view(d.time)
+        self._act_force = view(d.actuator_force)
+        self._xpos = view(d.xpos)
+        self._xquat = view(d.xquat)
+        self._cvel = view(d.cvel)
+        self._subtree_com = view(d.subtree_com)
+        self._cfrc_ext = view(d.cfrc_ext)
+        self._nacon = view(d.nacon)
+        self._con_world = view(d.contact.worldid)
+        self._overflow = view(d.overflow)
+
+        def idx(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(a, dtype=np.int64), device=dev)
+
+        self._jq = idx(self.scene.joint_qpos_adr)
+        self._jd = idx(self.scene.joint_dof_adr)
+        self._act = idx(self.scene.action_joint_ids)
+        self._act_q = idx(self.scene.joint_qpos_adr[self.scene.action_joint_ids])
+        self._root = idx(m.body_rootid[1:])
+        self._qpos0 = torch.as_tensor(m.qpos0, dtype=torch.float32, device=dev)
+        self._targets = torch.zeros((num_envs, len(self.scene.joint_names)), device=dev)
+        self._ncon = torch.zeros(num_envs, dtype=torch.int64, device=dev)
+        self._con_slots = torch.arange(self._con_world.shape[0], device=dev)
+        self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
+        self._fresh = False
+        self._step_graph = self._refresh_graph = None
+        if self.use_graph:
+            self._capture()
+        self.reset()
+
+    def close(self) -> None:
+        """Nothing to stop (the CPU backend's `close` stops its thread pool)."""
+
+    # -- sizes ----------------------------------------------------------------------
+
+    @property
+    def num_actions(self) -> int:
+        """A = 23."""
+        return len(self.scene.action_joint_ids)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The J = 29 actuated joints, model order."""
+        return self.scene.joint_names
+
+    @property
+    def action_joint_names(self) -> tuple[str, ...]:
+        """The A = 23 joints of the action, model order without the wrists."""
+        return self.scene.action_joint_names
+
+    @property
+    def step_dt_s(self) -> float:
+        """Seconds of simulated time per `step` (0.02 s)."""
+        return self.scene.policy_dt_s
+
+    # -- device work ----------------------------------------------------------------
+
+    def _substeps(self) -> None:
+        m, d, step = self.wp_model, self.wp_data, self._mjw.step
+        for _ in range(self.decimation):
+            step(m, d)
+
+    def _refresh_kernels(self) -> None:
+        mjw, m, d = self._mjw, self.wp_model, self.wp_data
+        mjw.kinematics(m, d)
+        mjw.com_pos(m, d)
+        mjw.com_vel(m, d)
+        mjw.rne_postconstraint(m, d)
+
+    def _capture(self) -> None:
+        """Compile every kernel (one throw-away step and refresh; `reset` follows), then
+        capture the substeps and the refresh as CUDA graphs."""
+        wp = self._wp
+        with wp.ScopedDevice(self.device):
+            self._substeps()
+            self._refresh_kernels()
+            wp.synchronize_device(self.device)
+            with wp.ScopedCapture(device=self.device) as cap:
+                self._substeps()
+            self._step_graph = cap.graph
+            with wp.ScopedCapture(device=self.device) as cap:
+                self._refresh_kernels()
+            self._refresh_graph = cap.graph
+
+    def _run(self, graph: Any, fallback: Any) -> None:
+        wp = self._wp
+        with wp.ScopedDevice(self.device):
+            if graph is not None:
+                wp.capture_launch(graph)
+            else:
+                fallback()
+
+    def _refresh(self) -> None:
+        """Body states and contact forces of the current qpos / qvel (and the last
+        substep's constraint forces), once per step."""
+        if self._fresh:
+            return
+        self._run(self._refresh_graph, self._refresh_kernels)
+        valid = self._con_slots < self._nacon[0]
+        world = torch.where(valid, self._con_world.long(), self.num_envs)
+        counts = torch.zeros(self.num_envs + 1, dtype=torch.int64, device=self.torch_device)
+        counts.scatter_add_(0, world, torch.ones_like(world))
+        self._ncon.copy_(counts[: self.num_envs])
+        self._fresh = True
+
+    # -- reset and step -------------------------------------------------------------
+
+    def _ids(self, env_ids: Sequence[int] | np.ndarray | torch.Tensor | None) -> torch.Tensor:
+        if env_ids is None:
+            return torch.arange(self.num_envs, device=self.torch_device)
+        if isinstance(env_ids, torch.Tensor):
+            ids = env_ids.detach().to("cpu", torch.int64).reshape(-1).numpy()
+        else:
+            ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_envs):
+            raise ConfigError(f"env_ids must be in [0, {self.num_envs}), got {ids.tolist()}")
+        return torch.as_tensor(ids, device=self.torch_device)
+
+    def _rows(self, x: Any, default: torch.Tensor, k: int, name: str) -> torch.Tensor:
+        width = default.shape[-1]
+        if x is None:
+            x = default
+        x = torch.as_tensor(x, dtype=torch.float32, device=self.torch_device)
+        if x.shape not in ((width,), (k, width)):
+            raise ConfigError(f"reset {name} must have shape ({width},) or ({k}, {width})")
+        return x.expand(k, width)
+
+    def reset(
+        self,
+        env_ids: Sequence[int] | np.ndarray | torch.Tensor | None = None,
+        qpos: np.ndarray | torch.Tensor | None = None,
+        qvel: np.ndarray | torch.Tensor | None = None,
+    ) -> None:
+        """Reset envs `env_ids` (default all) to `qpos` (K, nq) or (nq,) and `qvel`
+        (K, nv) or (nv,) (defaults: the scene's qpos0, zero velocity), then run `forward`.
+        The joint targets become the reset joint positions. The other envs keep their
+        state, and their joint torques and contact forces still read the last substep's."""
+        ids = self._ids(env_ids)
+        k = len(ids)
+        if k == 0:
+            return
+        m = self.model
+        qpos_t = self._rows(qpos, self._qpos0, k, "qpos")
+        qvel_t = self._rows(qvel, torch.zeros_like(self._qvel[0]), k, "qvel")
+        if not bool(torch.isfinite(qpos_t).all() and torch.isfinite(qvel_t).all()):
+            raise ConfigError("reset qpos / qvel must be finite")
+        assert qpos_t.shape[-1] == m.nq and qvel_t.shape[-1] == m.nv
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.torch_device)
+        mask[ids] = True
+        keep = ~mask
+        partial = bool(keep.any())
+        if partial:
+            # `forward` recomputes every world: keep the others' last-substep outputs.
+            self._refresh()
+            saved = [(t, t.clone()) for t in (self._act_force, self._cfrc_ext, self._ncon)]
+        wp, mjw = self._wp, self._mjw
+        with wp.ScopedDevice(self.device):
+            mjw.reset_data(self.wp_model, self.wp_data, reset=wp.from_torch(mask))
+            self._qpos[ids] = qpos_t
+            self._qvel[ids] = qvel_t
+            self._targets[ids] = qpos_t[:, self._jq]
+            self._ctrl[ids] = self._targets[ids]
+            mjw.forward(self.wp_model, self.wp_data)
+        self._fresh = False
+        if partial:
+            self._refresh()
+            for live, old in saved:
+                live[keep] = old[keep]
+
+    def _as_device(self, x: Any, shape: tuple[int, int], name: str) -> torch.Tensor:
+        x = torch.as_tensor(x, dtype=torch.float32, device=self.torch_device)
+        if tuple(x.shape) != shape:
+            raise ConfigError(f"{name} must have shape {shape}, got {tuple(x.shape)}")
+        return x
+
+    def step(self, actions: np.ndarray | torch.Tensor) -> None:
+        """One policy step (decimation physics substeps) with `actions` (N, A): joint
+        target residuals, q_target = q + actions for the action joints (q the joint
+        positions now); the wrist joints keep their targets."""
+        a = self._as_device(actions, (self.num_envs, self.num_actions), "actions")
+        self._targets[:, self._act] = self._qpos[:, self._act_q] + a
+        self._advance()
+
+    def step_targets(self, q_target: np.ndarray | torch.Tensor) -> None:
+        """One policy step holding absolute joint targets `q_target` (N, J)."""
+        self._targets.copy_(self._as_device(q_target, tuple(self._targets.shape), "q_target"))
+        self._advance()
+
+    def _advance(self) -> None:
+        if self.check_finite and not bool(torch.isfinite(self._targets).all()):
+            raise ConfigError("joint targets must be finite")
+        self._ctrl.copy_(self._targets)
+        self._run(self._step_graph, self._substeps)
+        self._fresh = False
+
+    # -- state (torch tensors on the device) -----------------------------------------
+
+    @property
+    def qpos(self) -> torch.Tensor:
+        """(N, nq) MuJoCo qpos (root pos, root quat wxyz, joints, then any object)."""
+        return self._qpos.clone()
+
+    @property
+    def qvel(self) -> torch.Tensor:
+        """(N, nv) MuJoCo qvel (root linear velocity world, root angular velocity local)."""
+        return self._qvel.clone()
+
+    @property
+    def joint_pos(self) -> torch.Tensor:
+        """(N, J) actuated joint positions, rad."""
+        return self._qpos[:, self._jq]
+
+    @property
+    def joint_vel(self) -> torch.Tensor:
+        """(N, J) actuated joint velocities, rad/s."""
+        return self._qvel[:, self._jd]
+
+    @property
+    def joint_targets(self) -> torch.Tensor:
+        """(N, J) the PD targets of the last step."""
+        return self._targets.clone()
+
+    @property
+    def time_s(self) -> torch.Tensor:
+        """(N,) simulated time of each env."""
+        return self._time.clone()
+
+    @property
+    def body_pos_w(self) -> torch.Tensor:
+        """(N, B, 3) body frame origins, world, m."""
+        self._refresh()
+        return self._xpos[:, 1:].clone()
+
+    @property
+    def body_quat_w(self) -> torch.Tensor:
+        """(N, B, 4) body orientations, world, wxyz."""
+        self._refresh()
+        return self._xquat[:, 1:].clone()
+
+    @property
+    def body_ang_vel_w(self) -> torch.Tensor:
+        """(N, B, 3) body angular velocities, world axes, rad/s."""
+        self._refresh()
+        return self._cvel[:, 1:, :3].clone()
+
+    @property
+    def body_lin_vel_w(self) -> torch.Tensor:
+        """(N, B, 3) linear velocities of the body frame origins, world, m/s."""
+        self._refresh()
+        w = self._cvel[:, 1:, :3]
+        arm = self._xpos[:, 1:] - self._subtree_com[:, self._root]
+        return self._cvel[:, 1:, 3:] + torch.cross(w, arm, dim=-1)
+
+    @property
+    def contact_force_w(self) -> torch.Tensor:
+        """(N, B, 3) net contact force on each body, world, N (from the last physics
+        substep's constraint solve; `rne_postconstraint`'s `cfrc_ext`)."""
+        self._refresh()
+        return self._cfrc_ext[:, 1:, 3:].clone()
+
+    @property
+    def num_contacts(self) -> torch.Tensor:
+        """(N,) number of contacts in each env after the last substep (int64)."""
+        self._refresh()
+        return self._ncon.clone()
+
+    @property
+    def joint_torque(self) -> torch.Tensor:
+        """(N, J) actuator torques of the last physics substep, N m."""
+        return self._act_force.clone()
+
+    @property
+    def overflow(self) -> torch.Tensor:
+        """(N,) MuJoCo Warp's overflow bitmask per world (`mujoco_warp.OverflowType`); nonzero:
+        a world ran out of contacts (`nconmax`) or constraint rows (`njmax`) in the last
+        substep and its physics dropped some."""
+        return self._overflow.clone()
+
+    def state(self, dtype: torch.dtype = torch.float32, *, copy: bool = True) -> SimState:
+        """The batched state as torch tensors on the device (`sim.state.SimState`).
+        `copy=False` (with float32) returns the live zero-copy views where the field is a
+        plain slice of a MuJoCo Warp array (qpos, qvel, time, torques, body poses, contact
+        forces): they change with the next `step` / `reset`."""
+        self._refresh()
+
+        def t(x: torch.Tensor) -> torch.Tensor:
+            y = x.to(dtype)
+            return y.clone() if copy and y.data_ptr() == x.data_ptr() else y
+
+        return SimState(
+            qpos=t(self._qpos),
+            qvel=t(self._qvel),
+            joint_pos=t(self._qpos[:, self._jq]),
+            joint_vel=t(self._qvel[:, self._jd]),
+            joint_targets=t(self._targets),
+            joint_torque=t(self._act_force),
+            body_pos_w=t(self._xpos[:, 1:]),
+            body_quat_w=t(self._xquat[:, 1:]),
+            body_lin_vel_w=t(self.body_lin_vel_w),
+            body_ang_vel_w=t(self._cvel[:, 1:, :3]),
+            contact_force_w=t(self._cfrc_ext[:, 1:, 3:]),
+            time_s=t(self._time),
+        )
+
+    def body_index(self, name: str) -> int:
+        """Index of a body in the B axis (MuJoCo body id - 1)."""
+        if name not in self.body_names:
+            raise ConfigError(f"no body '{name}'; bodies: {', '.join(self.body_names)}")
+        return self.body_names.index(name)
