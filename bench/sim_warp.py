@@ -49,7 +49,9 @@ def run_ours(backend: WarpBackend, actions: torch.Tensor, record: bool = False):
     """(seconds stepping, recorded targets (steps, N, J) or None)."""
     wp = backend._wp
     total = 0.0
-    targets = torch.empty((len(actions),) + tuple(backend._targets.shape), device=actions.device)
+    targets = None
+    if record:
+        targets = torch.empty((len(actions), *backend._targets.shape), device=actions.device)
     for t0 in range(0, len(actions), EPISODE):
         backend.reset()
         _sync(wp, backend.device)
@@ -60,7 +62,7 @@ def run_ours(backend: WarpBackend, actions: torch.Tensor, record: bool = False):
                 targets[t] = backend._targets
         _sync(wp, backend.device)
         total += time.perf_counter() - start
-    return total, targets if record else None
+    return total, targets
 
 
 class Bare:

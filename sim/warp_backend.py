@@ -17,8 +17,8 @@ step, exactly like the CPU backend, so they match `qpos` / `qvel`.
 Differences from the CPU backend: float32 instead of float64 (trajectories agree to float32
 accuracy over short horizons, then drift apart as any two float implementations of a
 contact-rich system do; `tests/test_warp_backend.py`), accessors return device tensors, and
-the contact and constraint buffers have fixed sizes (`nconmax` contacts and `njmax` constraint
-rows per world): `overflow` reports a world that ran out. The CPU device of Warp runs the same
+the contact and constraint buffers have fixed sizes (a pool of `nconmax * N` contacts shared
+by the worlds, `njmax` constraint rows per world): `overflow` reports a world that ran out. The CPU device of Warp runs the same
 code (slowly), which is how the tests check it without a GPU. See docs/warp.md.
 
 Warp and MuJoCo Warp are imported when a `WarpBackend` is made, never by `sim` itself; a
@@ -108,6 +108,9 @@ class WarpBackend:
             self.wp_model = mjw.put_model(m)
             if deterministic:
                 self.wp_model.opt.deterministic = int(mjw.DeterminismType.ALL)
+            if self.device.is_cuda and not wp.is_conditional_graph_supported():
+                # CUDA < 12.4: the solver's loops cannot be conditional graph nodes
+                self.wp_model.opt.graph_conditional = False
             self.wp_data = mjw.make_data(m, nworld=num_envs, nconmax=nconmax, njmax=njmax)
         self.nconmax, self.njmax = nconmax, njmax
         d, dev = self.wp_data, self.torch_device
@@ -389,9 +392,10 @@ class WarpBackend:
 
     @property
     def overflow(self) -> torch.Tensor:
-        """(N,) MuJoCo Warp's overflow bitmask per world (`mujoco_warp.OverflowType`); nonzero:
-        a world ran out of contacts (`nconmax`) or constraint rows (`njmax`) in the last
-        substep and its physics dropped some."""
+        """(N,) MuJoCo Warp's overflow bitmask per world (`mujoco_warp.OverflowType`), kept
+        since the world's last reset; nonzero: its physics dropped constraint rows (more than
+        `njmax`, NEFC) or contacts (the pool of `nconmax * N` contacts shared by all worlds
+        ran out, NARROWPHASE / BROADPHASE, flagged in every world)."""
         return self._overflow.clone()
 
     def state(self, dtype: torch.dtype = torch.float32, *, copy: bool = True) -> SimState:
