@@ -34,6 +34,7 @@ from commands.contacts import (
 from commands.phase import MIN_PHASE_S, contact_phase, min_phase_frames, raw_contact
 from commands.velocity import RESOLUTION, SMOOTH_S, heading_velocity, quantize, smoothing_window
 from hoidata.atomic import atomic_path
+from hoidata.errors import InputError
 from hoidata.motion import RobotMotion
 from hoidata.resample import resample_motion
 from hoidata.robot import RobotSource
@@ -166,6 +167,29 @@ def write_commands_npz(stream: CommandStream, path: str | Path) -> Path:
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **arrays)
     return path
+
+
+def read_commands(path: str | Path) -> dict[str, np.ndarray]:
+    """fps, v (T, 3) [v_x, v_y, v_yaw], c (T,), t_s (T,) from `<clip>.commands.npz`."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            fps = float(z["fps"])
+            v = np.asarray(z["v"], dtype=np.float64).reshape(-1, 3)
+            c = np.asarray(z["c"], dtype=np.float64).reshape(-1)
+            t_s = (
+                np.asarray(z["t_s"], dtype=np.float64).reshape(-1)
+                if "t_s" in z.files
+                else np.arange(len(v)) / fps
+            )
+    except Exception as exc:
+        raise InputError(
+            f"unreadable commands file: {type(exc).__name__}: {exc}", path=path
+        ) from None
+    if not (len(v) == len(c) == len(t_s)) or fps <= 0:
+        raise InputError(
+            "commands v, c and t_s differ in length, or fps is not positive", path=path
+        )
+    return {"fps": np.array(fps), "v": v, "c": c, "t_s": t_s}
 
 
 def _time_schema() -> dict[str, Any]:

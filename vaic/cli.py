@@ -224,6 +224,12 @@ def _objects_entry():
     return ObjectsCommand, run_objects
 
 
+def _sim_entry():
+    from vaic.sim_cli import SimCommand, run_sim
+
+    return SimCommand, run_sim
+
+
 def _view_entry():
     from vaic.view_cli import ViewCommand, run_view
 
@@ -236,6 +242,7 @@ COMMANDS = {
     "objects": _objects_entry(),
     "commands": _commands_entry(),
     "view": _view_entry(),
+    "sim": _sim_entry(),
     "info": (InfoCommand, run_info),
 }
 

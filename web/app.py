@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from commands.stream import read_commands
 from hoidata.errors import VaicError
 from hoidata.robot import RobotSource
 from web.catalog import Catalog, CatalogScan, ClipEntry, MotionFile
@@ -42,7 +43,6 @@ from web.scene import (
     SceneView,
     TrackData,
     build_track,
-    read_commands,
     read_contacts,
     read_quality,
     robot_source_for,

@@ -274,25 +274,6 @@ def skeleton_bones(names: tuple[str, ...], joints0: np.ndarray) -> np.ndarray:
 
 
 # -- sidecar files -----------------------------------------------------------------------
-def read_commands(path: Path) -> dict[str, np.ndarray]:
-    """fps, v (T, 3) [v_x, v_y, v_yaw], c (T,), t_s (T,) from `<clip>.commands.npz`."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            fps = float(z["fps"])
-            v = np.asarray(z["v"], dtype=np.float64).reshape(-1, 3)
-            c = np.asarray(z["c"], dtype=np.float64).reshape(-1)
-            t_s = (
-                np.asarray(z["t_s"], dtype=np.float64).reshape(-1)
-                if "t_s" in z.files
-                else np.arange(len(v)) / fps
-            )
-    except Exception as exc:
-        raise VaicError(f"{path}: unreadable commands file: {type(exc).__name__}: {exc}") from None
-    if not (len(v) == len(c) == len(t_s)) or fps <= 0:
-        raise VaicError(f"{path}: commands v, c and t_s differ in length or bad fps")
-    return {"fps": np.array(fps), "v": v, "c": c, "t_s": t_s}
-
-
 def read_contacts(path: Path) -> dict[str, Any]:
     """fps, body_names (n robot bodies) and body_object_contact (T, n) bool."""
     try:

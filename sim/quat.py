@@ -1,0 +1,74 @@
+"""Batched rotation helpers in torch for the task (wxyz quaternions, body to world).
+
+Every function takes tensors with any leading batch shape and works on any device and
+dtype. Quaternions are not renormalized (the simulation's are unit to float precision).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def quat_conj(q: Tensor) -> Tensor:
+    """The inverse of unit quaternions q (..., 4) wxyz."""
+    return torch.cat([q[..., :1], -q[..., 1:]], dim=-1)
+
+
+def quat_mul(a: Tensor, b: Tensor) -> Tensor:
+    """Hamilton product a b (..., 4) wxyz: rotate by b, then by a."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        dim=-1,
+    )
+
+
+def quat_apply(q: Tensor, v: Tensor) -> Tensor:
+    """Rotate vectors v (..., 3) by q (..., 4) wxyz."""
+    w, u = q[..., :1], q[..., 1:]
+    t = 2.0 * torch.cross(u, v, dim=-1)
+    return v + w * t + torch.cross(u, t, dim=-1)
+
+
+def quat_apply_inverse(q: Tensor, v: Tensor) -> Tensor:
+    """Rotate vectors v (..., 3) by the inverse of q (..., 4): world to body axes."""
+    return quat_apply(quat_conj(q), v)
+
+
+def yaw_quat(q: Tensor) -> Tensor:
+    """The heading part of q (..., 4): the rotation about world z by the yaw of q's x axis."""
+    w, x, y, z = q.unbind(-1)
+    yaw = torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    zero = torch.zeros_like(yaw)
+    return torch.stack([torch.cos(0.5 * yaw), zero, zero, torch.sin(0.5 * yaw)], dim=-1)
+
+
+def quat_to_rot6d(q: Tensor) -> Tensor:
+    """(..., 6): the first two columns of q's rotation matrix, [R[:, 0], R[:, 1]]
+    (the continuous 6D representation of Zhou et al. 2019)."""
+    w, x, y, z = q.unbind(-1)
+    c0 = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
+    c1 = torch.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], -1)
+    return torch.cat([c0, c1], dim=-1)
+
+
+def projected_gravity(q: Tensor) -> Tensor:
+    """The world's down direction [0, 0, -1] in the frame of q (..., 4), (..., 3)."""
+    down = torch.zeros(q.shape[:-1] + (3,), dtype=q.dtype, device=q.device)
+    down[..., 2] = -1.0
+    return quat_apply_inverse(q, down)
+
+
+def tilt_angle(a: Tensor, b: Tensor) -> Tensor:
+    """Angle (...,) between the gravity directions in the frames a and b (..., 4): the
+    roll/pitch difference, yaw ignored."""
+    ga, gb = projected_gravity(a), projected_gravity(b)
+    cross = torch.linalg.vector_norm(torch.cross(ga, gb, dim=-1), dim=-1)
+    return torch.atan2(cross, (ga * gb).sum(-1))

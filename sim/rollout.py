@@ -1,0 +1,273 @@
+"""Roll a policy out in the tracking task and write what happened as motion files.
+
+`run_rollout(env, policy)` steps every env of a `TrackingEnv` from its reset until its first
+episode ends (a fall, the object lost, or the clip's end) and records the robot and object
+states; `write_rollout` writes, into one folder the viewer opens (`vaic view OUT`):
+
+- `<clip>.npz`: the reference at the policy rate (the main track),
+- `<clip>.commands.npz`: its command stream,
+- `<clip>.rollout.npz` (env 0) and `<clip>.rollout_<k>.npz` (env k > 0): what the
+  simulated robot did (ghost tracks, compared against the reference),
+- `<clip>.rollout.json`: per env the episode length, why it ended, the reward sums per term
+  and tracking errors.
+
+Policies (`make_policy`): `zero` (hold the current pose), `random` (uniform residuals),
+`track` (PD towards the next reference joint positions: open-loop replay), `stand` (the
+standing controller of `sim.standing`), or a TorchScript file mapping one observation
+group (N, D) to actions (N, 23).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from commands.stream import CommandStream, write_commands_npz
+from hoidata.atomic import atomic_path
+from hoidata.errors import ConfigError, InputError
+from hoidata.motion import RobotMotion
+from sim.reference import ReferenceMotion
+from sim.task import TrackingEnv
+
+Policy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+POLICIES = ("zero", "random", "track", "stand")
+
+
+def make_policy(
+    name: str,
+    env: TrackingEnv,
+    *,
+    obs_group: str = "student",
+    random_scale: float = 0.1,
+    seed: int = 0,
+) -> Policy:
+    """The policy `name` (one of `POLICIES`, or a TorchScript file) for `env`: a function
+    of the observation dict returning (N, 23) actions."""
+    n, a = env.num_envs, env.num_actions
+    if name == "zero":
+        return lambda obs: torch.zeros((n, a), device=env.device)
+    if name == "random":
+        gen = torch.Generator().manual_seed(seed)
+        return lambda obs: ((2 * torch.rand((n, a), generator=gen) - 1) * random_scale).to(
+            env.device
+        )
+    if name == "track":
+        act = torch.as_tensor(env.backend.scene.action_joint_ids, device=env.device)
+
+        def track(obs):
+            ref = env._ref(env.frame + 1)
+            return (ref["joint_pos"] - env.state.joint_pos.to(env.device))[:, act]
+
+        return track
+    if name == "stand":
+        from sim.standing import StandingController
+
+        controller = StandingController.for_backend(env.backend)
+        return lambda obs: controller.actions(env.state).to(env.device)
+    path = Path(name)
+    if not path.is_file():
+        raise ConfigError(
+            f"unknown policy '{name}': expected one of {', '.join(POLICIES)} or a TorchScript file"
+        )
+    try:
+        module = torch.jit.load(str(path), map_location=env.device)
+    except Exception as exc:  # noqa: BLE001 - any load failure is the file's fault
+        raise InputError(
+            f"not a TorchScript policy: {type(exc).__name__}: {exc}", path=path
+        ) from None
+    module.eval()
+    if obs_group not in env.obs:
+        raise ConfigError(f"unknown observation group '{obs_group}'; groups: {', '.join(env.obs)}")
+
+    def scripted(obs):
+        with torch.no_grad():
+            out = module(obs[obs_group])
+        if out.shape != (n, a):
+            raise InputError(
+                f"the policy returned shape {tuple(out.shape)}, expected ({n}, {a})", path=path
+            )
+        return out
+
+    return scripted
+
+
+@dataclasses.dataclass
+class Rollout:
+    """What each env did from its reset to the end of its first episode (E envs)."""
+
+    motion_index: np.ndarray
+    """(E,) the reference each env tracked."""
+    start_frame: np.ndarray
+    """(E,) its first reference frame."""
+    qpos: list[np.ndarray]
+    """Per env (T_e, nq) MuJoCo qpos, the reset state first."""
+    body_pos_w: list[np.ndarray]
+    """Per env (T_e, B, 3)."""
+    body_quat_w: list[np.ndarray]
+    """Per env (T_e, B, 4)."""
+    ended_by: list[str]
+    """Per env 'terminated' (a fall or the object lost), 'clip end' or 'step limit'."""
+    reward_sums: list[dict[str, float]]
+    """Per env the sum of each weighted reward term."""
+
+
+def run_rollout(env: TrackingEnv, policy: Policy, max_steps: int | None = None) -> Rollout:
+    """Reset all envs and step until each has ended its first episode (or `max_steps`)."""
+    obs = env.reset()
+    n = env.num_envs
+    s = env.state
+    rec = [
+        [(s.qpos[i].numpy(), s.body_pos_w[i].numpy(), s.body_quat_w[i].numpy())] for i in range(n)
+    ]
+    motion_index = env.motion.cpu().numpy().copy()
+    start = env.frame.cpu().numpy().copy()
+    active = np.ones(n, dtype=bool)
+    ended = ["step limit"] * n
+    sums: list[dict[str, float]] = [dict() for _ in range(n)]
+    limit = int(env.lib.lengths.max()) if max_steps is None else int(max_steps)
+    for _ in range(limit):
+        if not active.any():
+            break
+        # the state of the step, before a done env is reset inside `step`
+        obs, _, done, extras = env.step(policy(obs))
+        pre = env.step_state
+        for i in np.flatnonzero(active):
+            rec[i].append(
+                (pre.qpos[i].numpy(), pre.body_pos_w[i].numpy(), pre.body_quat_w[i].numpy())
+            )
+            for k, v in extras["reward_terms"].items():
+                sums[i][k] = sums[i].get(k, 0.0) + float(v[i])
+        d = done.cpu().numpy()
+        for i in np.flatnonzero(active & d):
+            ended[i] = "clip end" if bool(extras["time_outs"][i]) else "terminated"
+        active &= ~d
+    return Rollout(
+        motion_index=motion_index,
+        start_frame=start,
+        qpos=[np.stack([r[0] for r in e]) for e in rec],
+        body_pos_w=[np.stack([r[1] for r in e]) for e in rec],
+        body_quat_w=[np.stack([r[2] for r in e]) for e in rec],
+        ended_by=ended,
+        reward_sums=sums,
+    )
+
+
+def rollout_motion(env: TrackingEnv, rollout: Rollout, i: int, settings: dict) -> RobotMotion:
+    """Env `i`'s rollout as a robot motion (50 fps) with its object, for the viewer."""
+    ref = env.references[int(rollout.motion_index[i])]
+    m = ref.motion
+    nb = len(ref.body_names)
+    nq_robot = 7 + len(ref.joint_names)
+    obj = {}
+    if env._object_body is not None and m is not None and m.has_object:
+        o = env._object_body
+        obj = {
+            "object_name": m.object_name,
+            "object_pos_w": rollout.body_pos_w[i][:, o].astype(np.float64),
+            "object_quat_w": rollout.body_quat_w[i][:, o].astype(np.float64),
+            "object_mesh_vertices": m.object_mesh_vertices,
+            "object_mesh_faces": m.object_mesh_faces,
+        }
+    return RobotMotion(
+        fps=ref.fps,
+        qpos=rollout.qpos[i][:, :nq_robot].astype(np.float64),
+        joint_names=ref.joint_names,
+        body_names=ref.body_names,
+        body_pos_w=rollout.body_pos_w[i][:, :nb].astype(np.float64),
+        body_quat_w=rollout.body_quat_w[i][:, :nb].astype(np.float64),
+        robot=m.robot if m is not None else "",
+        source=ref.source,
+        settings=settings,
+        **obj,
+    )
+
+
+def tracking_errors(env: TrackingEnv, rollout: Rollout, i: int) -> dict[str, float]:
+    """Mean errors of env `i` against its reference over the rollout: root position (m),
+    joint positions (rad, mean absolute), object position (m)."""
+    ref = env.references[int(rollout.motion_index[i])]
+    t = len(rollout.qpos[i])
+    frames = np.minimum(rollout.start_frame[i] + np.arange(t), ref.num_frames - 1)
+    ref_root = ref.body_pos_w[frames, 0].numpy()
+    out = {
+        "root_pos_error_m": float(
+            np.linalg.norm(rollout.body_pos_w[i][:, 0] - ref_root, axis=1).mean()
+        ),
+        "joint_error_rad": float(
+            np.abs(
+                rollout.qpos[i][:, 7 : 7 + len(ref.joint_names)] - ref.joint_pos[frames].numpy()
+            ).mean()
+        ),
+    }
+    if env._object_body is not None and ref.has_object:
+        o = env._object_body
+        err = rollout.body_pos_w[i][:, o] - ref.object_pos_w[frames].numpy()
+        out["object_pos_error_m"] = float(np.linalg.norm(err, axis=1).mean())
+    return out
+
+
+def write_reference_files(
+    ref: ReferenceMotion, out_dir: Path, motion: RobotMotion | None = None
+) -> list[Path]:
+    """`<clip>.npz` (`motion`, default the reference at the policy rate) and
+    `<clip>.commands.npz` (its command stream) in `out_dir`, atomically."""
+    motion = ref.motion if motion is None else motion
+    if motion is None:
+        raise ConfigError(f"{ref.source}: the reference has no motion to write")
+    v = ref.command_v.cpu().numpy().astype(np.float64)
+    c = ref.contact_phase.cpu().numpy()
+    stream = CommandStream(
+        clip=ref.name,
+        fps=ref.fps,
+        v=v,
+        c=c.astype(np.uint8),
+        times_s=np.arange(ref.num_frames) / ref.fps,
+        v_raw=v,
+        contact_raw=c > 0.5,
+        source=ref.source,
+    )
+    paths = [out_dir / f"{ref.name}.npz", out_dir / f"{ref.name}.commands.npz"]
+    motion.save(paths[0])
+    write_commands_npz(stream, paths[1])
+    return paths
+
+
+def write_rollout(env: TrackingEnv, rollout: Rollout, out_dir: str | Path, settings: dict) -> dict:
+    """Write the rollout files (module doc) into `out_dir`; returns the summary written to
+    `<clip>.rollout.json`. Files are written atomically."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict = {"settings": settings, "envs": []}
+    written_refs: set[int] = set()
+    for i in range(env.num_envs):
+        mi = int(rollout.motion_index[i])
+        ref = env.references[mi]
+        if mi not in written_refs and ref.motion is not None:
+            write_reference_files(ref, out)
+            written_refs.add(mi)
+        name = f"{ref.name}.rollout.npz" if i == 0 else f"{ref.name}.rollout_{i}.npz"
+        rollout_motion(env, rollout, i, {**settings, "env": i}).save(out / name)
+        summary["envs"].append(
+            {
+                "env": i,
+                "file": name,
+                "clip": ref.name,
+                "start_frame": int(rollout.start_frame[i]),
+                "steps": len(rollout.qpos[i]) - 1,
+                "duration_s": (len(rollout.qpos[i]) - 1) * env.step_dt_s,
+                "ended_by": rollout.ended_by[i],
+                "reward_sums": rollout.reward_sums[i],
+                **tracking_errors(env, rollout, i),
+            }
+        )
+    clips = sorted({e["clip"] for e in summary["envs"]})
+    path = out / f"{clips[0]}.rollout.json"
+    with atomic_path(path, suffix=".json") as tmp:
+        Path(tmp).write_text(json.dumps(summary, indent=2))
+    summary["path"] = str(path)
+    return summary

@@ -1,0 +1,313 @@
+"""The tracking task on the real retargeted OMOMO clip: references, resets, observations,
+rewards, terminations, randomization and the standing controller."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from hoidata.errors import ConfigError, MotionError
+from sim import observations as ob
+from sim import terminations as term
+from sim.quat import quat_apply, quat_conj, quat_mul, quat_to_rot6d, tilt_angle, yaw_quat
+from sim.randomization import RandomizationConfig
+from sim.reference import load_reference
+from sim.task import TaskConfig, TrackingEnv
+
+pytestmark = pytest.mark.slow
+
+
+def _random_quat(n: int, seed: int = 0) -> torch.Tensor:
+    q = torch.randn(n, 4, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    return q / q.norm(dim=-1, keepdim=True)
+
+
+# -- rotation helpers --------------------------------------------------------------------
+
+
+def test_quat_helpers_against_rotation_matrices():
+    from scipy.spatial.transform import Rotation
+
+    q = _random_quat(64)
+    r = Rotation.from_quat(q[:, [1, 2, 3, 0]].numpy())  # scipy is xyzw
+    v = torch.randn(64, 3, dtype=torch.float64)
+    np.testing.assert_allclose(quat_apply(q, v).numpy(), r.apply(v.numpy()), atol=1e-12)
+    mat = r.as_matrix()
+    np.testing.assert_allclose(
+        quat_to_rot6d(q).numpy(), np.concatenate([mat[:, :, 0], mat[:, :, 1]], 1), atol=1e-12
+    )
+    p = _random_quat(64, seed=1)
+    both = Rotation.from_quat(p[:, [1, 2, 3, 0]].numpy()) * r
+    np.testing.assert_allclose(
+        quat_apply(quat_mul(p, q), v).numpy(), both.apply(v.numpy()), atol=1e-12
+    )
+    np.testing.assert_allclose(quat_apply(quat_conj(q), quat_apply(q, v)).numpy(), v, atol=1e-12)
+    # yaw_quat keeps the heading of the x axis and drops the tilt
+    x = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64).expand(64, 3)
+    hx = quat_apply(q, x)[:, :2]
+    yx = quat_apply(yaw_quat(q), x)
+    np.testing.assert_allclose(yx[:, 2].numpy(), 0.0, atol=1e-12)
+    np.testing.assert_allclose(
+        torch.atan2(yx[:, 1], yx[:, 0]).numpy(), torch.atan2(hx[:, 1], hx[:, 0]).numpy(), atol=1e-9
+    )
+    assert torch.allclose(
+        tilt_angle(q, quat_mul(yaw_quat(p), q)), torch.zeros(64, dtype=q.dtype), atol=1e-6
+    )
+
+
+def test_relative_pose_round_trip_and_fixed_points():
+    root_p, root_q = torch.randn(8, 3, dtype=torch.float64), _random_quat(8)
+    pos, quat = torch.randn(8, 5, 3, dtype=torch.float64), _random_quat(40, 2).reshape(8, 5, 4)
+    pos_b, quat_b = ob.relative_pose(root_p, root_q, pos, quat)
+    rq = root_q[:, None].expand(-1, 5, -1)
+    torch.testing.assert_close(quat_apply(rq, pos_b) + root_p[:, None], pos)
+    torch.testing.assert_close(
+        quat_apply(quat_mul(rq, quat_b), torch.ones(8, 5, 3).double()),
+        quat_apply(quat, torch.ones(8, 5, 3).double()),
+    )
+    # points carried from the reference object onto itself stay put; onto a moved object
+    # they move rigidly with it
+    obj_p, obj_q = torch.randn(8, 3, dtype=torch.float64), _random_quat(8, 3)
+    pts = torch.randn(8, 2, 3, dtype=torch.float64)
+    torch.testing.assert_close(ob.object_fixed_points_w(obj_p, obj_q, obj_p, obj_q, pts), pts)
+    shift = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
+    moved = ob.object_fixed_points_w(obj_p + shift, obj_q, obj_p, obj_q, pts)
+    torch.testing.assert_close(moved, pts + shift)
+
+
+def test_future_reference_of_the_current_pose():
+    n, j = 4, 29
+    root_p, root_q = torch.randn(n, 3), _random_quat(n).float()
+    vel = torch.randn(n, 3)
+    jp = torch.randn(n, 2, j)
+    out = ob.future_reference(
+        root_p,
+        root_q,
+        root_p[:, None].expand(-1, 2, -1),
+        root_q[:, None].expand(-1, 2, -1),
+        vel[:, None].expand(-1, 2, -1),
+        jp,
+    ).reshape(n, 2, 12 + j)
+    torch.testing.assert_close(out[..., :3], torch.zeros(n, 2, 3), atol=1e-6, rtol=0)
+    eye6 = torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(n, 2, 6)
+    torch.testing.assert_close(out[..., 3:9], eye6, atol=1e-6, rtol=0)
+    torch.testing.assert_close(out[..., 12:], jp)
+
+
+def test_termination_terms():
+    q = torch.tensor([[1.0, 0, 0, 0]] * 3)
+    ref_p = torch.tensor([[0.0, 0, 0.78]] * 3)
+    p = torch.tensor([[0.0, 0, 0.78], [0.0, 0, 0.4], [5.0, 0, 0.7]])
+    assert term.fell(p, q, ref_p, q).tolist() == [False, True, False]
+    tilted = torch.tensor([[np.cos(0.6), np.sin(0.6), 0, 0]] * 3, dtype=torch.float32)
+    assert term.fell(ref_p, tilted, ref_p, q).all()  # 1.2 rad of roll
+    assert not term.fell(ref_p, quat_mul(torch.tensor([[0.0, 0, 0, 1]] * 3), q), ref_p, q).any()
+    obj = torch.tensor([[0.5, 0, 0.0], [0.5, 0, 0.0], [1.0, 0, 0.0]])
+    ref_obj = torch.tensor([[0.5, 0, 0.0]] * 3)
+    c = torch.tensor([1.0, 0.0, 1.0])
+    assert term.object_lost(obj, ref_obj, c).tolist() == [False, False, True]
+    assert term.clip_end(torch.tensor([3, 4]), torch.tensor([5, 5])).tolist() == [False, True]
+
+
+# -- the task on the real clip -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def motion_path(omomo_retarget, tmp_path_factory):
+    path = tmp_path_factory.mktemp("task") / "sub3_largebox_003.npz"
+    omomo_retarget.motion.save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(motion_path):
+    return load_reference(motion_path)
+
+
+@pytest.fixture(scope="module")
+def task_cfg(motion_path, tmp_path_factory):
+    return TaskConfig(motions=(motion_path,), cache_dir=tmp_path_factory.mktemp("cache"))
+
+
+def test_reference_at_the_policy_rate(reference, omomo_retarget):
+    src = omomo_retarget.motion
+    assert reference.fps == 50.0
+    assert reference.num_frames == int(np.floor((src.num_frames - 1) / src.fps * 50 + 1e-9)) + 1
+    assert reference.command_v.shape == (reference.num_frames, 3)
+    assert set(torch.unique(reference.contact_phase).tolist()) == {0.0, 1.0}
+    # velocities integrate back to positions
+    dp = (reference.body_pos_w[2:, 0] - reference.body_pos_w[:-2, 0]) * 25.0
+    torch.testing.assert_close(reference.body_lin_vel_w[1:-1, 0], dp, atol=1e-4, rtol=0)
+    assert reference.has_object and reference.object_pos_w.shape == (reference.num_frames, 3)
+
+
+def test_reference_rejects_commands_of_another_clip(motion_path, tmp_path):
+    bad = tmp_path / "x.commands.npz"
+    np.savez(bad, fps=np.array(50.0), v=np.zeros((7, 3)), c=np.zeros(7), t_s=np.arange(7) / 50)
+    with pytest.raises(MotionError, match="rerun `vaic commands`"):
+        load_reference(motion_path, commands_path=bad)
+    with pytest.raises(MotionError, match="joint_names"):
+        load_reference(motion_path, joint_names=("a_joint",))
+
+
+@pytest.fixture(scope="module")
+def env(task_cfg, reference):
+    e = TrackingEnv(task_cfg, 4, seed=3, references=[reference])
+    yield e
+    e.close()
+
+
+def test_reset_puts_robot_and_object_in_the_reference_state(env, reference):
+    env.reset()
+    s = env.state
+    g = env.lib.index(env.motion, env.frame)
+    torch.testing.assert_close(
+        s.body_pos_w[:, : len(reference.body_names)], reference.body_pos_w[g], atol=2e-3, rtol=0
+    )
+    torch.testing.assert_close(s.joint_pos, reference.joint_pos[g], atol=1e-5, rtol=0)
+    o = env._object_body
+    torch.testing.assert_close(s.body_pos_w[:, o], reference.object_pos_w[g], atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        s.body_lin_vel_w[:, 0], reference.body_lin_vel_w[g, 0], atol=1e-4, rtol=0
+    )
+    assert (env.frame < reference.num_frames - 1).all()
+
+
+def test_observation_groups(env, task_cfg):
+    obs = env.reset()
+    n, j, b = 4, 29, 30
+    k = len(task_cfg.future_steps)
+    p = task_cfg.template_points
+    hist = task_cfg.history_steps * (2 * j + 3)
+    teacher = (
+        hist + 6 + 6 * b + k * (12 + j) + 1 + 15 + 3 * p + 6 + 1 + 6 + 3 + len(env.dynamics_names)
+    )
+    student = hist + 3 + 23 * task_cfg.action_history + 3 + 1 + 3 * p
+    assert env.obs_shapes == {
+        "teacher": (n, teacher),
+        "student": (n, student),
+        "depth": (n, 1, 36, 64),
+    }
+    for v in obs.values():
+        assert torch.isfinite(v).all()
+    assert (obs["depth"] == 0).all()  # zero_fill by default
+    # the student's template is the object's canonical template, the same in every env
+    tpl = obs["student"][:, -3 * p :]
+    torch.testing.assert_close(tpl, tpl[:1].expand_as(tpl))
+    torch.testing.assert_close(
+        tpl[0].reshape(p, 3), torch.as_tensor(env.object_asset.template()[:p], dtype=torch.float32)
+    )
+
+
+def _track_reference(env) -> torch.Tensor:
+    ref = env._ref(env.frame + 1)
+    return (ref["joint_pos"] - env.state.joint_pos)[:, env.backend.scene.action_joint_ids]
+
+
+def test_rewards_high_near_the_reference_and_episode_bookkeeping(env):
+    env.reset()
+    obs, reward, done, extras = env.step(_track_reference(env))
+    terms = extras["reward_terms"]
+    w = env.cfg.rewards
+    assert terms["joint_pos_prior"].min() > 0.9 * w.joint_pos_prior
+    assert terms["root_height_prior"].min() > 0.9 * w.root_height_prior
+    assert terms["object_pos_tracking"].min() > 0.8 * w.object_pos_tracking
+    assert torch.allclose(reward, sum(terms.values()))
+    assert not done.any()
+    # far from the reference joints, the prior drops
+    env.reset()
+    _, _, _, extras = env.step(torch.full((4, 23), 0.5))
+    assert (extras["reward_terms"]["joint_pos_prior"] < terms["joint_pos_prior"]).all()
+
+
+def test_fall_terminates_and_clip_end_times_out(task_cfg, reference):
+    e = TrackingEnv(
+        dataclasses.replace(task_cfg, random_start=False), 2, seed=0, references=[reference]
+    )
+    try:
+        # env 1 is put at the clip's second-to-last frame: one step reaches the end
+        e.frame[1] = reference.num_frames - 2
+        qpos = e.backend.qpos
+        qpos[0, 2] -= 0.4  # env 0: pelvis 40 cm below the reference
+        e.backend.reset([0], qpos=qpos[:1])
+        _, _, done, extras = e.step(torch.zeros(2, 23))
+        assert extras["terminated"].tolist() == [True, False]
+        assert extras["time_outs"].tolist() == [False, True]
+        assert done.all() and "episode" in extras
+        assert e.frame[0] == 0 and e.episode_length.tolist() == [0, 0]  # both were reset
+    finally:
+        e.close()
+
+
+def test_same_seed_same_rollout(task_cfg, reference):
+    cfg = dataclasses.replace(task_cfg, randomization=RandomizationConfig())
+    outs = []
+    for _ in range(2):
+        e = TrackingEnv(cfg, 3, seed=11, references=[reference])
+        acts = torch.randn(20, 3, 23, generator=torch.Generator().manual_seed(5)) * 0.05
+        seq = []
+        for a in acts:
+            obs, r, d, _ = e.step(a)
+            seq.append((obs["teacher"].clone(), obs["student"].clone(), r.clone(), d.clone()))
+        e.close()
+        outs.append(seq)
+    for a, b in zip(*outs, strict=True):
+        for x, y in zip(a, b, strict=True):
+            assert torch.equal(x, y)
+    e = TrackingEnv(dataclasses.replace(cfg), 3, seed=12, references=[reference])
+    obs, *_ = e.step(torch.zeros(3, 23))
+    e.close()
+    assert not torch.equal(obs["teacher"], outs[0][0][0])
+
+
+def test_randomized_task_observes_its_dynamics(task_cfg, reference):
+    e = TrackingEnv(
+        dataclasses.replace(task_cfg, randomization=RandomizationConfig()),
+        3,
+        seed=1,
+        references=[reference],
+    )
+    try:
+        k = len(e.dynamics_names)
+        dyn = e.obs["teacher"][:, -k:]
+        assert not torch.equal(dyn[0], dyn[1])  # per-env draws
+        kp = [i for i, n in enumerate(e.dynamics_names) if n.startswith("kp_scale/")]
+        assert ((dyn[:, kp] >= 0.9 - 1e-6) & (dyn[:, kp] <= 1.1 + 1e-6)).all()
+        assert e._delay is not None and e._delay.delays.min() >= 2 and e._delay.delays.max() <= 6
+    finally:
+        e.close()
+
+
+def test_depth_in_the_student_observation(task_cfg, reference):
+    from sim.depth import DepthCameraConfig
+
+    cfg = dataclasses.replace(task_cfg, depth=DepthCameraConfig())
+    e = TrackingEnv(cfg, 2, seed=0, references=[reference])
+    try:
+        obs, *_ = e.step(torch.zeros(2, 23))
+        d = obs["depth"]
+        assert d.shape == (2, 1, 36, 64)
+        valid = d[d > 0]
+        # the floor ahead of the torso camera: within the camera's clamp, not all equal
+        assert valid.numel() > 0.5 * d.numel()
+        assert valid.min() >= 0.1 - 1e-6 and valid.max() <= 3.0 + 1e-6 and valid.std() > 0.05
+    finally:
+        e.close()
+
+
+def test_task_config_errors(task_cfg, reference):
+    with pytest.raises(ConfigError, match="future_steps"):
+        TaskConfig(future_steps=(0,))
+    with pytest.raises(ConfigError, match="motions is empty"):
+        TrackingEnv(TaskConfig(), 1)
+    with pytest.raises(ConfigError, match="valid backends: cpu, warp"):
+        TrackingEnv(task_cfg, 1, references=[reference], backend="gpu")
+    e = TrackingEnv(task_cfg, 2, references=[reference])
+    try:
+        with pytest.raises(ConfigError, match=r"shape \(2, 23\)"):
+            e.step(torch.zeros(2, 29))
+    finally:
+        e.close()
