@@ -15,7 +15,10 @@ the same quality report (`retarget.quality.compute_quality`) on the same scene:
    ignored), a small PostureTask, ConfigurationLimit only, iterated to convergence each
    frame and warm-started from the previous frame.
 
-Each method runs once to warm up, then `--repeat` times; the best run is reported. See
+One warm-up round, then `--repeat` rounds, each running every method once (so that the
+shared machine's load changes hit all methods alike); the best run of each is reported.
+The warm-up's wall time is printed too: for `vaic batch` it is the first call in the
+process, which loads (or, with no cache yet, compiles) its numba kernels. See
 bench/README.md.
 """
 
@@ -91,7 +94,7 @@ BASELINE_ITERATIONS = 10
 HOLOSOMA_JERK_RADPS3 = 202.0
 #: Throughput target of 'vaic batch' on one core (frames/s).
 TARGET_FPS = 300.0
-#: Speed-up target of 'vaic batch' over the baseline.
+#: Speed-up target of 'vaic batch' over the converged per-frame baseline (BASELINE_FULL).
 TARGET_SPEEDUP = 5.0
 
 Progressor = Callable[[int, int], None]
@@ -310,16 +313,18 @@ def bench_clip(
     methods: tuple[str, ...] = METHODS,
     baseline_iterations: int = BASELINE_ITERATIONS,
 ) -> list[MethodBench]:
+    """One warm-up round, then `repeat` rounds; each round runs every method once, so that
+    a change in the machine's load during the benchmark hits all methods alike."""
     wrist_dist = None
     if clip.object is not None and clip.object.has_mesh:
         wrist_dist = human_wrist_object_distance(clip)
-    out = []
     step_task = bar.add_task("", total=1)
-    for method in methods:
-        runs: list[dict[str, float]] = []
-        result = None
-        for k in range(repeat + 1):
-            label = "warm-up" if k == 0 else f"run {k}/{repeat}"
+    runs: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
+    first_call: dict[str, float] = {}
+    results: dict[str, RetargetResult] = {}
+    for k in range(repeat + 1):
+        label = "warm-up" if k == 0 else f"run {k}/{repeat}"
+        for method in methods:
             unit = "iterations" if method == BATCH else "frames"
             bar.update(step_task, description=f"  {method}: {label} ({unit})", completed=0, total=1)
 
@@ -329,26 +334,33 @@ def bench_clip(
             tick = time.perf_counter()
             result = run_method(method, clip, on_step, baseline_iterations)
             wall = time.perf_counter() - tick
-            if k > 0:
+            if k == 0:
+                # The first call in this process: for vaic batch it includes loading (or,
+                # without a cache, compiling) the numba kernels.
+                first_call[method] = wall
+            else:
                 timings = dict(result.timings)
                 timings["wall_s"] = wall
                 timings["core_s"] = core_seconds(method, result.timings)
-                runs.append(timings)
+                runs[method].append(timings)
+            results[method] = result
             bar.advance(runs_task)
-        assert result is not None
+    out = []
+    for method in methods:
+        result = results[method]
         report = compute_quality(
             result.scene,
             result.motion,
             human_wrist_dist_m=wrist_dist,
             keypoint_error_m=result.keypoint_error_m,
         )
-        extra: dict[str, float] = {}
+        extra: dict[str, float] = {"first_call_s": first_call[method]}
         if isinstance(result, BaselineResult):
             extra["iterations_mean"] = float(result.iterations.mean())
             cap = FULL_ITERATIONS if method == BASELINE_FULL else baseline_iterations
             extra["iterations_capped_share"] = float(np.mean(result.iterations[1:] >= cap))
             extra["iterations_cap"] = float(cap)
-        out.append(MethodBench(method, clip.num_frames, runs, report, extra))
+        out.append(MethodBench(method, clip.num_frames, runs[method], report, extra))
     bar.remove_task(step_task)
     return out
 
@@ -376,7 +388,10 @@ QUALITY_COLUMNS: tuple[tuple[str, str, float, str], ...] = (
 
 
 def speedup(benches: list[MethodBench], bench: MethodBench) -> float:
-    base = next((b for b in benches if b.method == BASELINE), None)
+    """frames/s over the converged per-frame baseline's (the issue's reference: the
+    per-frame IK solved to convergence), or the GMR-style one's where that did not run."""
+    by_name = {b.method: b for b in benches}
+    base = by_name.get(BASELINE_FULL, by_name.get(BASELINE))
     return math.nan if base is None else bench.frames_per_s / base.frames_per_s
 
 
@@ -387,7 +402,8 @@ def results_table(rows: list[tuple[str, list[MethodBench]]], repeat: int, cpu: s
             f"frames/s: frames / (targets + solve + post) for vaic, frames / IK loop for the "
             f"baseline; model compilation excluded for all. e2e s: wall time of the whole "
             f"method, compilation included, quality report excluded. Best of {repeat} runs "
-            f"after a warm-up, {cpu}. Speed-up: frames/s over the baseline's."
+            f"after a warm-up, {cpu}. Speed-up: frames/s over the converged baseline's "
+            f"('{BASELINE_FULL}'; the GMR-style one's is below the tables)."
         ),
     )
     table.add_column("clip", no_wrap=True)
@@ -437,7 +453,7 @@ TARGETS: tuple[tuple[str, str, str, float, float, str], ...] = (
         "rad/s³",
     ),
     ("frames/s on one core", "fps", ">=", TARGET_FPS, 1.0, ""),
-    ("speed-up vs the baseline", "speedup", ">=", TARGET_SPEEDUP, 1.0, "x"),
+    ("speed-up vs the converged baseline", "speedup", ">=", TARGET_SPEEDUP, 1.0, "x"),
 )
 
 
@@ -638,6 +654,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"at the {base.extra['iterations_cap']:.0f}-iteration cap; vaic batch is "
                 f"{batch.frames_per_s / base.frames_per_s:.1f}x its frames/s.[/dim]"
             )
+        out.print(
+            f"[dim]{clip_name}: vaic batch's first call in this process (the warm-up, "
+            f"not timed above) took {batch.extra['first_call_s']:.2f} s against "
+            f"{batch.end_to_end_s:.2f} s later: it loads its numba kernels from the on-disk "
+            f"cache, or compiles them (once per environment, about 20 s on this machine) "
+            f"where there is none yet.[/dim]"
+        )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(to_json(rows, args.repeat, cpu), indent=2) + "\n")

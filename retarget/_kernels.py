@@ -347,21 +347,29 @@ def self_rows(
 ):
     """The self penalty on MuJoCo's collision pairs: bounding spheres first, then the
     closest points of the two axes (`hoidata.segments.closest_points_segments`)."""
-    t_count = a_w.shape[0]
+    t_count, g_count = a_w.shape[0], a_w.shape[1]
+    k_count = pairs.shape[0]
     nv = grad.shape[1]
     row = np.zeros(nv)
     idx = np.empty(2 * nv, dtype=np.int64)
     c1 = np.empty(3)
     c2 = np.empty(3)
+    lim2 = np.empty(k_count)
+    for k in range(k_count):
+        gi, gj = pairs[k, 0], pairs[k, 1]
+        lim = radius[gi] + half[gi] + radius[gj] + half[gj] + reach
+        lim2[k] = lim * lim
+    mid = np.empty((g_count, 3))
     for t in range(t_count):
-        for k in range(pairs.shape[0]):
-            gi, gj = pairs[k, 0], pairs[k, 1]
-            lim = radius[gi] + half[gi] + radius[gj] + half[gj] + reach
-            d2 = 0.0
+        for g in range(g_count):
             for i in range(3):
-                d = 0.5 * (a_w[t, gi, i] + b_w[t, gi, i] - a_w[t, gj, i] - b_w[t, gj, i])
-                d2 += d * d
-            if not d2 < lim * lim:
+                mid[g, i] = 0.5 * (a_w[t, g, i] + b_w[t, g, i])
+        for k in range(k_count):
+            gi, gj = pairs[k, 0], pairs[k, 1]
+            dx = mid[gi, 0] - mid[gj, 0]
+            dy = mid[gi, 1] - mid[gj, 1]
+            dz = mid[gi, 2] - mid[gj, 2]
+            if not dx * dx + dy * dy + dz * dz < lim2[k]:
                 continue
             p1, q1, p2, q2 = a_w[t, gi], b_w[t, gi], a_w[t, gj], b_w[t, gj]
             a = e = f = c = bb = 0.0
