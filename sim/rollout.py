@@ -13,14 +13,15 @@ states; `write_rollout` writes, into one folder the viewer opens (`vaic view OUT
 
 Policies (`make_policy`): `zero` (hold the current pose), `random` (uniform residuals),
 `track` (PD towards the next reference joint positions: open-loop replay), `stand` (the
-standing controller of `sim.standing`), or a TorchScript file mapping one observation
-group (N, D) to actions (N, 23).
+standing controller of `sim.standing`), or a policy file mapping one observation group
+(N, D) to actions (N, 23): an exported program (`torch.export.save`, `.pt2`) or TorchScript.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def make_policy(
     random_scale: float = 0.1,
     seed: int = 0,
 ) -> Policy:
-    """The policy `name` (one of `POLICIES`, or a TorchScript file) for `env`: a function
+    """The policy `name` (one of `POLICIES`, or a `.pt2` / TorchScript file) for `env`: a function
     of the observation dict returning (N, 23) actions."""
     n, a = env.num_envs, env.num_actions
     if name == "zero":
@@ -72,15 +73,23 @@ def make_policy(
     path = Path(name)
     if not path.is_file():
         raise ConfigError(
-            f"unknown policy '{name}': expected one of {', '.join(POLICIES)} or a TorchScript file"
+            f"unknown policy '{name}': expected one of {', '.join(POLICIES)} or a policy file "
+            "(.pt2 from torch.export.save, or TorchScript)"
         )
     try:
-        module = torch.jit.load(str(path), map_location=env.device)
+        if path.suffix == ".pt2":
+            module = torch.export.load(str(path)).module()
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                module = torch.jit.load(str(path), map_location=env.device)
     except Exception as exc:  # noqa: BLE001 - any load failure is the file's fault
         raise InputError(
-            f"not a TorchScript policy: {type(exc).__name__}: {exc}", path=path
+            f"not a policy file (torch.export .pt2 or TorchScript): {type(exc).__name__}: {exc}",
+            path=path,
         ) from None
-    module.eval()
+    if hasattr(module, "eval") and path.suffix != ".pt2":
+        module.eval()
     if obs_group not in env.obs:
         raise ConfigError(f"unknown observation group '{obs_group}'; groups: {', '.join(env.obs)}")
 

@@ -30,9 +30,10 @@ class SimCommand:
     """Folder of the written motion files."""
     policy: str = "track"
     """rollout: zero, random, track (PD towards the next reference pose), stand (the
-    standing controller), or a TorchScript file mapping --obs-group to (N, 23) actions."""
+    standing controller), or a policy file mapping --obs-group (N, D) to (N, 23) actions:
+    a torch.export program (.pt2) or TorchScript."""
     obs_group: Literal["teacher", "student"] = "student"
-    """rollout: the observation group a TorchScript policy takes."""
+    """rollout: the observation group a policy file takes."""
     num_envs: int = 1
     """rollout: parallel envs (each writes OUT/<clip>.rollout_<k>.npz)."""
     random_start: bool = False
@@ -145,7 +146,8 @@ def _rollout(cmd: SimCommand) -> int:
         )
     console = Console()
     console.print(table)
-    console.print(f"wrote {cmd.out}/ ({summary['path']}); compare with: vaic view {cmd.out}")
+    print(f"wrote {cmd.out}/ ({summary['path']})")
+    print(f"compare with: vaic view {cmd.out}")
     return 0
 
 

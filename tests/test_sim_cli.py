@@ -1,0 +1,94 @@
+"""`vaic sim play|rollout` on the real retargeted clip: the files the viewer compares."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from hoidata.motion import RobotMotion
+from vaic.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def motion_path(omomo_retarget, tmp_path_factory):
+    path = tmp_path_factory.mktemp("simcli") / "sub3_largebox_003.npz"
+    omomo_retarget.motion.save(path)
+    return path
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("VAIC_CACHE", str(tmp_path_factory.getbasetemp() / "vaic-cache"))
+
+
+def test_rollout_writes_reference_and_ghost_tracks_for_the_viewer(motion_path, tmp_path, capsys):
+    out = tmp_path / "sim"
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", "track", "--num-envs", "2", "--max-steps", "40", "--randomize", "--seed", "3"])  # fmt: skip
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "vaic sim rollout --policy track" in printed and f"vaic view {out}" in printed
+    clip = "sub3_largebox_003"
+    ref = RobotMotion.load(out / f"{clip}.npz")
+    assert ref.fps == 50.0 and ref.has_object
+    summary = json.loads((out / f"{clip}.rollout.json").read_text())
+    assert [e["file"] for e in summary["envs"]] == [f"{clip}.rollout.npz", f"{clip}.rollout_1.npz"]
+    for e in summary["envs"]:
+        ghost = RobotMotion.load(out / e["file"])
+        assert ghost.num_frames == e["steps"] + 1 <= 41
+        assert ghost.body_names == ref.body_names and ghost.has_object
+        # the rollout starts in the reference's first frame (robot and object)
+        np.testing.assert_allclose(ghost.body_pos_w[0], ref.body_pos_w[0], atol=2e-3)
+        np.testing.assert_allclose(ghost.object_pos_w[0], ref.object_pos_w[0], atol=1e-4)
+        assert e["ended_by"] in ("terminated", "clip end", "step limit")
+        assert "alive" in e["reward_sums"] and e["root_pos_error_m"] >= 0
+    # the viewer groups them: the reference is the main track, the rollouts its ghosts
+    from web.catalog import Catalog
+
+    scan = Catalog([str(out)]).scan()
+    (group,) = scan.clips.values()
+    assert group.primary.path.name == f"{clip}.npz"
+    assert sorted(g.path.name for g in group.ghosts) == [
+        f"{clip}.rollout.npz",
+        f"{clip}.rollout_1.npz",
+    ]
+
+
+def test_an_exported_policy_file_and_bad_policies(motion_path, tmp_path, capsys):
+    class Zero(torch.nn.Module):
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return torch.zeros(obs.shape[0], 23)
+
+    policy = tmp_path / "zero.pt2"
+    n_student = 573  # the student group's width with the default TaskConfig (docs/task.md)
+    torch.export.save(torch.export.export(Zero(), (torch.zeros(1, n_student),)), str(policy))
+    out = tmp_path / "sim"
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--max-steps", "5"])  # fmt: skip
+    assert code == 0
+    assert json.loads((out / "sub3_largebox_003.rollout.json").read_text())["envs"][0]["steps"] == 5
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", "dance"])
+    assert code == 2 and "unknown policy 'dance'" in capsys.readouterr().err
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a model")
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(junk)])
+    err = capsys.readouterr().err
+    assert code == 2 and str(junk) in err and "not a policy file" in err
+    code = main(["sim", "rollout", str(tmp_path / "missing.npz"), "--out", str(out)])
+    assert code == 2 and "no such motion file" in capsys.readouterr().err
+
+
+def test_play_replays_the_reference_in_the_task_scene(motion_path, tmp_path):
+    out = tmp_path / "play"
+    assert main(["sim", "play", str(motion_path), "--out", str(out), "--no-serve"]) == 0
+    summary = json.loads((out / "sub3_largebox_003.play.json").read_text())
+    # the retargeted clip starts cleanly in simulation: nothing deep in the floor or the box
+    assert summary["max_floor_penetration_m"] < 0.005
+    assert summary["max_object_penetration_m"] < 0.005
+    assert summary["contact_phase_s"] > 4.0
+    replay = RobotMotion.load(out / "sub3_largebox_003.npz")
+    assert replay.fps == 50.0 and replay.num_frames == summary["frames"]
+    assert (out / "sub3_largebox_003.commands.npz").is_file()
