@@ -1,23 +1,46 @@
-"""Benchmark the CPU backend against a bare `mj_step` loop of the same scene.
+"""Benchmark the CPU backend, its depth camera and the tracking task against a bare
+`mj_step` loop of the same scene, in the same run.
 
-    python bench/sim.py [--envs 1 16 64] [--steps 100] [--repeat 3]
+    python bench/sim.py [--envs 1 16 64] [--steps 100] [--repeat 3] [--threads T]
+                        [--task-steps 20] [--no-depth] [--no-task] [--json PATH]
 
-For each number of envs N, both run the same trajectories: `CpuBackend.step` with fixed
-pseudo-random residual actions (episodes of 25 policy steps, reset to qpos0 between
-them), and a bare loop over N MjData calling `mujoco.mj_step(model, data)` once per
-physics substep (4 per policy step) with the ctrl our backend used (recorded in a
-warm-up run; MuJoCo is deterministic, so both simulate the same states and contacts).
-Only stepping is timed (time.perf_counter), resets are not. The best of `--repeat` runs
-is reported as environment (policy) steps per second, and ours / bare (both on one
-thread). An extra column shows our backend with `--threads` threads (default: the CPU
-cores, at most 8) for N > 1; the bare loop has no threaded counterpart.
+Rows, for each number of envs N (docs/sim.md, "Benchmark"):
+
+- `bare mj_step loop (G1 scene)`: the limit. A loop over N MjData calling
+  `mujoco.mj_step(model, data)` once per physics substep (4 per policy step) with the ctrl
+  `CpuBackend` used (recorded in a warm-up run; MuJoCo is deterministic, so both simulate
+  the same states and contacts; the final qpos is compared).
+- `CpuBackend.step`: fixed pseudo-random residual actions (episodes of 25 policy steps,
+  reset to qpos0 between them, resets not timed); `--threads` T > 1 adds a row with a
+  T-thread pool (the bare loop has no threaded counterpart, its % is of one thread).
+- `CpuBackend.step + depth`: the same, and after each step every env's
+  `sim.depth.DepthSensor(DepthCameraConfig())` (the noisy 64x36 camera) is updated and
+  read, as `sim.task.TrackingEnv._depth_images` does.
+- `bare mj_step loop (task scene)`: the task's scene (the G1 and the object), replaying the
+  ctrl of the timed `TrackingEnv.step, no depth` run from the same states (the task's
+  resets are restored untimed), so the task rows compare like with like.
+- `TrackingEnv.step, no depth` / `TrackingEnv.step + depth`: the full task (observations,
+  rewards, terminations and resets in torch) on the sub3_largebox_003 motion, retargeted
+  once into a temporary folder, with `DepthCameraConfig(zero_fill=True)` / the real camera,
+  random actions N(0, 0.05).
+
+The backend rows run `--steps` policy steps, best of `--repeat` (ours and the bare loop
+interleaved); the depth and task rows
+(slow) run max(`--task-steps`, ceil(320 / N)) steps after a 3-step warm-up, best of
+`--task-repeat` (default 1). Everything runs on one thread (BLAS and torch included) unless
+stated. Steps/s are environment (policy) steps per second, N x steps / stepping seconds.
+The exit status is 0 when `CpuBackend.step` reaches >= 70% of the bare loop for every N
+(the issue's target).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,24 +59,48 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sim.cpu_backend import CpuBackend  # noqa: E402
+from sim.depth import DepthCameraConfig, DepthSensor  # noqa: E402
 from sim.scene import SimScene, build_scene  # noqa: E402
 
 EPISODE = 25
+#: The depth and task rows run at least this many env steps (N x steps).
+MIN_ENV_STEPS = 320
+WARMUP_STEPS = 3
+DEFAULT_CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
+TARGET = 0.7
+STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+BARE = "bare mj_step loop (G1 scene)"
+OURS = "CpuBackend.step"
+DEPTH = "CpuBackend.step + depth"
+TASK_BARE = "bare mj_step loop (task scene)"
+TASK = "TrackingEnv.step, no depth"
+TASK_DEPTH = "TrackingEnv.step + depth"
 
 
 def make_actions(num_envs: int, steps: int, num_actions: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).normal(0.0, 0.05, (steps, num_envs, num_actions))
 
 
-def run_ours(backend: CpuBackend, actions: np.ndarray, record: bool = False):
-    """(seconds stepping, recorded targets (steps, N, J) or None)."""
+def run_ours(backend: CpuBackend, actions: np.ndarray, record: bool = False, sensors=None):
+    """(seconds stepping, recorded targets (steps, N, J) or None). With `sensors` (one
+    DepthSensor per env) each step also updates and reads every env's camera (timed)."""
     total = 0.0
     targets = np.empty((len(actions),) + backend.joint_targets.shape) if record else None
+    models = getattr(backend, "models", None) or [backend.model] * backend.num_envs
+    datas = backend.datas
     for t, a in enumerate(actions):
         if t % EPISODE == 0:
             backend.reset()
+            for s in sensors or ():
+                s.reset()
         start = time.perf_counter()
         backend.step(a)
+        if sensors is not None:
+            for i, s in enumerate(sensors):
+                d = datas[i]
+                s.update(models[i], d, float(d.time))
+                s.observe(float(d.time))
         total += time.perf_counter() - start
         if record:
             targets[t] = backend.joint_targets
@@ -80,67 +127,314 @@ def run_bare(scene: SimScene, datas: list, ctrl: np.ndarray) -> float:
     return total
 
 
-def bench(envs=(1, 16, 64), steps: int = 100, repeat: int = 3, threads: int = 1) -> list[dict]:
+def _get_state(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+    out = np.empty(mujoco.mj_stateSize(m, STATE))
+    mujoco.mj_getState(m, d, out, STATE)
+    return out
+
+
+def run_task(env, steps: int, seed: int = 0, record: bool = False):
+    """Step `env` (a TrackingEnv) `steps` times with random actions: (seconds stepping,
+    recording or None). The recording, for a bare replay: the envs' states before the first
+    step, the ctrl of every step (N, nu) and the states the task reset envs to after it."""
+    import torch
+
+    b = env.backend
+    m = b.scene.model
+    rng = np.random.default_rng(seed)
+    actions = torch.as_tensor(
+        rng.normal(0.0, 0.05, (steps, env.num_envs, env.num_actions)), dtype=torch.float32
+    )
+    rec = None
+    if record:
+        rec = {"start": [_get_state(m, d) for d in b.datas], "ctrl": [], "resets": []}
+        inner = b.step
+
+        def step(a):  # the ctrl before the task's resets overwrite it (an (N, nu) copy)
+            inner(a)
+            rec["ctrl"].append(np.stack([d.ctrl for d in b.datas]))
+
+        b.step = step
+    total = 0.0
+    try:
+        for t in range(steps):
+            start = time.perf_counter()
+            _, _, done, _ = env.step(actions[t])
+            total += time.perf_counter() - start
+            if record:
+                ids = torch.nonzero(done).reshape(-1).tolist()
+                rec["resets"].append({i: _get_state(m, b.datas[i]) for i in ids})
+    finally:
+        if record:
+            del b.step
+    if record:
+        rec["ctrl"] = np.stack(rec["ctrl"])
+        rec["final_qpos"] = b.qpos
+    return total, rec
+
+
+def run_task_bare(scene: SimScene, datas: list, rec: dict) -> float:
+    """The bare loop on the task's scene replaying `run_task`'s recording (the ctrl timed,
+    the start and reset states restored untimed)."""
+    m, n = scene.model, scene.decimation
+    for d, s in zip(datas, rec["start"], strict=True):
+        mujoco.mj_setState(m, d, s, STATE)
+        mujoco.mj_forward(m, d)
+    ctrl = rec["ctrl"]
+    total = 0.0
+    for t in range(len(ctrl)):
+        start = time.perf_counter()
+        for i, d in enumerate(datas):
+            d.ctrl[:] = ctrl[t, i]
+            for _ in range(n):
+                mujoco.mj_step(m, d)
+        total += time.perf_counter() - start
+        for i, s in rec["resets"][t].items():
+            mujoco.mj_setState(m, datas[i], s, STATE)
+    return total
+
+
+def task_motion(folder: Path, clip: Path = DEFAULT_CLIP) -> Path:
+    """Retarget `clip` once (the default pipeline) into `folder`; the motion file."""
+    from hoidata.readers import load_clip
+    from retarget.pipeline import retarget_clip
+
+    path = Path(folder) / f"{Path(clip).stem}.npz"
+    retarget_clip(load_clip(clip)).motion.save(path)
+    return path
+
+
+def _row(num_envs, what, env_steps, seconds, limit=None, **extra) -> dict:
+    sps = env_steps / seconds
+    return {
+        "envs": num_envs,
+        "what": what,
+        "steps_per_s": sps,
+        "pct_of_bare": None if limit is None else 100.0 * sps / limit,
+        "env_steps": env_steps,
+        **extra,
+    }
+
+
+def _task_steps(task_steps: int, num_envs: int) -> int:
+    return max(task_steps, math.ceil(MIN_ENV_STEPS / num_envs))
+
+
+def bench(
+    envs=(1, 16, 64),
+    steps: int = 100,
+    repeat: int = 3,
+    threads: int = 1,
+    *,
+    depth: bool = True,
+    task: bool = True,
+    task_steps: int = 20,
+    task_repeat: int = 1,
+    clip: Path = DEFAULT_CLIP,
+    log=print,
+) -> list[dict]:
+    """The rows of the table (dicts: envs, what, steps_per_s, pct_of_bare, env_steps, ...)."""
     scene = build_scene()
     rows = []
     for num_envs in envs:
+        log(f"  G1 scene, {num_envs} envs")
         backend = CpuBackend(num_envs, scene=scene)
         actions = make_actions(num_envs, steps, backend.num_actions)
         _, ctrl = run_ours(backend, actions, record=True)  # warm-up and the ctrl to replay
         datas = [mujoco.MjData(scene.model) for _ in range(num_envs)]
         run_bare(scene, datas, ctrl[: min(steps, 10)])  # warm-up
-        ours = min(run_ours(backend, actions)[0] for _ in range(repeat))
-        bare = min(run_bare(scene, datas, ctrl) for _ in range(repeat))
-        threaded = None
+        ours = bare = math.inf
+        for _ in range(repeat):  # interleaved, so a busy machine slows both alike
+            ours = min(ours, run_ours(backend, actions)[0])
+            bare = min(bare, run_bare(scene, datas, ctrl))
+        same = np.array_equal(backend.qpos[:, : scene.model.nq], np.stack([d.qpos for d in datas]))
+        n_steps = num_envs * steps
+        limit = n_steps / bare
+        common = {"timestep_s": float(scene.model.opt.timestep), "threads": 1}
+        rows.append(_row(num_envs, BARE, n_steps, bare, limit, **common))
+        rows.append(
+            _row(num_envs, OURS, n_steps, ours, limit, same_final_state=bool(same), **common)
+        )
         if threads > 1 and num_envs > 1:
             pooled = CpuBackend(num_envs, scene=scene, num_threads=threads)
             run_ours(pooled, actions[:10])  # warm-up
-            threaded = num_envs * steps / min(run_ours(pooled, actions)[0] for _ in range(repeat))
+            pooled_s = min(run_ours(pooled, actions)[0] for _ in range(repeat))
             pooled.close()
-        same = np.array_equal(backend.qpos[:, : scene.model.nq], np.stack([d.qpos for d in datas]))
-        rows.append(
-            {
-                "envs": num_envs,
-                "ours_sps": num_envs * steps / ours,
-                "bare_sps": num_envs * steps / bare,
-                "ratio": bare / ours,
-                "threaded_sps": threaded,
-                "timestep_s": float(scene.model.opt.timestep),
-                "same_final_state": bool(same),
-            }
+            rows.append(
+                _row(
+                    num_envs,
+                    f"{OURS}, {threads} threads",
+                    n_steps,
+                    pooled_s,
+                    limit,
+                    threads=threads,
+                )
+            )
+        if depth:
+            k = _task_steps(task_steps, num_envs)
+            sensors = [DepthSensor(DepthCameraConfig(), seed=i) for i in range(num_envs)]
+            cam_actions = make_actions(num_envs, k, backend.num_actions)
+            run_ours(backend, cam_actions[:WARMUP_STEPS], sensors=sensors)  # warm-up
+            cam = min(
+                run_ours(backend, cam_actions, sensors=sensors)[0] for _ in range(task_repeat)
+            )
+            rows.append(_row(num_envs, DEPTH, num_envs * k, cam, limit, **common))
+    if task:
+        rows += bench_task(
+            envs,
+            repeat,
+            depth=depth,
+            task_steps=task_steps,
+            task_repeat=task_repeat,
+            clip=clip,
+            log=log,
         )
     return rows
+
+
+def bench_task(
+    envs=(1, 16, 64),
+    repeat: int = 3,
+    *,
+    depth: bool = True,
+    task_steps: int = 20,
+    task_repeat: int = 1,
+    clip: Path = DEFAULT_CLIP,
+    log=print,
+) -> list[dict]:
+    """The task rows: the task scene's bare loop and TrackingEnv without and with depth."""
+    from sim.task import TaskConfig, TrackingEnv
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="vaic-bench-sim-") as tmp:
+        log(f"  retargeting {Path(clip).name}")
+        motion = task_motion(Path(tmp), clip)
+        variants = [(TASK, DepthCameraConfig(zero_fill=True))]
+        if depth:
+            variants.append((TASK_DEPTH, DepthCameraConfig()))
+        for num_envs in envs:
+            k = _task_steps(task_steps, num_envs)
+            measured = {}
+            for what, cam in variants:
+                log(f"  task, {num_envs} envs, {what}")
+                cfg = TaskConfig(motions=(motion,), cache_dir=Path(tmp), depth=cam)
+                env = TrackingEnv(cfg, num_envs, seed=0)
+                run_task(env, WARMUP_STEPS, seed=1)
+                best, rec = math.inf, None
+                for r in range(task_repeat):
+                    s, got = run_task(env, k, seed=2 + r, record=(what == TASK and rec is None))
+                    best, rec = min(best, s), rec or got
+                measured[what] = best
+                if what == TASK:
+                    scene = env.backend.scene
+                    datas = [mujoco.MjData(scene.model) for _ in range(num_envs)]
+                    run_task_bare(scene, datas, rec)  # warm-up
+                    bare = min(run_task_bare(scene, datas, rec) for _ in range(repeat))
+                    same = np.array_equal(rec["final_qpos"], np.stack([d.qpos for d in datas]))
+                    measured[TASK_BARE] = bare
+                env.close()
+            n_steps = num_envs * k
+            limit = n_steps / measured[TASK_BARE]
+            rows.append(
+                _row(
+                    num_envs,
+                    TASK_BARE,
+                    n_steps,
+                    measured[TASK_BARE],
+                    limit,
+                    same_final_state=bool(same),
+                )
+            )
+            for what, _ in variants:
+                rows.append(_row(num_envs, what, n_steps, measured[what], limit))
+    return rows
+
+
+def verdict(rows: list[dict]) -> bool:
+    """The issue's target: CpuBackend.step (one thread, no depth) >= 70% of the bare loop."""
+    ours = [r for r in rows if r["what"] == OURS]
+    return bool(ours) and all(r["pct_of_bare"] >= 100 * TARGET for r in ours)
+
+
+def print_table(rows: list[dict]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(
+        title="env steps/s (policy steps, 4 physics substeps each), one thread unless stated"
+    )
+    table.add_column("envs", justify="right")
+    table.add_column("what")
+    table.add_column("steps/s", justify="right")
+    table.add_column("% of bare", justify="right")
+    last = None
+    for r in sorted(rows, key=lambda r: r["envs"]):  # stable: keeps each env count's order
+        if last is not None and r["envs"] != last:
+            table.add_section()
+        last = r["envs"]
+        pct = r["pct_of_bare"]
+        note = "" if r.get("same_final_state", True) else " (final state differs)"
+        table.add_row(
+            str(r["envs"]),
+            r["what"] + note,
+            f"{r['steps_per_s']:.0f}",
+            "-" if pct is None else f"{pct:.0f}%",
+        )
+    Console().print(table)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 16, 64])
-    parser.add_argument("--steps", type=int, default=100, help="policy steps per run")
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=100, help="policy steps per backend run")
+    parser.add_argument("--repeat", type=int, default=3, help="backend and bare runs (best)")
     parser.add_argument("--threads", type=int, default=min(8, len(os.sched_getaffinity(0))))
+    parser.add_argument(
+        "--task-steps",
+        type=int,
+        default=20,
+        help=f"policy steps of the depth and task rows (at least {MIN_ENV_STEPS} / N)",
+    )
+    parser.add_argument("--task-repeat", type=int, default=1, help="depth and task runs (best)")
+    parser.add_argument("--no-depth", action="store_true", help="skip the depth rows")
+    parser.add_argument("--no-task", action="store_true", help="skip the TrackingEnv rows")
+    parser.add_argument("--clip", type=Path, default=DEFAULT_CLIP, help="the task's clip")
+    parser.add_argument("--json", type=Path, default=None, help="write the rows here")
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    rows = bench(args.envs, args.steps, args.repeat, args.threads)
-    print(
-        f"G1 scene, physics dt {rows[0]['timestep_s']} s, decimation 4; "
-        "env steps/s (policy steps, 4 physics substeps each), one thread unless stated"
+
+    def log(msg: str) -> None:
+        print(f"[{time.perf_counter() - start:5.0f} s]{msg}", file=sys.stderr, flush=True)
+
+    rows = bench(
+        args.envs,
+        args.steps,
+        args.repeat,
+        args.threads,
+        depth=not args.no_depth,
+        task=not args.no_task,
+        task_steps=args.task_steps,
+        task_repeat=args.task_repeat,
+        clip=args.clip,
+        log=log,
     )
-    threads_col = f"ours {args.threads} threads"
+    print(f"G1 scene, physics dt {rows[0]['timestep_s']} s, decimation 4")
+    print_table(rows)
+    ok = verdict(rows)
+    elapsed = time.perf_counter() - start
     print(
-        f"{'envs':>5} {'ours steps/s':>13} {'bare mj_step steps/s':>21} {'ours/bare':>10} "
-        f"{'same state':>11} {threads_col:>16}"
+        f"target CpuBackend.step >= {100 * TARGET:.0f}% of the bare loop (no depth): "
+        f"{'PASS' if ok else 'FAIL'} ({elapsed:.0f} s)"
     )
-    for r in rows:
-        print(
-            f"{r['envs']:>5} {r['ours_sps']:>13.0f} {r['bare_sps']:>21.0f} "
-            f"{100 * r['ratio']:>9.0f}% {str(r['same_final_state']):>11} "
-            + (f"{r['threaded_sps']:>16.0f}" if r["threaded_sps"] else f"{'-':>16}")
-        )
-    verdict = all(r["ratio"] >= 0.7 for r in rows)
-    print(
-        f"target ours/bare >= 70%: {'PASS' if verdict else 'FAIL'} ({time.perf_counter() - start:.0f} s)"
-    )
-    return 0 if verdict else 1
+    if args.json is not None:
+        payload = {
+            "args": {k: str(v) for k, v in vars(args).items()},
+            "rows": rows,
+            "target_met": ok,
+            "elapsed_s": elapsed,
+        }
+        args.json.write_text(json.dumps(payload, indent=2) + "\n")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 from pathlib import Path
@@ -89,3 +90,57 @@ def test_verdicts_and_json(bench, short_clip):
     assert verdicts["contact_kept"] is None  # no human wrist distances given
     dumped = bench.to_json([("clip", benches)], 1, "cpu 0")
     assert dumped["clips"][0]["methods"][bench.BATCH]["frames_per_s"] == pytest.approx(600.0)
+
+
+# -- bench/sim.py ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sim_bench():
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    import bench.sim as module
+
+    return module
+
+
+def test_sim_bench_rows(sim_bench, monkeypatch):
+    """Every row of bench/sim.py on 2 envs and a few steps; the bare loops replay the same
+    trajectories (same final state) and the percentages are of the matching bare loop."""
+    monkeypatch.setattr(sim_bench, "MIN_ENV_STEPS", 0)
+    rows = sim_bench.bench((2,), steps=4, repeat=1, threads=2, task_steps=3, log=lambda _: None)
+    whats = [r["what"] for r in rows]
+    assert whats == [
+        sim_bench.BARE,
+        sim_bench.OURS,
+        f"{sim_bench.OURS}, 2 threads",
+        sim_bench.DEPTH,
+        sim_bench.TASK_BARE,
+        sim_bench.TASK,
+        sim_bench.TASK_DEPTH,
+    ]
+    by = {r["what"]: r for r in rows}
+    assert by[sim_bench.OURS]["same_final_state"] is True
+    assert by[sim_bench.TASK_BARE]["same_final_state"] is True
+    for r in rows:
+        assert r["envs"] == 2 and r["steps_per_s"] > 0
+    assert by[sim_bench.BARE]["pct_of_bare"] == pytest.approx(100.0)
+    assert by[sim_bench.TASK_BARE]["pct_of_bare"] == pytest.approx(100.0)
+    task = by[sim_bench.TASK]
+    assert task["pct_of_bare"] == pytest.approx(
+        100.0 * task["steps_per_s"] / by[sim_bench.TASK_BARE]["steps_per_s"]
+    )
+    sim_bench.print_table(rows)
+
+
+def test_sim_bench_main_json(sim_bench, tmp_path):
+    out = tmp_path / "sim.json"
+    args = ["--envs", "1", "--steps", "3", "--repeat", "1", "--no-task", "--no-depth"]
+    code = sim_bench.main(args + ["--json", str(out)])
+    data = json.loads(out.read_text())
+    assert [r["what"] for r in data["rows"]] == [sim_bench.BARE, sim_bench.OURS]
+    assert code == (0 if data["target_met"] else 1)
+    assert data["target_met"] == sim_bench.verdict(data["rows"])
+    fake = [{"what": sim_bench.OURS, "pct_of_bare": 69.0}]
+    assert sim_bench.verdict(fake) is False
+    assert sim_bench.verdict([{"what": sim_bench.OURS, "pct_of_bare": 70.0}]) is True
