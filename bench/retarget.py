@@ -658,7 +658,7 @@ def main(argv: list[str] | None = None) -> int:
             f"[dim]{clip_name}: vaic batch's first call in this process (the warm-up, "
             f"not timed above) took {batch.extra['first_call_s']:.2f} s against "
             f"{batch.end_to_end_s:.2f} s later: it loads its numba kernels from the on-disk "
-            f"cache, or compiles them (once per environment, about 20 s on this machine) "
+            f"cache, or compiles them (once per environment, 20-25 s on this machine) "
             f"where there is none yet.[/dim]"
         )
     if args.json is not None:

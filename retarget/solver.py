@@ -1,11 +1,12 @@
 """The batched retargeting solver: all frames of a clip in one damped Gauss-Newton
-problem, in numpy.
+problem.
 
-Per iteration, for all T frames at once: forward kinematics, the residuals and
-Jacobians of the point and orientation tasks, one-sided penalties for the floor, the
-object and self-contact on the robot's collision capsules (active set only), a pull
-towards the temporally smoothed solution, and one (T, nv, nv) batched linear solve.
-Joint limits are kept by projection. See docs/retargeting.md.
+Per iteration, for all T frames at once: forward kinematics, the residuals of the point
+and orientation tasks, one-sided penalties for the floor, the object and self-contact on
+the robot's collision capsules (active set only), their sparse rows accumulated into
+per-frame normal-equation blocks (numba kernels, `retarget._kernels`), the second
+differences in time, and one banded Cholesky solve over the clip. Joint limits are kept
+by projection. See docs/retargeting.md.
 """
 
 from __future__ import annotations
