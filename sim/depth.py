@@ -125,6 +125,10 @@ class DepthCameraConfig:
     time (then delayed, see `DepthNoiseConfig.max_delay_steps`)."""
     noise: DepthNoiseConfig = DepthNoiseConfig()
     """The noise pipeline (`DepthNoiseConfig.off()` for clean images)."""
+    collision_geoms_only: bool = True
+    """See only collision geoms (contype or conaffinity set), not visual-only ones: an
+    object's display mesh (e.g. 27 k faces for the OMOMO box) costs about 15x its convex
+    collision parts per frame, and the collision shape is what the policy interacts with."""
     zero_fill: bool = False
     """Stage 1: nothing is rendered; `DepthSensor.observe` returns zeros of (height, width),
     so the policy's input tensor keeps its shape."""
@@ -246,6 +250,11 @@ def robot_geom_mask(model: mujoco.MjModel, mount_body: str) -> np.ndarray:
 
 RAY_EXCLUDE_GROUP = 5
 """The geom group that `make_ray_model` moves the excluded (robot) geoms to."""
+
+
+def visual_only_mask(model: mujoco.MjModel) -> np.ndarray:
+    """(ngeom,) bool: geoms that collide with nothing (contype and conaffinity 0)."""
+    return (model.geom_contype == 0) & (model.geom_conaffinity == 0)
 
 
 def make_ray_model(model: mujoco.MjModel, exclude_geoms: np.ndarray) -> mujoco.MjModel:
@@ -440,6 +449,8 @@ class DepthSensor:
             return False
         if self._mask_for is None or self._mask_for[0] != id(model):
             mask = robot_geom_mask(model, self.cfg.mount_body)
+            if self.cfg.collision_geoms_only:
+                mask = mask | visual_only_mask(model)
             self._mask_for = (id(model), mask)
             self._ray_model = make_ray_model(model, mask) if self.fast else None
         depth = render_depth(

@@ -272,3 +272,20 @@ def test_g1_frame_time(g1, capsys):
         print(f"\ndepth frame (G1 scene, one env, noise included): {per_frame_ms:.2f} ms")
     assert sensor.num_rendered == n + 1
     assert per_frame_ms < 50
+
+
+def test_sensor_sees_collision_geoms_only_by_default():
+    # a collision wall at 1.5 m, and a visual-only panel in front of it at 1.0 m
+    wall = '<geom name="wall" type="box" pos="1.55 0 1.0" size="0.05 0.4 0.3"/>'
+    panel = (
+        '<geom name="panel" type="box" pos="1.05 0 1.0" size="0.01 0.4 0.3" '
+        'contype="0" conaffinity="0" group="2"/>'
+    )
+    model, data = _scene(1.0, extra=wall + panel)
+    centre = {}
+    for only in (True, False):
+        sensor = DepthSensor(_cfg(pitch_deg=0.0, collision_geoms_only=only))
+        assert sensor.update(model, data, 0.0)
+        centre[only] = float(sensor.observe(0.0)[18, 32])
+    assert centre[True] == pytest.approx(1.5, abs=1e-5)
+    assert centre[False] == pytest.approx(1.04, abs=1e-5)
