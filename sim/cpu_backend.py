@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from hoidata.errors import ConfigError
+from sim.backend import BackendBase
 from sim.scene import SceneConfig, SimScene, build_scene
 from sim.state import SimState
 
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
     from sim.randomization import DynamicsParams, RandomizationConfig
 
 
-class CpuBackend:
+class CpuBackend(BackendBase):
     """`num_envs` copies of one scene, stepped on the CPU."""
 
     def __init__(
@@ -116,28 +117,6 @@ class CpuBackend:
         pool = getattr(self, "_pool", None)
         if pool is not None:
             pool.shutdown(wait=False)
-
-    # -- sizes ----------------------------------------------------------------------
-
-    @property
-    def num_actions(self) -> int:
-        """A = 23."""
-        return len(self._act)
-
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        """The J = 29 actuated joints, model order."""
-        return self.scene.joint_names
-
-    @property
-    def action_joint_names(self) -> tuple[str, ...]:
-        """The A = 23 joints of the action, model order without the wrists."""
-        return self.scene.action_joint_names
-
-    @property
-    def step_dt_s(self) -> float:
-        """Seconds of simulated time per `step` (0.02 s)."""
-        return self.scene.policy_dt_s
 
     # -- domain randomization -------------------------------------------------------
 
@@ -410,9 +389,3 @@ class CpuBackend:
             contact_force_w=t(self.contact_force_w),
             time_s=t(self.time_s),
         )
-
-    def body_index(self, name: str) -> int:
-        """Index of a body in the B axis (MuJoCo body id - 1)."""
-        if name not in self.body_names:
-            raise ConfigError(f"no body '{name}'; bodies: {', '.join(self.body_names)}")
-        return self.body_names.index(name)

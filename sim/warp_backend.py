@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from hoidata.errors import ConfigError
+from sim.backend import BackendBase
 from sim.scene import SceneConfig, SimScene, build_scene
 from sim.state import SimState
 
@@ -54,7 +55,7 @@ def _import_warp() -> tuple[Any, Any]:
     return wp, mjw
 
 
-class WarpBackend:
+class WarpBackend(BackendBase):
     """`num_envs` copies of one scene, stepped by MuJoCo Warp on one device."""
 
     def __init__(
@@ -151,28 +152,6 @@ class WarpBackend:
 
     def close(self) -> None:
         """Nothing to stop (the CPU backend's `close` stops its thread pool)."""
-
-    # -- sizes ----------------------------------------------------------------------
-
-    @property
-    def num_actions(self) -> int:
-        """A = 23."""
-        return len(self.scene.action_joint_ids)
-
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        """The J = 29 actuated joints, model order."""
-        return self.scene.joint_names
-
-    @property
-    def action_joint_names(self) -> tuple[str, ...]:
-        """The A = 23 joints of the action, model order without the wrists."""
-        return self.scene.action_joint_names
-
-    @property
-    def step_dt_s(self) -> float:
-        """Seconds of simulated time per `step` (0.02 s)."""
-        return self.scene.policy_dt_s
 
     # -- device work ----------------------------------------------------------------
 
@@ -423,9 +402,3 @@ class WarpBackend:
             contact_force_w=t(self._cfrc_ext[:, 1:, 3:]),
             time_s=t(self._time),
         )
-
-    def body_index(self, name: str) -> int:
-        """Index of a body in the B axis (MuJoCo body id - 1)."""
-        if name not in self.body_names:
-            raise ConfigError(f"no body '{name}'; bodies: {', '.join(self.body_names)}")
-        return self.body_names.index(name)
