@@ -144,8 +144,11 @@ def forces_b(root_quat_w: Tensor, forces_w: Tensor) -> Tensor:
 
 
 def uniform_noise(x: Tensor, scale: float, generator: torch.Generator | None) -> Tensor:
-    """x + U(-scale, scale) elementwise (x unchanged when scale is 0)."""
+    """x + U(-scale, scale) elementwise (x unchanged when scale is 0). The noise is drawn
+    on the generator's device (the task's generator is a CPU one, whatever the task's
+    device) and moved to x's."""
     if scale == 0.0:
         return x
-    u = torch.rand(x.shape, generator=generator, dtype=x.dtype, device=x.device)
-    return x + (2.0 * u - 1.0) * scale
+    gen_device = generator.device if generator is not None else x.device
+    u = torch.rand(x.shape, generator=generator, dtype=x.dtype, device=gen_device)
+    return x + (2.0 * u.to(x.device) - 1.0) * scale

@@ -338,10 +338,13 @@ class TrackingEnv:
             if env_ids is None
             else torch.as_tensor(env_ids, dtype=torch.long, device=self.device).reshape(-1)
         )
+        if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.num_envs):
+            raise ConfigError(f"env_ids must be in [0, {self.num_envs}), got {ids.tolist()}")
         if ids.numel():
             self._reset_envs(ids)
         self.state = self._state()
-        self.obs = self._observe(self.state, reset_ids=ids)
+        # no time passed: only the reset envs' histories restart, the others keep theirs
+        self.obs = self._observe(self.state, reset_ids=ids, advance=False)
         return self.obs
 
     def step(self, actions: Tensor) -> tuple[dict[str, Tensor], Tensor, Tensor, dict]:
@@ -372,7 +375,8 @@ class TrackingEnv:
         self.step_state = state
         ref = self._ref(self.frame)
         terminated = self._terminated(state, ref)
-        time_outs = term.clip_end(self.frame, self.lib.lengths[self.motion])
+        # a fall on the clip's last frame is a failure, not a truncation to bootstrap from
+        time_outs = term.clip_end(self.frame, self.lib.lengths[self.motion]) & ~terminated
         reward, weighted = self._rewards(state, prev, ref, actions, terminated)
         self.last_actions = torch.roll(self.last_actions, 1, dims=1)
         self.last_actions[:, 0] = actions
@@ -386,8 +390,6 @@ class TrackingEnv:
                 k: float(v[done_ids].mean()) for k, v in self._episode_sums.items()
             }
             extras["episode_length"] = float(self.episode_length[done_ids].float().mean())
-            for v in self._episode_sums.values():
-                v[done_ids] = 0.0
             self._reset_envs(done_ids)
             self.state = self._state()
         self.obs = self._observe(self.state, reset_ids=done_ids)
@@ -441,6 +443,8 @@ class TrackingEnv:
         self.motion[ids] = motion
         self.frame[ids] = frame
         self.episode_length[ids] = 0
+        for v in self._episode_sums.values():
+            v[ids] = 0.0
         ref = self._ref(frame, motion)
         b = self.backend
         m = b.scene.model
@@ -465,6 +469,7 @@ class TrackingEnv:
         if self._delay is not None:
             self._delay.reset(ids, delays=self._delays[ids])
         self._push.reset(ids)
+        self._push_dv[ids] = 0.0
         self._air_time[ids] = 0.0
         self._prev_joint_vel[ids] = ref["joint_vel"]
         for i in ids.tolist():
@@ -579,7 +584,9 @@ class TrackingEnv:
 
     # -- observations ------------------------------------------------------------------
 
-    def _observe(self, s, reset_ids: Tensor) -> dict[str, Tensor]:
+    def _observe(self, s, reset_ids: Tensor, advance: bool = True) -> dict[str, Tensor]:
+        """The observations of state `s`. `advance`: a policy step passed (the histories
+        shift by one); the histories of `reset_ids` restart from `s` either way."""
         cfg, dev = self.cfg, self.device
         n = self.num_envs
         root_pos, root_quat = s.body_pos_w[:, 0].to(dev), s.body_quat_w[:, 0].to(dev)
@@ -589,10 +596,11 @@ class TrackingEnv:
         joint_pos = joint_pos + self._joint_offset
         proprio = obs_terms.proprioception(joint_pos, joint_vel, root_quat, self._default_joint_pos)
         noisy = obs_terms.uniform_noise(proprio, cfg.student_proprio_noise, self._gen)
-        self._hist = torch.roll(self._hist, 1, dims=1)
-        self._hist[:, 0] = proprio
-        self._student_hist = torch.roll(self._student_hist, 1, dims=1)
-        self._student_hist[:, 0] = noisy
+        if advance:
+            self._hist = torch.roll(self._hist, 1, dims=1)
+            self._hist[:, 0] = proprio
+            self._student_hist = torch.roll(self._student_hist, 1, dims=1)
+            self._student_hist[:, 0] = noisy
         if reset_ids.numel():
             self._hist[reset_ids] = proprio[reset_ids, None]
             self._student_hist[reset_ids] = noisy[reset_ids, None]

@@ -311,3 +311,74 @@ def test_task_config_errors(task_cfg, reference):
             e.step(torch.zeros(2, 29))
     finally:
         e.close()
+
+
+# -- regressions -------------------------------------------------------------------------
+
+
+def test_reset_velocities_follow_mujoco_free_joint_conventions(env, reference):
+    """qvel[0:3] is the world linear velocity, qvel[3:6] the body-frame angular velocity: the
+    pelvis and object velocities after a reset are the reference's world velocities."""
+    env.reset()
+    s, g, o = env.state, env.lib.index(env.motion, env.frame), env._object_body
+    atol = dict(atol=1e-4, rtol=0)
+    torch.testing.assert_close(s.body_ang_vel_w[:, 0], reference.body_ang_vel_w[g, 0], **atol)
+    torch.testing.assert_close(s.body_lin_vel_w[:, o], reference.object_lin_vel_w[g], **atol)
+    torch.testing.assert_close(s.body_ang_vel_w[:, o], reference.object_ang_vel_w[g], **atol)
+    assert reference.body_ang_vel_w[g, 0].abs().max() > 0.05  # not trivially zero
+
+
+def test_partial_reset_leaves_the_other_envs_histories(env):
+    env.reset()
+    for _ in range(2):
+        env.step(torch.zeros(4, 23))
+    hist, student = env._hist.clone(), env._student_hist.clone()
+    env.reset([0])
+    assert torch.equal(env._hist[1:], hist[1:]) and torch.equal(env._student_hist[1:], student[1:])
+    assert torch.equal(env._hist[0], env._hist[0, :1].expand_as(env._hist[0]))
+    with pytest.raises(ConfigError, match=r"env_ids must be in \[0, 4\)"):
+        env.reset([4])
+
+
+def test_fall_on_the_last_frame_and_episode_sums_after_reset(task_cfg, reference):
+    e = TrackingEnv(
+        dataclasses.replace(task_cfg, random_start=False), 2, seed=0, references=[reference]
+    )
+    try:
+        for _ in range(3):
+            e.step(torch.zeros(2, 23))
+        e.reset()  # a reset ends the episodes: their reward sums restart
+        assert all((v == 0).all() for v in e._episode_sums.values())
+        e.frame[:] = reference.num_frames - 2  # one step reaches the clip's end
+        qpos = e.backend.qpos
+        qpos[0, 2] -= 0.4  # env 0 falls on the last frame
+        e.backend.reset([0], qpos=qpos[:1])
+        e.state = e.backend.state()
+        _, _, done, extras = e.step(torch.zeros(2, 23))
+        assert done.all()
+        assert extras["terminated"].tolist() == [True, False]
+        assert extras["time_outs"].tolist() == [False, True]  # a failure is no truncation
+        for k, v in extras["reward_terms"].items():
+            assert extras["episode"][k] == pytest.approx(float(v.mean()), abs=1e-6)
+    finally:
+        e.close()
+
+
+def test_push_of_the_previous_episode_is_not_observed_after_a_reset(env):
+    env.reset()
+    env._push_dv = torch.ones(4, 3)
+    env.reset([0])
+    k = len(env.dynamics_names)
+    push = env.obs["teacher"][:, -k - 3 : -k]
+    assert (push[0] == 0).all() and (push[1:] != 0).any()
+    env._push_dv = torch.zeros(4, 3)
+
+
+def test_noise_from_a_cpu_generator_on_any_device():
+    x = torch.zeros(5, 3)
+    a = ob.uniform_noise(x, 0.1, torch.Generator().manual_seed(0))
+    b = x + (2 * torch.rand(5, 3, generator=torch.Generator().manual_seed(0)) - 1) * 0.1
+    assert torch.equal(a, b) and a.abs().max() <= 0.1
+    if torch.cuda.is_available():  # the task's generator is a CPU one, its device may be cuda
+        c = ob.uniform_noise(x.cuda(), 0.1, torch.Generator().manual_seed(0))
+        assert c.device.type == "cuda" and torch.equal(c.cpu(), a)
