@@ -94,8 +94,21 @@ def make_policy(
         raise ConfigError(f"unknown observation group '{obs_group}'; groups: {', '.join(env.obs)}")
 
     def scripted(obs):
-        with torch.no_grad():
-            out = module(obs[obs_group])
+        x = obs[obs_group]
+        try:
+            with torch.no_grad():
+                out = module(x)
+        except Exception as exc:  # noqa: BLE001 - the program rejected the observations
+            raise InputError(
+                f"the policy failed on the '{obs_group}' observations of shape {tuple(x.shape)} "
+                f"(export it for this width, with a dynamic batch dimension for several envs): "
+                f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+                path=path,
+            ) from None
+        if not isinstance(out, torch.Tensor):
+            raise InputError(
+                f"the policy returned {type(out).__name__}, expected a ({n}, {a}) tensor", path=path
+            )
         if out.shape != (n, a):
             raise InputError(
                 f"the policy returned shape {tuple(out.shape)}, expected ({n}, {a})", path=path
@@ -130,9 +143,7 @@ def run_rollout(env: TrackingEnv, policy: Policy, max_steps: int | None = None) 
     obs = env.reset()
     n = env.num_envs
     s = env.state
-    rec = [
-        [(s.qpos[i].numpy(), s.body_pos_w[i].numpy(), s.body_quat_w[i].numpy())] for i in range(n)
-    ]
+    rec = [[_snapshot(s, i)] for i in range(n)]
     motion_index = env.motion.cpu().numpy().copy()
     start = env.frame.cpu().numpy().copy()
     active = np.ones(n, dtype=bool)
@@ -146,9 +157,7 @@ def run_rollout(env: TrackingEnv, policy: Policy, max_steps: int | None = None) 
         obs, _, done, extras = env.step(policy(obs))
         pre = env.step_state
         for i in np.flatnonzero(active):
-            rec[i].append(
-                (pre.qpos[i].numpy(), pre.body_pos_w[i].numpy(), pre.body_quat_w[i].numpy())
-            )
+            rec[i].append(_snapshot(pre, i))
             for k, v in extras["reward_terms"].items():
                 sums[i][k] = sums[i].get(k, 0.0) + float(v[i])
         d = done.cpu().numpy()
@@ -164,6 +173,12 @@ def run_rollout(env: TrackingEnv, policy: Policy, max_steps: int | None = None) 
         ended_by=ended,
         reward_sums=sums,
     )
+
+
+def _snapshot(s, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Env `i`'s (qpos, body_pos_w, body_quat_w) of a `SimState`, as numpy copies (the
+    state may live on a GPU)."""
+    return tuple(x[i].detach().cpu().numpy().copy() for x in (s.qpos, s.body_pos_w, s.body_quat_w))
 
 
 def rollout_motion(env: TrackingEnv, rollout: Rollout, i: int, settings: dict) -> RobotMotion:

@@ -92,3 +92,26 @@ def test_play_replays_the_reference_in_the_task_scene(motion_path, tmp_path):
     replay = RobotMotion.load(out / "sub3_largebox_003.npz")
     assert replay.fps == 50.0 and replay.num_frames == summary["frames"]
     assert (out / "sub3_largebox_003.commands.npz").is_file()
+
+
+def test_a_policy_for_another_width_and_an_out_folder_over_the_input(motion_path, tmp_path, capsys):
+    class Zero(torch.nn.Module):
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return torch.zeros(obs.shape[0], 23)
+
+    policy = tmp_path / "student.pt2"
+    torch.export.save(torch.export.export(Zero(), (torch.zeros(1, 573),)), str(policy))
+    out = tmp_path / "sim"
+    # exported for the student's width, given the teacher's: a clear error naming the file
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--obs-group", "teacher", "--max-steps", "2"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and str(policy) in err and "'teacher' observations of shape (1, 1008)" in err
+    # writing OUT/<clip>.npz over the input motion itself is refused, before anything is written
+    before = motion_path.read_bytes()
+    for action in ("rollout", "play"):
+        code = main(["sim", action, str(motion_path), "--out", str(motion_path.parent), "--no-serve"])  # fmt: skip
+        assert code == 2 and "would overwrite this motion" in capsys.readouterr().err
+    assert motion_path.read_bytes() == before
+    code = main(["sim", "rollout", str(motion_path), "--out", str(policy), "--max-steps", "2"])
+    err = capsys.readouterr().err
+    assert code == 2 and str(policy) in err and "must be a folder" in err

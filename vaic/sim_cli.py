@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from hoidata.errors import ConfigError
+from hoidata.errors import ConfigError, OutputError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +80,15 @@ def _check(cmd: SimCommand) -> None:
     for p in cmd.motions:
         if not p.is_file():
             raise ConfigError(f"{p}: no such motion file")
+        # OUT/<clip>.npz is written (the reference at 50 fps, or the replay): never over an input
+        written = cmd.out / f"{p.name.split('.')[0]}.npz"
+        if written.resolve() == p.resolve():
+            raise ConfigError(
+                f"{p}: --out {cmd.out} would overwrite this motion with the "
+                f"{cmd.action}'s {written.name}; choose another --out folder"
+            )
+    if cmd.out.exists() and not cmd.out.is_dir():
+        raise OutputError("--out must be a folder, this is a file", path=cmd.out)
     if cmd.num_envs < 1:
         raise ConfigError(f"--num-envs must be >= 1, got {cmd.num_envs}")
     if cmd.max_steps is not None and cmd.max_steps < 1:
