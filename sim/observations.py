@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from sim.quat import (
+from hoidata.rotations_torch import (
     projected_gravity,
     quat_apply,
     quat_apply_inverse,

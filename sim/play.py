@@ -19,7 +19,7 @@ import numpy as np
 
 from hoidata.atomic import atomic_path
 from hoidata.motion import RobotMotion
-from sim.quat import quat_apply_inverse
+from hoidata.rotations_torch import quat_apply_inverse
 from sim.task import TaskConfig, TrackingEnv
 
 

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from hoidata.errors import ConfigError
+from hoidata.rotations_torch import projected_gravity, quat_apply, quat_apply_inverse
 
 # Default kernel widths (sigma), in the units of the error.
 #: Heading-frame linear velocity tracking, m/s.
@@ -48,37 +49,17 @@ _EPS_SQ = 1e-24  # clamp of squared norms before sqrt: finite gradients at zero
 
 
 # ---------------------------------------------------------------------------------------
-# Quaternion helpers (wxyz, body -> world)
-
-
-def _quat_apply(q: Tensor, v: Tensor) -> Tensor:
-    """Rotate v (..., 3) by unit quaternions q (..., 4) wxyz."""
-    w, u = q[..., :1], q[..., 1:]
-    t = 2.0 * torch.cross(u, v, dim=-1)
-    return v + w * t + torch.cross(u, t, dim=-1)
-
-
-def _quat_apply_inverse(q: Tensor, v: Tensor) -> Tensor:
-    """Rotate v (..., 3) by the inverse of unit quaternions q (..., 4) wxyz."""
-    conj = torch.cat([q[..., :1], -q[..., 1:]], dim=-1)
-    return _quat_apply(conj, v)
+# Helpers (quaternions wxyz, body -> world: `hoidata.rotations_torch`)
 
 
 def _heading_cos_sin(root_quat_wxyz: Tensor) -> tuple[Tensor, Tensor]:
     """cos and sin (...,) of the heading psi: the yaw of the root's rotated x axis."""
     ex = torch.zeros_like(root_quat_wxyz[..., 1:])
     ex[..., 0] = 1.0
-    x_axis = _quat_apply(root_quat_wxyz, ex)
+    x_axis = quat_apply(root_quat_wxyz, ex)
     xy = x_axis[..., :2]
     norm = torch.sqrt(torch.clamp((xy * xy).sum(-1), min=_EPS_SQ))
     return xy[..., 0] / norm, xy[..., 1] / norm
-
-
-def _gravity_b(quat_wxyz: Tensor) -> Tensor:
-    """The world's down direction [0, 0, -1] in the frame of quat_wxyz (..., 4)."""
-    down = torch.zeros_like(quat_wxyz[..., 1:])
-    down[..., 2] = -1.0
-    return _quat_apply_inverse(quat_wxyz, down)
 
 
 def _safe_norm(v: Tensor) -> Tensor:
@@ -160,7 +141,7 @@ def object_pos_tracking(
     p_b = R_root^T (object_pos_w - root_pos_w). root_pos_w (N, 3), root_quat_wxyz (N, 4),
     object_pos_w (N, 3) world; ref_object_pos_b (N, 3) the reference in the root frame, m.
     """
-    p_b = _quat_apply_inverse(root_quat_wxyz, object_pos_w - root_pos_w)
+    p_b = quat_apply_inverse(root_quat_wxyz, object_pos_w - root_pos_w)
     err = p_b - ref_object_pos_b
     return _kernel((err * err).sum(-1), sigma)
 
@@ -237,7 +218,7 @@ def root_roll_pitch_prior(
     ref_root_quat_wxyz (N, 4). Invariant to a heading change (a yaw about world z,
     q -> q_z(psi) q) of either quaternion.
     """
-    g, g_ref = _gravity_b(root_quat_wxyz), _gravity_b(ref_root_quat_wxyz)
+    g, g_ref = projected_gravity(root_quat_wxyz), projected_gravity(ref_root_quat_wxyz)
     alpha = torch.atan2(_safe_norm(torch.cross(g, g_ref, dim=-1)), (g * g_ref).sum(-1))
     return _kernel(alpha * alpha, sigma)
 
@@ -291,7 +272,7 @@ def foot_orientation(foot_quat_wxyz: Tensor) -> Tensor:
     when the foot is flat (the G1's ankle-roll links at q0). Zero for flat soles at any yaw;
     sin^2 of the tilt otherwise. A penalty.
     """
-    g = _gravity_b(foot_quat_wxyz)[..., :2]
+    g = projected_gravity(foot_quat_wxyz)[..., :2]
     return (g * g).sum(-1).sum(-1)
 
 

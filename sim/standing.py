@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from hoidata.errors import ConfigError
-from sim.quat import projected_gravity, quat_apply, quat_apply_inverse, yaw_quat
+from hoidata.rotations_torch import projected_gravity, quat_apply, quat_apply_inverse, yaw_quat
 from sim.state import SimState
 
 FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")

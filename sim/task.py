@@ -34,11 +34,11 @@ from torch import Tensor
 
 from hoidata.errors import ConfigError
 from hoidata.objects.library import ObjectAsset, build_object, load_object
+from hoidata.rotations_torch import quat_apply, quat_apply_inverse, quat_conj, quat_mul
 from sim import observations as obs_terms
 from sim import rewards as rw
 from sim import terminations as term
 from sim.depth import DepthCameraConfig, DepthSensor
-from sim.quat import quat_apply, quat_apply_inverse, quat_conj, quat_mul
 from sim.randomization import (
     ActionDelay,
     PushSchedule,

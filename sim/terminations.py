@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from sim.quat import tilt_angle
+from hoidata.rotations_torch import tilt_angle
 
 #: Default |z - z_ref| of the pelvis beyond which the robot has fallen, m.
 FALL_HEIGHT_ERROR_M = 0.25

@@ -7,8 +7,8 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from hoidata.rotations_torch import quat_apply, quat_mul
 from sim import observations as ob
-from sim.quat import quat_apply, quat_mul
 
 N = 16
 

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hoidata.errors import ConfigError
+from hoidata.rotations_torch import quat_apply, quat_mul
 from sim import rewards as R
 
 N = 5
@@ -38,20 +39,6 @@ def _axis_quat(axis, angle):
     axis = axis / axis.norm()
     angle = torch.as_tensor(angle, dtype=D)
     return torch.cat([torch.cos(angle / 2)[..., None], torch.sin(angle / 2)[..., None] * axis], -1)
-
-
-def _qmul(a, b):
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
 
 
 def _rotz(v, yaw):
@@ -89,7 +76,7 @@ def test_heading_velocity_frame():
         R.heading_lin_vel_xy(v, q), torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=D)
     )
     # A pitched root keeps its heading.
-    q_pitch = _qmul(_yaw_quat(torch.tensor(0.7)), _axis_quat([0, 1, 0], 0.4))[None]
+    q_pitch = quat_mul(_yaw_quat(torch.tensor(0.7)), _axis_quat([0, 1, 0], 0.4))[None]
     v = _rotz(torch.tensor([[1.0, 0.0, 0.0]], dtype=D), 0.7)
     torch.testing.assert_close(
         R.heading_lin_vel_xy(v, q_pitch), torch.tensor([[1.0, 0.0]], dtype=D)
@@ -103,7 +90,7 @@ def test_track_lin_vel_xy_global_yaw_invariance(yaw, seed):
     v_w = _rand(N, 3, seed=seed + 1)
     cmd = _rand(N, 2, seed=seed + 2)
     r0 = R.track_lin_vel_xy(v_w, q, cmd)
-    q_rot = _qmul(_yaw_quat(torch.full((N,), yaw, dtype=D)), q)
+    q_rot = quat_mul(_yaw_quat(torch.full((N,), yaw, dtype=D)), q)
     r1 = R.track_lin_vel_xy(_rotz(v_w, yaw), q_rot, cmd)
     torch.testing.assert_close(r0, r1)
 
@@ -128,7 +115,7 @@ def test_object_pos_tracking():
     root_pos, q = _rand(N, 3), _rand_quat(N)
     ref_b = _rand(N, 3, seed=3)
     # Place the object at the reference in the root frame: p_w = p_root + R p_b.
-    obj = root_pos + R._quat_apply(q, ref_b)
+    obj = root_pos + quat_apply(q, ref_b)
     r = R.object_pos_tracking(root_pos, q, obj, ref_b)
     assert r.shape == (N,)
     torch.testing.assert_close(r, torch.ones(N, dtype=D))
@@ -139,7 +126,7 @@ def test_object_pos_tracking():
     # A rigid motion of root and object together changes nothing.
     g = _yaw_quat(torch.full((N,), 1.1, dtype=D))
     r2 = R.object_pos_tracking(
-        R._quat_apply(g, root_pos) + 2.0, _qmul(g, q), R._quat_apply(g, obj) + 2.0, ref_b
+        quat_apply(g, root_pos) + 2.0, quat_mul(g, q), quat_apply(g, obj) + 2.0, ref_b
     )
     torch.testing.assert_close(r2, r)
 
@@ -154,7 +141,7 @@ def test_object_ori_tracking_and_geodesic_angle():
     vals = []
     for a in angles:
         dq = _axis_quat([1.0, 2.0, -0.5], torch.full((N,), a, dtype=D))
-        q2 = _qmul(q, dq)
+        q2 = quat_mul(q, dq)
         torch.testing.assert_close(R.quat_geodesic_angle(q, q2), torch.full((N,), a, dtype=D))
         vals.append(R.object_ori_tracking(q, q2))
     _assert_decreasing(vals)
@@ -219,9 +206,9 @@ def test_root_roll_pitch_prior_ignores_yaw():
     torch.testing.assert_close(r, torch.ones(N, dtype=D))
     # A heading change (yaw about world z, left-multiplied) of either changes nothing.
     yq = _yaw_quat(torch.full((N,), 2.0, dtype=D))
-    torch.testing.assert_close(R.root_roll_pitch_prior(_qmul(yq, q), q), r)
+    torch.testing.assert_close(R.root_roll_pitch_prior(quat_mul(yq, q), q), r)
     torch.testing.assert_close(
-        R.root_roll_pitch_prior(q, _qmul(_yaw_quat(torch.full((N,), -0.7, dtype=D)), q)), r
+        R.root_roll_pitch_prior(q, quat_mul(_yaw_quat(torch.full((N,), -0.7, dtype=D)), q)), r
     )
     up = _yaw_quat(torch.zeros(N))
     _assert_decreasing(

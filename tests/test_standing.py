@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from hoidata.errors import ConfigError
+from hoidata.rotations_torch import tilt_angle
 from sim.cpu_backend import CpuBackend
-from sim.quat import tilt_angle
 from sim.standing import StandingConfig, StandingController, standing_qpos
 
 

@@ -10,9 +10,16 @@ import pytest
 import torch
 
 from hoidata.errors import ConfigError, MotionError
+from hoidata.rotations_torch import (
+    quat_apply,
+    quat_conj,
+    quat_mul,
+    quat_to_rot6d,
+    tilt_angle,
+    yaw_quat,
+)
 from sim import observations as ob
 from sim import terminations as term
-from sim.quat import quat_apply, quat_conj, quat_mul, quat_to_rot6d, tilt_angle, yaw_quat
 from sim.randomization import RandomizationConfig
 from sim.reference import load_reference
 from sim.task import TaskConfig, TrackingEnv

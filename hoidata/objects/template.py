@@ -386,66 +386,6 @@ def _check_shape_t(t: torch.Tensor, width: int, field: str) -> None:
         raise PoseError(f"expected shape (..., {width}), got {tuple(t.shape)}", field=field)
 
 
-def _quat_normalize_t(q: torch.Tensor) -> torch.Tensor:
-    return q / q.norm(dim=-1, keepdim=True)
-
-
-def _quat_conj_t(q: torch.Tensor) -> torch.Tensor:
-    return q * q.new_tensor([1.0, -1.0, -1.0, -1.0])
-
-
-def _quat_mul_t(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    import torch
-
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        dim=-1,
-    )
-
-
-def _quat_apply_t(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors (..., 3) by unit quaternions (..., 4) (broadcasting)."""
-    import torch
-
-    w, u = q[..., :1], q[..., 1:]
-    u, v = torch.broadcast_tensors(u, v)
-    t = 2.0 * torch.linalg.cross(u, v, dim=-1)
-    return v + w * t + torch.linalg.cross(u, t, dim=-1)
-
-
-def _quat_to_mat_t(q: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4)."""
-    import torch
-
-    w, x, y, z = q.unbind(-1)
-    return torch.stack(
-        [
-            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        dim=-2,
-    )
-
-
-def _yaw_quat_t(q: torch.Tensor) -> torch.Tensor:
-    """Pure z rotations (..., 4) by the heading of the rotated x axis of unit q."""
-    import torch
-
-    w, x, y, z = q.unbind(-1)
-    yaw = torch.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
-    half = 0.5 * yaw
-    zero = torch.zeros_like(half)
-    return torch.stack([torch.cos(half), zero, zero, torch.sin(half)], dim=-1)
-
-
 def heading_frame_torch(
     root_pos_w: torch.Tensor, root_quat_wxyz: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -459,7 +399,9 @@ def heading_frame_torch(
     _batch_shape(
         {"root_pos_w": t["root_pos_w"].shape[:-1], "root_quat_wxyz": t["root_quat_wxyz"].shape[:-1]}
     )
-    return t["root_pos_w"], _yaw_quat_t(_quat_normalize_t(t["root_quat_wxyz"]))
+    from hoidata import rotations_torch as rt
+
+    return t["root_pos_w"], rt.yaw_quat(rt.quat_normalize(t["root_quat_wxyz"]))
 
 
 def template_in_frame_torch(
@@ -503,9 +445,11 @@ def template_in_frame_torch(
     )
     import torch
 
-    inv_f = _quat_conj_t(_quat_normalize_t(t["frame_quat_wxyz"]))
-    rot_rel = _quat_to_mat_t(_quat_mul_t(inv_f, _quat_normalize_t(t["obj_quat_wxyz"])))
-    t_rel = _quat_apply_t(inv_f, t["obj_pos_w"] - t["frame_pos_w"])
+    from hoidata import rotations_torch as rt
+
+    inv_f = rt.quat_conj(rt.quat_normalize(t["frame_quat_wxyz"]))
+    rot_rel = rt.quat_to_matrix(rt.quat_mul(inv_f, rt.quat_normalize(t["obj_quat_wxyz"])))
+    t_rel = rt.quat_apply(inv_f, t["obj_pos_w"] - t["frame_pos_w"])
     return torch.einsum("...ij,...nj->...ni", rot_rel, pts) + t_rel[..., None, :]
 
 

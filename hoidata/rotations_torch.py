@@ -1,7 +1,10 @@
-"""Batched rotation helpers in torch for the task (wxyz quaternions, body to world).
+"""Batched rotations in torch (wxyz quaternions, body to world): the torch counterpart of
+`hoidata.rotations`, for the object templates and the simulation's observations, rewards
+and terminations.
 
-Every function takes tensors with any leading batch shape and works on any device and
-dtype. Quaternions are not renormalized (the simulation's are unit to float precision).
+Every function takes tensors with any leading batch shape (broadcast where two are given)
+and works on any device and dtype, differentiably. Quaternions are not renormalized unless
+the function says so (`quat_normalize`).
 """
 
 from __future__ import annotations
@@ -30,9 +33,16 @@ def quat_mul(a: Tensor, b: Tensor) -> Tensor:
     )
 
 
+def quat_normalize(q: Tensor) -> Tensor:
+    """q (..., 4) scaled to unit norm."""
+    return q / q.norm(dim=-1, keepdim=True)
+
+
 def quat_apply(q: Tensor, v: Tensor) -> Tensor:
-    """Rotate vectors v (..., 3) by q (..., 4) wxyz."""
+    """Rotate vectors v (..., 3) by q (..., 4) wxyz (broadcasting)."""
     w, u = q[..., :1], q[..., 1:]
+    u, v = torch.broadcast_tensors(u, v)
+    w = w.expand(u.shape[:-1] + (1,))
     t = 2.0 * torch.cross(u, v, dim=-1)
     return v + w * t + torch.cross(u, t, dim=-1)
 
@@ -48,6 +58,19 @@ def yaw_quat(q: Tensor) -> Tensor:
     yaw = torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     zero = torch.zeros_like(yaw)
     return torch.stack([torch.cos(0.5 * yaw), zero, zero, torch.sin(0.5 * yaw)], dim=-1)
+
+
+def quat_to_matrix(q: Tensor) -> Tensor:
+    """Rotation matrices (..., 3, 3) of unit quaternions q (..., 4)."""
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        dim=-2,
+    )
 
 
 def quat_to_rot6d(q: Tensor) -> Tensor:
