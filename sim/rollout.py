@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -262,8 +263,9 @@ def write_reference_files(
 
 
 def write_rollout(env: TrackingEnv, rollout: Rollout, out_dir: str | Path, settings: dict) -> dict:
-    """Write the rollout files (module doc) into `out_dir`; returns the summary written to
-    `<clip>.rollout.json`. Files are written atomically."""
+    """Write the rollout files (module doc) into `out_dir`, atomically; returns the summary
+    (all envs; `paths`: the `<clip>.rollout.json` written, one per clip with its envs).
+    Rollout files of these clips left from an earlier run in `out_dir` are removed."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary: dict = {"settings": settings, "envs": []}
@@ -289,9 +291,20 @@ def write_rollout(env: TrackingEnv, rollout: Rollout, out_dir: str | Path, setti
                 **tracking_errors(env, rollout, i),
             }
         )
-    clips = sorted({e["clip"] for e in summary["envs"]})
-    path = out / f"{clips[0]}.rollout.json"
-    with atomic_path(path, suffix=".json") as tmp:
-        Path(tmp).write_text(json.dumps(summary, indent=2))
-    summary["path"] = str(path)
+    # one summary per clip; earlier rollout files of these clips that this run did not
+    # write (e.g. from a run with more envs) are removed, so the viewer shows only this run
+    paths = []
+    for clip in sorted({e["clip"] for e in summary["envs"]}):
+        envs = [e for e in summary["envs"] if e["clip"] == clip]
+        keep = {e["file"] for e in envs}
+        for old in out.glob(f"{clip}.rollout*.npz"):
+            if old.name not in keep and re.fullmatch(
+                rf"{re.escape(clip)}\.rollout(_\d+)?\.npz", old.name
+            ):
+                old.unlink()
+        path = out / f"{clip}.rollout.json"
+        with atomic_path(path, suffix=".json") as tmp:
+            Path(tmp).write_text(json.dumps({"settings": settings, "envs": envs}, indent=2))
+        paths.append(str(path))
+    summary["paths"] = paths
     return summary

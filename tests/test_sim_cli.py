@@ -115,3 +115,20 @@ def test_a_policy_for_another_width_and_an_out_folder_over_the_input(motion_path
     code = main(["sim", "rollout", str(motion_path), "--out", str(policy), "--max-steps", "2"])
     err = capsys.readouterr().err
     assert code == 2 and str(policy) in err and "must be a folder" in err
+
+
+def test_a_second_rollout_replaces_the_first_ones_files(motion_path, tmp_path):
+    out = tmp_path / "sim"
+    base = ["sim", "rollout", str(motion_path), "--out", str(out), "--max-steps", "3"]
+    assert main([*base, "--num-envs", "3"]) == 0
+    clip = "sub3_largebox_003"
+    assert (out / f"{clip}.rollout_2.npz").is_file()
+    (out / "notes.rollout_7.npz").write_bytes(b"someone else's file")
+    assert main([*base, "--num-envs", "1", "--policy", "zero"]) == 0
+    assert sorted(p.name for p in out.glob(f"{clip}.rollout*")) == [
+        f"{clip}.rollout.json",
+        f"{clip}.rollout.npz",
+    ]
+    assert (out / "notes.rollout_7.npz").is_file()  # not ours: left alone
+    summary = json.loads((out / f"{clip}.rollout.json").read_text())
+    assert summary["settings"]["policy"] == "zero" and len(summary["envs"]) == 1

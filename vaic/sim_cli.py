@@ -155,7 +155,7 @@ def _rollout(cmd: SimCommand) -> int:
         )
     console = Console()
     console.print(table)
-    print(f"wrote {cmd.out}/ ({summary['path']})")
+    print(f"wrote {cmd.out}/ ({', '.join(summary['paths'])})")
     print(f"compare with: vaic view {cmd.out}")
     return 0
 
