@@ -331,6 +331,15 @@ class TrackingEnv:
         """Shape of each observation group, env axis first."""
         return {k: tuple(v.shape) for k, v in self.obs.items()}
 
+    def get_observations(self) -> dict[str, Tensor]:
+        """The current observation groups (rsl_rl's `VecEnv.get_observations`)."""
+        return self.obs
+
+    @property
+    def max_episode_length(self) -> int:
+        """The most policy steps an episode can last: the longest clip's frames - 1."""
+        return int(self.lib.lengths.max()) - 1
+
     def reset(self, env_ids: Tensor | Sequence[int] | None = None) -> dict[str, Tensor]:
         """Reset `env_ids` (default all) to reference states; returns the observations."""
         ids = (

@@ -389,3 +389,10 @@ def test_noise_from_a_cpu_generator_on_any_device():
     if torch.cuda.is_available():  # the task's generator is a CPU one, its device may be cuda
         c = ob.uniform_noise(x.cuda(), 0.1, torch.Generator().manual_seed(0))
         assert c.device.type == "cuda" and torch.equal(c.cpu(), a)
+
+
+def test_rsl_rl_style_accessors(env, reference):
+    obs = env.reset()
+    assert env.get_observations() is obs
+    assert env.max_episode_length == reference.num_frames - 1
+    assert env.num_envs == 4 and env.num_actions == 23
