@@ -21,15 +21,27 @@ the contact and constraint buffers have fixed sizes (a pool of `nconmax * N` con
 by the worlds, `njmax` constraint rows per world): `overflow` reports a world that ran out. The CPU device of Warp runs the same
 code (slowly), which is how the tests check it without a GPU. See docs/warp.md.
 
+Domain randomization (`sim.randomization`), as on the CPU: `WarpBackend(...,
+randomization=cfg)` or `set_dynamics(params)` builds each env's model on the host exactly as
+`CpuBackend` does (a model copy, `apply_params`, which ends in `mj_setConst`), and writes the
+changed fields into batched (N, ...) copies of the device model's fields (`BATCHED_FIELDS`;
+MuJoCo Warp reads field[worldid % field.shape[0]]), so every world gets the CPU path's values,
+derived constants included. `geom_priority` is not batchable in MuJoCo Warp 4.0.0: it stays
+one array shared by the worlds (the randomization sets it the same way in every env).
+`apply_push` adds a root velocity change on the device. Without randomization the device
+model keeps its shared (1, ...) fields.
+
 Warp and MuJoCo Warp are imported when a `WarpBackend` is made, never by `sim` itself; a
 missing install raises `ConfigError` naming the `gpu` extra.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import mujoco
 import numpy as np
 import torch
 
@@ -38,10 +50,51 @@ from sim.backend import BackendBase
 from sim.scene import SceneConfig, SimScene, build_scene
 from sim.state import SimState
 
+if TYPE_CHECKING:
+    from sim.randomization import DynamicsParams, RandomizationConfig
+
 DEFAULT_NCONMAX = 96
 """Contacts per world: the standing G1 on a floor has 28 (4 rows each, pyramidal cones)."""
 DEFAULT_NJMAX = 384
 """Constraint rows per world (the standing G1: 112 contact rows plus joint limits)."""
+
+BATCHED_FIELDS = (
+    # written by sim.randomization.apply_params
+    "geom_friction",
+    "geom_solref",
+    "geom_size",
+    "geom_pos",
+    "geom_rbound",
+    "geom_aabb",
+    "body_mass",
+    "body_inertia",
+    "body_ipos",
+    "body_pos",
+    "jnt_pos",
+    "actuator_gainprm",
+    "actuator_biasprm",
+    "dof_frictionloss",
+    "dof_damping",
+    "dof_armature",
+    "qpos0",
+    # derived by mj_setConst from the above
+    "body_subtreemass",
+    "body_invweight0",
+    "dof_invweight0",
+    "actuator_acc0",
+    "tendon_invweight0",
+    "tendon_length0",
+    "cam_pos0",
+    "cam_poscom0",
+    "cam_mat0",
+    "light_pos0",
+    "light_poscom0",
+    "light_dir0",
+)
+"""MuJoCo Warp `Model` fields that `set_dynamics` gives a leading per-world dimension (all are
+batchable, a `*` first dimension, in mujoco_warp 4.0.0). A field is batched only once some
+env's value differs from the shared model's. `apply_params` also writes `geom_priority`,
+which is not batchable: it stays shared, and all envs must agree on it."""
 
 
 def _import_warp() -> tuple[Any, Any]:
@@ -71,6 +124,7 @@ class WarpBackend(BackendBase):
         use_graph: bool | None = None,
         deterministic: bool = False,
         check_finite: bool = True,
+        randomization: RandomizationConfig | None = None,
     ) -> None:
         """`scene_cfg` / `scene` / `seed` as for `CpuBackend`. `device`: a Warp device
         ("cuda", "cuda:1", "cpu"; default Warp's preferred device, a GPU when there is one).
@@ -78,7 +132,10 @@ class WarpBackend(BackendBase):
         capture the substeps in a CUDA graph (default: on a GPU). `deterministic`: MuJoCo
         Warp's sorted contacts and invariant atomics (`DeterminismType.ALL`; the CPU device
         is deterministic anyway). `check_finite`: raise `ConfigError` on non-finite targets
-        like the CPU backend (one device-to-host sync per step; False skips it)."""
+        like the CPU backend (one device-to-host sync per step; False skips it).
+        `randomization`: draw per-env dynamics from it with `self.rng`, as `CpuBackend` does
+        (the same draws for the same seed), and write them into the device model
+        (`set_dynamics`); the draws are in `self.params`."""
         wp, mjw = _import_warp()
         self._wp, self._mjw = wp, mjw
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -139,13 +196,31 @@ class WarpBackend(BackendBase):
         self._act = idx(self.scene.action_joint_ids)
         self._act_q = idx(self.scene.joint_qpos_adr[self.scene.action_joint_ids])
         self._root = idx(m.body_rootid[1:])
-        self._qpos0 = torch.as_tensor(m.qpos0, dtype=torch.float32, device=dev)
+        self._qpos0 = torch.as_tensor(m.qpos0, dtype=torch.float32, device=dev).expand(
+            num_envs, m.nq
+        )
+        """(N, nq) each env's default reset qpos (its model's qpos0)."""
+        self.params: DynamicsParams | None = None
+        self._info = None
+        self._dyn: dict[str, np.ndarray] | None = None
+        self._priority: np.ndarray | None = None
+        self._root_dof = None
+        for j in range(m.njnt):
+            if (
+                m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+                and m.jnt_bodyid[j] == self.scene.robot_body_ids[0]
+            ):
+                self._root_dof = int(m.jnt_dofadr[j])
         self._targets = torch.zeros((num_envs, len(self.scene.joint_names)), device=dev)
         self._ncon = torch.zeros(num_envs, dtype=torch.int64, device=dev)
         self._con_slots = torch.arange(self._con_world.shape[0], device=dev)
         self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
         self._fresh = False
         self._step_graph = self._refresh_graph = None
+        if randomization is not None:
+            from sim.randomization import sample_params
+
+            self.set_dynamics(sample_params(randomization, self.model_info, self.rng, num_envs))
         if self.use_graph:
             self._capture()
         self.reset()
@@ -167,13 +242,14 @@ class WarpBackend(BackendBase):
         mjw.com_vel(m, d)
         mjw.rne_postconstraint(m, d)
 
-    def _capture(self) -> None:
-        """Compile every kernel (one throw-away step and refresh; `reset` follows), then
-        capture the substeps and the refresh as CUDA graphs."""
+    def _capture(self, warmup: bool = True) -> None:
+        """Compile every kernel (`warmup`: one throw-away step and refresh; `reset`
+        follows), then capture the substeps and the refresh as CUDA graphs."""
         wp = self._wp
         with wp.ScopedDevice(self.device):
-            self._substeps()
-            self._refresh_kernels()
+            if warmup:
+                self._substeps()
+                self._refresh_kernels()
             wp.synchronize_device(self.device)
             with wp.ScopedCapture(device=self.device) as cap:
                 self._substeps()
@@ -203,6 +279,119 @@ class WarpBackend(BackendBase):
         self._ncon.copy_(counts[: self.num_envs])
         self._fresh = True
 
+    # -- domain randomization -------------------------------------------------------
+
+    @property
+    def model_info(self):
+        """`sim.randomization.ModelInfo` of the scene (built once, from the shared model)."""
+        if self._info is None:
+            from sim.randomization import model_info
+
+            self._info = model_info(self.scene)
+        return self._info
+
+    def set_dynamics(
+        self,
+        params: DynamicsParams,
+        env_ids: Sequence[int] | np.ndarray | torch.Tensor | None = None,
+    ) -> None:
+        """Give envs `env_ids` (default all) `params`' dynamics (`params` holds all N envs),
+        as `CpuBackend.set_dynamics` does: each env's model is built on the host (a copy of
+        the scene's model, `sim.randomization.apply_params`), and its `BATCHED_FIELDS` are
+        written into the device model's per-world arrays. It takes effect at the next step;
+        `reset` starts from the env's qpos0. `geom_priority` is shared by all worlds in
+        MuJoCo Warp 4.0.0 (not batchable): a `ConfigError` if envs would disagree on it
+        (friction randomized in some envs only, e.g. a first call with a few `env_ids`)."""
+        from sim.randomization import apply_params
+
+        if params.num_envs != self.num_envs:
+            raise ConfigError(
+                f"params hold {params.num_envs} envs, the backend has {self.num_envs}"
+            )
+        m = self.model
+        nominal = params.info.nominal
+        if any(nominal[k].shape != getattr(m, k).shape for k in nominal) or (
+            params.info.joint_names != self.scene.joint_names
+        ):
+            raise ConfigError("params were sampled for another scene (see env.model_info)")
+        ids = self._ids(env_ids).cpu().numpy()
+        fields = [f for f in BATCHED_FIELDS if hasattr(m, f) and getattr(m, f).size]
+        n = self.num_envs
+        dyn = self._dyn or {
+            f: np.broadcast_to(getattr(m, f), (n, *getattr(m, f).shape)).copy() for f in fields
+        }
+        priority = (
+            self._priority if self._priority is not None else np.tile(m.geom_priority, (n, 1))
+        ).copy()
+        new = {f: dyn[f].copy() for f in fields}
+        work = copy.copy(m)
+        for i in ids:
+            apply_params(work, params, int(i))
+            for f in fields:
+                new[f][i] = getattr(work, f)
+            priority[i] = work.geom_priority
+        if (priority != priority[:1]).any():
+            raise ConfigError(
+                "geom_priority is not batchable in MuJoCo Warp 4.0.0 (one array for all "
+                "worlds), and these dynamics would give the envs different priorities "
+                "(friction randomized in some envs only): set the dynamics of all envs "
+                "(env_ids=None) first"
+            )
+        self._write_device(new, priority[0])
+        self._dyn, self._priority = new, priority
+        self._qpos0 = torch.as_tensor(new["qpos0"], dtype=torch.float32, device=self.torch_device)
+        self.params = params
+        self._fresh = False
+
+    def _write_device(self, host: dict[str, np.ndarray], priority: np.ndarray) -> None:
+        """Copy the (N, ...) host fields into the device model: in place where a field is
+        already batched (a captured CUDA graph stays valid), as a new (N, ...) array where
+        some env differs from the shared value (then the graphs are captured again)."""
+        wp, wm, n = self._wp, self.wp_model, self.num_envs
+        replaced = False
+        with wp.ScopedDevice(self.device):
+            for f, value in host.items():
+                cur = getattr(wm, f)
+                if cur.shape[0] == 1 and n > 1 and (value == getattr(self.model, f)).all():
+                    continue  # the same in every env: keep the shared array
+                data = value.reshape((n, *cur.shape[1:], *getattr(cur.dtype, "_shape_", ())))
+                arr = wp.array(data, dtype=cur.dtype, device=self.device)
+                if cur.shape[0] == n:
+                    wp.copy(cur, arr)
+                else:
+                    arr._is_batched = True
+                    setattr(wm, f, arr)
+                    replaced = True
+            if not np.array_equal(wm.geom_priority.numpy(), priority):
+                src = wp.array(priority.astype(np.int32), dtype=wm.geom_priority.dtype)
+                wp.copy(wm.geom_priority, src)
+        if replaced and self._step_graph is not None:
+            self._capture(warmup=False)
+
+    def apply_push(
+        self,
+        env_ids: Sequence[int] | np.ndarray | torch.Tensor | None,
+        delta_lin_vel_w: np.ndarray | torch.Tensor,
+    ) -> None:
+        """Add `delta_lin_vel_w` (K, 3) or (3,), world, m/s, to the robot root's linear
+        velocity in envs `env_ids` (None: all), on the device: the whole robot gets this
+        velocity change (joint velocities are relative). Takes effect at the next step."""
+        if self._root_dof is None:
+            raise ConfigError("apply_push needs a floating-base robot (fixed_base=False)")
+        ids = self._ids(env_ids)
+        k = len(ids)
+        dv = torch.as_tensor(delta_lin_vel_w, dtype=torch.float32, device=self.torch_device)
+        if tuple(dv.shape) not in ((3,), (k, 3)):
+            raise ConfigError(
+                f"delta_lin_vel_w must have shape (3,) or ({k}, 3), got {tuple(dv.shape)}"
+            )
+        if not bool(torch.isfinite(dv).all()):
+            raise ConfigError("delta_lin_vel_w must be finite")
+        a = self._root_dof
+        # index_add_: a repeated env id gets each of its pushes, as on the CPU
+        self._qvel[:, a : a + 3].index_add_(0, ids, dv.expand(k, 3).contiguous())
+        self._fresh = False
+
     # -- reset and step -------------------------------------------------------------
 
     def _ids(self, env_ids: Sequence[int] | np.ndarray | torch.Tensor | None) -> torch.Tensor:
@@ -219,7 +408,7 @@ class WarpBackend(BackendBase):
     def _rows(self, x: Any, default: torch.Tensor, k: int, name: str) -> torch.Tensor:
         width = default.shape[-1]
         if x is None:
-            x = default
+            return default.expand(k, width)
         x = torch.as_tensor(x, dtype=torch.float32, device=self.torch_device)
         if x.shape not in ((width,), (k, width)):
             raise ConfigError(f"reset {name} must have shape ({width},) or ({k}, {width})")
@@ -232,7 +421,7 @@ class WarpBackend(BackendBase):
         qvel: np.ndarray | torch.Tensor | None = None,
     ) -> None:
         """Reset envs `env_ids` (default all) to `qpos` (K, nq) or (nq,) and `qvel`
-        (K, nv) or (nv,) (defaults: the scene's qpos0, zero velocity), then run `forward`.
+        (K, nv) or (nv,) (defaults: each env's model qpos0, zero velocity), then `forward`.
         The joint targets become the reset joint positions. The other envs keep their
         state, and their joint torques and contact forces still read the last substep's."""
         ids = self._ids(env_ids)
@@ -240,7 +429,7 @@ class WarpBackend(BackendBase):
         if k == 0:
             return
         m = self.model
-        qpos_t = self._rows(qpos, self._qpos0, k, "qpos")
+        qpos_t = self._rows(qpos, self._qpos0[ids], k, "qpos")
         qvel_t = self._rows(qvel, torch.zeros_like(self._qvel[0]), k, "qvel")
         if not bool(torch.isfinite(qpos_t).all() and torch.isfinite(qvel_t).all()):
             raise ConfigError("reset qpos / qvel must be finite")

@@ -223,3 +223,146 @@ def test_imports_lazily():
     subprocess.run(
         [sys.executable, "-c", code], check=True, cwd=str(Path(__file__).resolve().parents[1])
     )
+
+
+# -- domain randomization ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cart_scene(tmp_path_factory):
+    """The G1 next to a cart (primitive geoms, hinge wheels): every randomized row applies."""
+    from hoidata.objects.library import build_object
+    from sim.scene import SceneConfig
+
+    folder = tmp_path_factory.mktemp("objects")
+    asset = build_object("cart", folder, seed=1, template_points=16)
+    return build_scene(SceneConfig(object_folder=asset.folder))
+
+
+@pytest.fixture(scope="module")
+def randomized(cart_scene):
+    from sim.randomization import RandomizationConfig
+
+    wp.config.quiet = True
+    cfg = RandomizationConfig()
+    g = WarpBackend(N, scene=cart_scene, seed=7, device=_device(), randomization=cfg)
+    c = CpuBackend(N, scene=cart_scene, seed=7, randomization=cfg)
+    return g, c
+
+
+def _model_arrays(m) -> dict[str, np.ndarray]:
+    out = {}
+    for name in dir(m):
+        if name.startswith("_"):
+            continue
+        try:
+            value = getattr(m, name)
+        except Exception:  # noqa: BLE001 - some MjModel attributes are not readable
+            continue
+        if isinstance(value, np.ndarray):
+            out[name] = value
+    return out
+
+
+def test_no_randomization_keeps_shared_fields(backends):
+    from sim.warp_backend import BATCHED_FIELDS
+
+    g, _ = backends
+    assert g.params is None
+    for f in BATCHED_FIELDS:
+        assert getattr(g.wp_model, f).shape[0] == 1, f
+
+
+def test_randomized_fields_match_cpu(randomized):
+    """The same seed draws the same params, and every model value the CPU path changes
+    (apply_params and mj_setConst) is in a batched device field with the same values;
+    geom_priority, not batchable, is shared and equal."""
+    import dataclasses
+
+    import mujoco
+
+    from sim.warp_backend import BATCHED_FIELDS
+
+    g, c = randomized
+    for f in dataclasses.fields(g.params):
+        ours, ref = getattr(g.params, f.name), getattr(c.params, f.name)
+        if isinstance(ref, np.ndarray):
+            np.testing.assert_array_equal(ours, ref, err_msg=f.name)
+    assert g.params.info.object_scalable and g.params.object_scale.std() > 0
+    nominal = _model_arrays(c.model)
+    warp_fields = {f.name for f in dataclasses.fields(type(g.wp_model))}
+    batched = set()
+    for i in range(N):
+        for name, value in _model_arrays(c.models[i]).items():
+            if np.array_equal(value, nominal[name]):
+                continue
+            if name not in warp_fields:
+                continue  # not in MuJoCo Warp's Model (bvh_aabb, dof_M0)
+            if name == "geom_priority":
+                np.testing.assert_array_equal(g.wp_model.geom_priority.numpy(), value)
+                continue
+            if name == "dof_length":
+                # not batchable in mujoco_warp 4.0.0; read only when sleeping is enabled
+                assert not c.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
+                continue
+            assert name in BATCHED_FIELDS, f"{name} changes on the CPU but is not batched"
+            dev = getattr(g.wp_model, name).numpy()
+            assert dev.shape[0] == N, name
+            np.testing.assert_allclose(
+                dev[i].reshape(-1), value.reshape(-1), rtol=2e-6, atol=1e-6, err_msg=name
+            )
+            batched.add(name)
+    assert {"geom_friction", "geom_size", "body_mass", "body_ipos", "actuator_gainprm"} <= batched
+    assert {"dof_frictionloss", "dof_damping", "dof_armature", "qpos0"} <= batched
+    assert {"body_subtreemass", "dof_invweight0", "geom_solref"} <= batched
+
+
+def test_randomized_rollout_and_push_match_cpu(randomized):
+    g, c = randomized
+    g.reset()
+    c.reset()
+    # each env starts from its own model's qpos0 (a scaled object rests on the floor)
+    np.testing.assert_allclose(g.qpos.cpu().numpy(), c.qpos, atol=1e-6)
+    for a in _actions(5, seed=4):
+        g.step(a)
+        c.step(a)
+    _compare(g, c, "randomized, 5 steps")
+    before_g, before_c = g.qvel, c.qvel
+    dv = np.array([[0.3, -0.2, 0.0], [0.0, 0.45, 0.1]])
+    g.apply_push([0, 2], torch.as_tensor(dv))
+    c.apply_push([0, 2], dv)
+    for backend, before in ((g, before_g.cpu().double().numpy()), (c, before_c)):
+        after = backend.qvel.cpu().double().numpy() if backend is g else backend.qvel
+        np.testing.assert_allclose(after[[0, 2], 0:3] - before[[0, 2], 0:3], dv, atol=1e-6)
+        np.testing.assert_array_equal(after[1], before[1])
+        np.testing.assert_array_equal(after[:, 3:], before[:, 3:])
+    for a in _actions(5, seed=5):
+        g.step(a)
+        c.step(a)
+    _compare(g, c, "randomized, pushed, 10 steps")
+    with pytest.raises(ConfigError, match="finite"):
+        g.apply_push(None, np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ConfigError, match="shape"):
+        g.apply_push([0, 1], np.zeros((3, 3)))
+    with pytest.raises(ConfigError, match="env_ids"):
+        g.apply_push([N], np.zeros(3))
+
+
+def test_set_dynamics_subset(randomized, cart_scene):
+    from sim.randomization import RandomizationConfig, sample_params
+
+    g, c = randomized
+    other = sample_params(RandomizationConfig(), g.model_info, np.random.default_rng(11), N)
+    mass = g.wp_model.body_mass.numpy()
+    g.set_dynamics(other, [1])
+    c.set_dynamics(other, [1])
+    new = g.wp_model.body_mass.numpy()
+    np.testing.assert_array_equal(new[[0, 2]], mass[[0, 2]])
+    np.testing.assert_allclose(new[1], c.models[1].body_mass, rtol=2e-6)
+    assert g.params is other
+    # priorities are one array for all worlds: friction randomized in one env only fails
+    off = sample_params(RandomizationConfig.disabled(), g.model_info, np.random.default_rng(0), N)
+    with pytest.raises(ConfigError, match="geom_priority"):
+        g.set_dynamics(off, [0])
+    with pytest.raises(ConfigError, match="params hold"):
+        g.set_dynamics(sample_params(RandomizationConfig(), g.model_info, g.rng, 2))
