@@ -2,7 +2,7 @@
 
 Skipped without the `gpu` extra (`pip install -e '.[gpu]'`); the rest of the suite never
 needs it. The first run compiles MuJoCo Warp's kernels (about a minute on two CPU cores;
-Warp caches them under ~/.cache/warp), later runs take about 30 s.
+Warp caches them under ~/.cache/warp), later runs take about 20 s.
 """
 
 from __future__ import annotations
