@@ -717,11 +717,5 @@ def _make_backend(
     if name == "warp":
         from sim.warp_backend import WarpBackend
 
-        if randomization is not None:
-            raise ConfigError(
-                "domain randomization is not implemented on the warp backend yet; "
-                "use backend 'cpu' or randomization=None"
-            )
-
-        return WarpBackend(num_envs, scene_cfg, seed=seed)
+        return WarpBackend(num_envs, scene_cfg, seed=seed, randomization=randomization)
     raise ConfigError(f"unknown backend '{name}'; valid backends: cpu, warp")

@@ -396,3 +396,24 @@ def test_rsl_rl_style_accessors(env, reference):
     assert env.get_observations() is obs
     assert env.max_episode_length == reference.num_frames - 1
     assert env.num_envs == 4 and env.num_actions == 23
+
+
+def test_the_task_on_the_warp_backend_matches_the_cpu_backend(task_cfg, reference):
+    pytest.importorskip("mujoco_warp")
+    cfg = dataclasses.replace(task_cfg, random_start=False, randomization=RandomizationConfig())
+    envs = [TrackingEnv(cfg, 2, seed=4, references=[reference], backend=b) for b in ("cpu", "warp")]
+    try:
+        cpu, gpu = envs
+        k = len(cpu.dynamics_names)
+        assert gpu.dynamics_names == cpu.dynamics_names
+        torch.testing.assert_close(gpu.obs["teacher"][:, -k:], cpu.obs["teacher"][:, -k:])
+        torch.testing.assert_close(gpu.obs["teacher"], cpu.obs["teacher"], atol=0.05, rtol=0)
+        acts = torch.randn(5, 2, 23, generator=torch.Generator().manual_seed(0)) * 0.02
+        for a in acts:
+            _, r_cpu, d_cpu, _ = cpu.step(a)
+            _, r_gpu, d_gpu, _ = gpu.step(a)
+            assert torch.equal(d_cpu, d_gpu)
+            torch.testing.assert_close(r_gpu, r_cpu, atol=0.05, rtol=0)
+    finally:
+        for e in envs:
+            e.close()
