@@ -203,6 +203,29 @@ class ModelInfo:
         return len(self.object_body_ids) > 0
 
 
+#: The MjModel fields `apply_params` writes (from their nominal values, kept in `ModelInfo`).
+RANDOMIZED_FIELDS = (
+    "geom_friction",
+    "geom_priority",
+    "geom_solref",
+    "geom_size",
+    "geom_pos",
+    "geom_rbound",
+    "geom_aabb",
+    "body_mass",
+    "body_inertia",
+    "body_ipos",
+    "body_pos",
+    "jnt_pos",
+    "actuator_gainprm",
+    "actuator_biasprm",
+    "dof_frictionloss",
+    "dof_damping",
+    "dof_armature",
+    "qpos0",
+)
+
+
 def _is_collision(m: mujoco.MjModel, g: int) -> bool:
     return bool(m.geom_contype[g] or m.geom_conaffinity[g])
 
@@ -249,29 +272,7 @@ def model_info(scene) -> ModelInfo:
             corners = d.geom_xpos[g] + (c + signs * h) @ d.geom_xmat[g].reshape(3, 3).T
             low = min(low, float(corners[:, 2].min()))
         drop = float(d.xpos[obj_bodies[0], 2] - low)
-    nominal = {
-        k: getattr(m, k).copy()
-        for k in (
-            "geom_friction",
-            "geom_priority",
-            "geom_solref",
-            "geom_size",
-            "geom_pos",
-            "geom_rbound",
-            "geom_aabb",
-            "body_mass",
-            "body_inertia",
-            "body_ipos",
-            "body_pos",
-            "jnt_pos",
-            "actuator_gainprm",
-            "actuator_biasprm",
-            "dof_frictionloss",
-            "dof_damping",
-            "dof_armature",
-            "qpos0",
-        )
-    }
+    nominal = {k: getattr(m, k).copy() for k in RANDOMIZED_FIELDS}
     return ModelInfo(
         robot_body_ids=robot_bodies,
         robot_body_names=tuple(m.body(int(b)).name for b in robot_bodies),
@@ -401,26 +402,7 @@ def apply_params(model: mujoco.MjModel, params: DynamicsParams, env_index: int) 
     if not 0 <= i < params.num_envs:
         raise ConfigError(f"env_index must be in [0, {params.num_envs}), got {env_index}")
     nom = info.nominal
-    for key in (
-        "geom_friction",
-        "geom_priority",
-        "geom_solref",
-        "geom_size",
-        "geom_pos",
-        "geom_rbound",
-        "geom_aabb",
-        "body_mass",
-        "body_inertia",
-        "body_ipos",
-        "body_pos",
-        "jnt_pos",
-        "actuator_gainprm",
-        "actuator_biasprm",
-        "dof_frictionloss",
-        "dof_damping",
-        "dof_armature",
-        "qpos0",
-    ):
+    for key in RANDOMIZED_FIELDS:
         getattr(model, key)[:] = nom[key]
     # Robot.
     rg, og = info.robot_geom_ids, info.object_collision_geom_ids
