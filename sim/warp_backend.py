@@ -47,6 +47,7 @@ import torch
 
 from hoidata.errors import ConfigError
 from sim.backend import BackendBase
+from sim.randomization import RANDOMIZED_FIELDS
 from sim.scene import SceneConfig, SimScene, build_scene
 from sim.state import SimState
 
@@ -58,25 +59,13 @@ DEFAULT_NCONMAX = 96
 DEFAULT_NJMAX = 384
 """Constraint rows per world (the standing G1: 112 contact rows plus joint limits)."""
 
-BATCHED_FIELDS = (
-    # written by sim.randomization.apply_params
-    "geom_friction",
-    "geom_solref",
-    "geom_size",
-    "geom_pos",
-    "geom_rbound",
-    "geom_aabb",
-    "body_mass",
-    "body_inertia",
-    "body_ipos",
-    "body_pos",
-    "jnt_pos",
-    "actuator_gainprm",
-    "actuator_biasprm",
-    "dof_frictionloss",
-    "dof_damping",
-    "dof_armature",
-    "qpos0",
+BATCHED_FIELDS = tuple(
+    # written by sim.randomization.apply_params (geom_priority: one array for all worlds in
+    # MuJoCo Warp 4.0.0, see `set_dynamics`)
+    f
+    for f in RANDOMIZED_FIELDS
+    if f != "geom_priority"
+) + (
     # derived by mj_setConst from the above
     "body_subtreemass",
     "body_invweight0",
