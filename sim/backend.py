@@ -14,6 +14,9 @@ from sim.scene import SimScene
 class BackendBase:
     """Sizes and names from `self.scene` (a `SimScene`) and `self.body_names`."""
 
+    accepts_torch: bool = False
+    """Whether `reset`, `step` and `apply_push` take torch tensors on the backend's device
+    (so the task keeps them there) rather than numpy arrays."""
     scene: SimScene
     body_names: tuple[str, ...]
     """The B bodies of the state's body axis: MuJoCo order without the world body."""

@@ -134,7 +134,7 @@ class Rollout:
     body_quat_w: list[np.ndarray]
     """Per env (T_e, B, 4)."""
     ended_by: list[str]
-    """Per env 'terminated' (a fall or the object lost), 'clip end' or 'step limit'."""
+    """Per env 'fell', 'object lost', 'clip end' or 'step limit'."""
     reward_sums: list[dict[str, float]]
     """Per env the sum of each weighted reward term."""
 
@@ -163,7 +163,10 @@ def run_rollout(env: TrackingEnv, policy: Policy, max_steps: int | None = None) 
                 sums[i][k] = sums[i].get(k, 0.0) + float(v[i])
         d = done.cpu().numpy()
         for i in np.flatnonzero(active & d):
-            ended[i] = "clip end" if bool(extras["time_outs"][i]) else "terminated"
+            if bool(extras["time_outs"][i]):
+                ended[i] = "clip end"
+            else:
+                ended[i] = "fell" if bool(extras["terminations"]["fell"][i]) else "object lost"
         active &= ~d
     return Rollout(
         motion_index=motion_index,

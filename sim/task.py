@@ -76,6 +76,10 @@ class TaskConfig:
     """Where objects built from meshes are kept; None: $VAIC_CACHE or ~/.cache/vaic."""
     terrain: TerrainConfig | None = None
     """None: flat floor only."""
+    randomize_terrain_scale: bool = False
+    """Draw the terrain's scale (slope angle, step height) in 0.8-1.2 from the seed: one
+    scale per task (all its envs share one scene); several tasks with different seeds
+    cover the range."""
     future_steps: tuple[int, ...] = (1, 2, 5, 10)
     """Future reference frames in the teacher's observation, in policy steps."""
     history_steps: int = 5
@@ -240,8 +244,12 @@ class TrackingEnv:
             )
         asset = object_asset_for(self.references[0], cfg)
         self.object_asset = asset
+        terrain = cfg.terrain
+        if terrain is not None and cfg.randomize_terrain_scale:
+            terrain = terrain.randomize_scale(np.random.default_rng(seed))
+        self.terrain = terrain
         scene_cfg = SceneConfig(
-            terrain=cfg.terrain,
+            terrain=terrain,
             object_folder=None if asset is None else asset.folder,
             object_pos=None if asset is None else (0.0, 0.0, -10.0),
         )
@@ -277,6 +285,11 @@ class TrackingEnv:
         self._joint_lower = torch.tensor(jr[:, 0], dtype=torch.float32, device=dev)
         self._joint_upper = torch.tensor(jr[:, 1], dtype=torch.float32, device=dev)
         self._default_joint_pos = torch.zeros(len(b.joint_names), device=dev)
+        self._qpos0 = torch.as_tensor(m.qpos0, dtype=torch.float64, device=dev)
+        self._nv = int(m.nv)
+        self._jq = torch.as_tensor(scene.joint_qpos_adr, dtype=torch.long, device=dev)
+        self._jd = torch.as_tensor(scene.joint_dof_adr, dtype=torch.long, device=dev)
+        self._last_terminations: dict[str, Tensor] = {}
         if asset is not None:
             tpl = asset.template()[: cfg.template_points]
             self._template_o = torch.tensor(tpl, dtype=torch.float32, device=dev)
@@ -359,23 +372,25 @@ class TrackingEnv:
     def step(self, actions: Tensor) -> tuple[dict[str, Tensor], Tensor, Tensor, dict]:
         """One policy step. actions (N, 23). Returns (observations, reward (N,), done (N,)
         bool, extras) with extras["time_outs"] (N,) bool (clip ends, not failures),
-        extras["terminated"] (N,) bool, extras["reward_terms"] {name: (N,)} (weighted) and
-        extras["episode"] {name: mean of the finished episodes' sums} when envs finished."""
+        extras["terminated"] (N,) bool, extras["terminations"] {"fell", "object_lost": (N,)
+        bool}, extras["reward_terms"] {name: (N,)} (weighted) and, when envs finished,
+        extras["episode"] {name: 0-dim tensor, mean of the finished episodes' sums} and
+        extras["episode_length"] (0-dim tensor)."""
         actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
         if actions.shape != (self.num_envs, self.num_actions):
             raise ConfigError(
                 f"actions must have shape ({self.num_envs}, {self.num_actions}), "
                 f"got {tuple(actions.shape)}"
             )
-        if not torch.isfinite(actions).all():
-            raise ConfigError("actions must be finite")
+        if self.device.type == "cpu" and not torch.isfinite(actions).all():
+            raise ConfigError("actions must be finite")  # (on a GPU: the backend's check)
         applied = actions if self._delay is None else self._delay.delay(actions)
-        pushed, dv = self._push.step()
-        self._push_dv = dv
-        if pushed.any():
-            ids = torch.nonzero(pushed).reshape(-1)
-            self.backend.apply_push(ids.cpu().numpy(), dv[ids].cpu().numpy())
-        self.backend.step(applied if self._backend_takes_torch else applied.cpu().numpy())
+        if self._push.enabled:
+            # every env gets its dv (zero unless pushed now): no host sync to find the pushed
+            _, dv = self._push.step()
+            self._push_dv = dv
+            self.backend.apply_push(None, self._to_backend(dv))
+        self.backend.step(self._to_backend(applied))
         self.frame += 1
         self.episode_length += 1
         prev = self.state
@@ -392,13 +407,16 @@ class TrackingEnv:
         for k, v in weighted.items():
             self._episode_sums[k] = self._episode_sums.get(k, torch.zeros_like(v)) + v
         done = terminated | time_outs
-        extras: dict = {"time_outs": time_outs, "terminated": terminated, "reward_terms": weighted}
+        extras: dict = {
+            "time_outs": time_outs,
+            "terminated": terminated,
+            "terminations": self._last_terminations,
+            "reward_terms": weighted,
+        }
         done_ids = torch.nonzero(done).reshape(-1)
         if done_ids.numel():
-            extras["episode"] = {
-                k: float(v[done_ids].mean()) for k, v in self._episode_sums.items()
-            }
-            extras["episode_length"] = float(self.episode_length[done_ids].float().mean())
+            extras["episode"] = {k: v[done_ids].mean() for k, v in self._episode_sums.items()}
+            extras["episode_length"] = self.episode_length[done_ids].float().mean()
             self._reset_envs(done_ids)
             self.state = self._state()
         self.obs = self._observe(self.state, reset_ids=done_ids)
@@ -456,24 +474,24 @@ class TrackingEnv:
             v[ids] = 0.0
         ref = self._ref(frame, motion)
         b = self.backend
-        m = b.scene.model
-        qpos = np.tile(m.qpos0, (k, 1))
-        qvel = np.zeros((k, m.nv))
+        f64 = torch.float64
+        qpos = self._qpos0.expand(k, -1).clone()
+        qvel = torch.zeros((k, self._nv), dtype=f64, device=self.device)
         root_q = ref["root_quat_w"]
-        qpos[:, 0:3] = ref["root_pos_w"].cpu().numpy()
-        qpos[:, 3:7] = root_q.cpu().numpy()
-        qpos[:, b.scene.joint_qpos_adr] = ref["joint_pos"].cpu().numpy()
-        qvel[:, 0:3] = ref["root_lin_vel_w"].cpu().numpy()
-        qvel[:, 3:6] = quat_apply_inverse(root_q, ref["root_ang_vel_w"]).cpu().numpy()
-        qvel[:, b.scene.joint_dof_adr] = ref["joint_vel"].cpu().numpy()
+        qpos[:, 0:3] = ref["root_pos_w"].to(f64)
+        qpos[:, 3:7] = root_q.to(f64)
+        qpos[:, self._jq] = ref["joint_pos"].to(f64)
+        qvel[:, 0:3] = ref["root_lin_vel_w"].to(f64)
+        qvel[:, 3:6] = quat_apply_inverse(root_q, ref["root_ang_vel_w"]).to(f64)
+        qvel[:, self._jd] = ref["joint_vel"].to(f64)
         if b.scene.object_qpos_adr is not None and "object_pos_w" in ref:
             a, d = b.scene.object_qpos_adr, self._object_dof
             oq = ref["object_quat_w"]
-            qpos[:, a : a + 3] = ref["object_pos_w"].cpu().numpy()
-            qpos[:, a + 3 : a + 7] = oq.cpu().numpy()
-            qvel[:, d : d + 3] = ref["object_lin_vel_w"].cpu().numpy()
-            qvel[:, d + 3 : d + 6] = quat_apply_inverse(oq, ref["object_ang_vel_w"]).cpu().numpy()
-        b.reset(ids.cpu().numpy(), qpos=qpos, qvel=qvel)
+            qpos[:, a : a + 3] = ref["object_pos_w"].to(f64)
+            qpos[:, a + 3 : a + 7] = oq.to(f64)
+            qvel[:, d : d + 3] = ref["object_lin_vel_w"].to(f64)
+            qvel[:, d + 3 : d + 6] = quat_apply_inverse(oq, ref["object_ang_vel_w"]).to(f64)
+        b.reset(self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel))
         self.last_actions[ids] = 0.0
         if self._delay is not None:
             self._delay.reset(ids, delays=self._delays[ids])
@@ -489,6 +507,10 @@ class TrackingEnv:
     @property
     def _backend_takes_torch(self) -> bool:
         return getattr(self.backend, "accepts_torch", False)
+
+    def _to_backend(self, x: Tensor):
+        """x as the backend takes it: the tensor itself, or a numpy array on the host."""
+        return x if self._backend_takes_torch else x.cpu().numpy()
 
     def _state(self):
         return self.backend.state()
@@ -516,12 +538,16 @@ class TrackingEnv:
             self.cfg.fall_height_error_m,
             self.cfg.fall_tilt_rad,
         )
+        terms = {"fell": out, "object_lost": torch.zeros_like(out)}
         if self._object_body is not None and "object_pos_w" in ref:
             op, _, _, _ = self._object_pose(s)
             obj_b = quat_apply_inverse(root_quat, op - root_pos)
             ref_b = quat_apply_inverse(ref["root_quat_w"], ref["object_pos_w"] - ref["root_pos_w"])
-            out |= term.object_lost(obj_b, ref_b, ref["contact_phase"], self.cfg.object_lost_m)
-        return out
+            terms["object_lost"] = term.object_lost(
+                obj_b, ref_b, ref["contact_phase"], self.cfg.object_lost_m
+            )
+        self._last_terminations = terms
+        return terms["fell"] | terms["object_lost"]
 
     # -- rewards -----------------------------------------------------------------------
 

@@ -100,6 +100,8 @@ def _import_warp() -> tuple[Any, Any]:
 class WarpBackend(BackendBase):
     """`num_envs` copies of one scene, stepped by MuJoCo Warp on one device."""
 
+    accepts_torch = True
+
     def __init__(
         self,
         num_envs: int,

@@ -417,3 +417,40 @@ def test_the_task_on_the_warp_backend_matches_the_cpu_backend(task_cfg, referenc
     finally:
         for e in envs:
             e.close()
+
+
+def test_terrain_scale_is_drawn_from_the_seed(task_cfg, reference):
+    from sim.terrain import TerrainConfig
+
+    cfg = dataclasses.replace(
+        task_cfg, terrain=TerrainConfig("stairs"), randomize_terrain_scale=True
+    )
+    scales = []
+    for seed in (0, 1):
+        e = TrackingEnv(cfg, 1, seed=seed, references=[reference])
+        scales.append(e.terrain.scale)
+        assert e.backend.scene.terrain_geoms  # the stairs are in the scene
+        e.close()
+    assert all(0.8 <= s <= 1.2 for s in scales) and scales[0] != scales[1]
+    e = TrackingEnv(
+        dataclasses.replace(cfg, randomize_terrain_scale=False), 1, references=[reference]
+    )
+    assert e.terrain.scale == 1.0
+    e.close()
+
+
+def test_termination_reasons_are_reported(task_cfg, reference):
+    e = TrackingEnv(
+        dataclasses.replace(task_cfg, random_start=False), 1, seed=0, references=[reference]
+    )
+    try:
+        qpos = e.backend.qpos
+        qpos[0, 2] -= 0.4
+        e.backend.reset([0], qpos=qpos)
+        _, _, done, extras = e.step(torch.zeros(1, 23))
+        assert done.tolist() == [True]
+        assert extras["terminations"]["fell"].tolist() == [True]
+        assert extras["terminations"]["object_lost"].tolist() == [False]
+        assert isinstance(extras["episode_length"], torch.Tensor)
+    finally:
+        e.close()
