@@ -249,7 +249,16 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except Exception as exc:  # zipfile, zlib, OSError, ValueError (pickled arrays), ...
+    except ValueError as exc:
+        if "allow_pickle" not in str(exc):
+            raise MotionError(
+                f"not a readable .npz file (truncated or corrupted?): ValueError: {exc}", path=path
+            ) from None
+        raise MotionError(
+            "holds pickled Python objects, which vaic never loads (not a file vaic wrote?)",
+            path=path,
+        ) from None
+    except Exception as exc:  # zipfile, zlib, OSError, ...
         raise MotionError(
             f"not a readable .npz file (truncated or corrupted?): {type(exc).__name__}: {exc}",
             path=path,

@@ -225,3 +225,28 @@ def test_two_clips_of_one_name_do_not_overwrite_each_other(tmp_path, capsys):
     assert "same clip name" in printed and "1 retargeted, 0 skipped, 1 failed" in printed
     motion = RobotMotion.load(out / "sub3_largebox_003.npz")
     assert motion.source == str(tmp_path / "a" / OMOMO_CLIP.name)
+
+
+def test_export_errors_name_the_file(tmp_path, omomo_retarget, capsys):
+    import dataclasses
+
+    m = omomo_retarget.motion
+    one = dataclasses.replace(
+        m,
+        qpos=m.qpos[:1],
+        body_pos_w=m.body_pos_w[:1],
+        body_quat_w=m.body_quat_w[:1],
+        object_pos_w=m.object_pos_w[:1],
+        object_quat_w=m.object_quat_w[:1],
+        human_joint_pos_w=None,
+        human_joint_names=(),
+        extras={},
+    )
+    short = one.save(tmp_path / "one_frame.npz")
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, qpos=np.array([{"x": 1}], dtype=object))
+    assert main(["export", str(short), str(pickled), "--out", str(tmp_path / "exp")]) == 1
+    out = " ".join(capsys.readouterr().out.split())
+    assert f"{short}" in out and "at least two frames" in out
+    assert "pickled Python objects, which vaic never loads" in out
+    assert "allow_pickle" not in out

@@ -165,6 +165,7 @@ def run_retarget(cmd: RetargetCommand) -> int:
 
 def run_export(cmd: ExportCommand) -> int:
     from rich.console import Console
+    from rich.markup import escape
 
     from hoidata.motion import RobotMotion, is_motion_file
     from retarget.export import default_suffix, export_motion
@@ -190,7 +191,10 @@ def run_export(cmd: ExportCommand) -> int:
             console.print(f"[green]ok[/green] {path} -> {target}")
         except VaicError as exc:
             failed.append(path)
-            console.print(f"[red]failed[/red] {exc}")
+            message = str(exc)
+            if str(path) not in message:  # e.g. a motion too short to export: say which file
+                message = f"{path}: {message}"
+            console.print(f"[red]failed[/red] {escape(message)}")
     console.print(f"{len(files) - len(failed)} exported, {len(failed)} failed -> {cmd.out}/")
     return 1 if failed else 0
 
