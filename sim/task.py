@@ -295,9 +295,17 @@ class TrackingEnv:
             self._template_o = torch.tensor(tpl, dtype=torch.float32, device=dev)
         else:
             self._template_o = torch.zeros((cfg.template_points, 3), device=dev)
-        self._depth = [
-            DepthSensor(cfg.depth, seed=int(self._rng.integers(2**31))) for _ in range(num_envs)
-        ]
+        # the depth camera: per env on the CPU backend, one batched camera on the GPU one
+        self._warp_depth = None
+        self._depth: list[DepthSensor] = []
+        if getattr(b, "datas", None) is not None:
+            self._depth = [
+                DepthSensor(cfg.depth, seed=int(self._rng.integers(2**31))) for _ in range(num_envs)
+            ]
+        elif not cfg.depth.zero_fill:
+            from sim.depth_warp import WarpDepthCamera
+
+            self._warp_depth = WarpDepthCamera(b, cfg.depth, seed=int(self._rng.integers(2**31)))
         n, a, j = num_envs, self.num_actions, len(b.joint_names)
         dr = cfg.randomization
         params = getattr(b, "params", None)
@@ -499,7 +507,9 @@ class TrackingEnv:
         self._push_dv[ids] = 0.0
         self._air_time[ids] = 0.0
         self._prev_joint_vel[ids] = ref["joint_vel"]
-        for i in ids.tolist():
+        if self._warp_depth is not None:
+            self._warp_depth.reset(ids)
+        for i in ids.tolist() if self._depth else ():
             self._depth[i].reset(int(self._rng.integers(2**31)))
 
     # -- state -------------------------------------------------------------------------
@@ -711,12 +721,11 @@ class TrackingEnv:
         if cfg.zero_fill:
             return torch.zeros((n, 1, cfg.height, cfg.width), device=self.device)
         b = self.backend
-        datas = getattr(b, "datas", None)
-        if datas is None:
-            raise ConfigError(
-                f"depth rendering needs the CPU backend's MjData; backend '{type(b).__name__}' "
-                "has none: use zero_fill or the CPU backend"
-            )
+        if self._warp_depth is not None:
+            t = b.time_s
+            self._warp_depth.update(t)
+            return self._warp_depth.observe(t).to(self.device)
+        datas = b.datas
         models = getattr(b, "models", None) or [b.model] * n
         frames = []
         for i in range(n):

@@ -454,3 +454,42 @@ def test_termination_reasons_are_reported(task_cfg, reference):
         assert isinstance(extras["episode_length"], torch.Tensor)
     finally:
         e.close()
+
+
+def test_depth_on_the_warp_backend_matches_the_cpu_camera(task_cfg, reference):
+    pytest.importorskip("mujoco_warp")
+    from sim.depth import DepthCameraConfig, DepthNoiseConfig
+
+    clean = DepthCameraConfig(noise=DepthNoiseConfig.off())
+    cfg = dataclasses.replace(task_cfg, random_start=False, depth=clean)
+    envs = [TrackingEnv(cfg, 2, seed=0, references=[reference], backend=b) for b in ("cpu", "warp")]
+    try:
+        cpu, gpu = envs
+        for e in envs:
+            e.frame[1] = 150  # env 1 mid-carry: the box right in front of the camera
+        for e in envs:
+            e.backend.reset([1], qpos=_qpos_at(e, 150))
+        obs_cpu, *_ = cpu.step(torch.zeros(2, 23))
+        obs_gpu, *_ = gpu.step(torch.zeros(2, 23))
+        d_cpu, d_gpu = obs_cpu["depth"], obs_gpu["depth"].cpu()
+        assert d_gpu.shape == d_cpu.shape == (2, 1, 36, 64)
+        # one step of float32 vs float64 physics apart: the same picture to a few mm
+        assert (d_gpu - d_cpu).abs().median() < 2e-3
+        assert ((d_gpu - d_cpu).abs() < 0.02).float().mean() > 0.98
+    finally:
+        for e in envs:
+            e.close()
+
+
+def _qpos_at(env, frame: int) -> np.ndarray:
+    """(1, nq) qpos of env 1's reference at `frame` (robot and object)."""
+    ref = env._ref(torch.tensor([frame]), torch.tensor([0]))
+    scene = env.backend.scene
+    q = np.array(scene.model.qpos0, dtype=np.float64)[None].copy()
+    q[0, 0:3] = ref["root_pos_w"][0].numpy()
+    q[0, 3:7] = ref["root_quat_w"][0].numpy()
+    q[0, scene.joint_qpos_adr] = ref["joint_pos"][0].numpy()
+    a = scene.object_qpos_adr
+    q[0, a : a + 3] = ref["object_pos_w"][0].numpy()
+    q[0, a + 3 : a + 7] = ref["object_quat_w"][0].numpy()
+    return q
