@@ -38,18 +38,23 @@ def quat_normalize(q: Tensor) -> Tensor:
     return q / q.norm(dim=-1, keepdim=True)
 
 
+def _rotate(w: Tensor, u: Tensor, v: Tensor, sign: float) -> Tensor:
+    """v rotated by the quaternion (w, sign * u): v + w t + sign u x t, t = sign 2 u x v."""
+    if u.shape != v.shape:
+        u, v = torch.broadcast_tensors(u, v)
+        w = w.expand(u.shape[:-1] + (1,))
+    t = (2.0 * sign) * torch.cross(u, v, dim=-1)
+    return v + w * t + sign * torch.cross(u, t, dim=-1)
+
+
 def quat_apply(q: Tensor, v: Tensor) -> Tensor:
     """Rotate vectors v (..., 3) by q (..., 4) wxyz (broadcasting)."""
-    w, u = q[..., :1], q[..., 1:]
-    u, v = torch.broadcast_tensors(u, v)
-    w = w.expand(u.shape[:-1] + (1,))
-    t = 2.0 * torch.cross(u, v, dim=-1)
-    return v + w * t + torch.cross(u, t, dim=-1)
+    return _rotate(q[..., :1], q[..., 1:], v, 1.0)
 
 
 def quat_apply_inverse(q: Tensor, v: Tensor) -> Tensor:
     """Rotate vectors v (..., 3) by the inverse of q (..., 4): world to body axes."""
-    return quat_apply(quat_conj(q), v)
+    return _rotate(q[..., :1], q[..., 1:], v, -1.0)
 
 
 def yaw_quat(q: Tensor) -> Tensor:
