@@ -32,7 +32,7 @@ from hoidata.errors import ConfigError
 GRAVITY_M_S2 = 9.81
 Range = tuple[float, float] | None
 
-# Geom types whose size scales linearly with the object (meshes and heightfields do not).
+# Geom types whose size scales linearly with the object.
 _PRIMITIVES = {
     int(mujoco.mjtGeom.mjGEOM_SPHERE),
     int(mujoco.mjtGeom.mjGEOM_CAPSULE),
@@ -40,6 +40,7 @@ _PRIMITIVES = {
     int(mujoco.mjtGeom.mjGEOM_CYLINDER),
     int(mujoco.mjtGeom.mjGEOM_BOX),
 }
+_MESH = int(mujoco.mjtGeom.mjGEOM_MESH)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,8 +92,9 @@ class RandomizationConfig:
     object_scale: Range = (0.8, 1.2)
     """Geometric scale (unitless) of the object about its root frame, one value per env:
     primitive geom sizes and positions, child body and joint positions, centres of mass;
-    mass x s^3 and inertia x s^5 (constant density). Objects with mesh geoms are not
-    scaled (the value is 1): a mesh's vertices are shared model data. Source: our choice."""
+    mass x s^3 and inertia x s^5 (constant density); mesh objects also their mesh data
+    (vertices, bounding volumes) in each env's model copy. The GPU backend cannot scale a
+    mesh object (use None there). Source: our choice."""
     wheel_frictionloss_scale: Range = (0.5, 2.0)
     """Factor (unitless) on the dry friction (`dof_frictionloss`) of the object's hinge
     joints (cart wheels, skateboard trucks and wheels); a zero nominal stays zero.
@@ -187,7 +189,14 @@ class ModelInfo:
     object_hinge_jnt_ids: np.ndarray
     object_qpos_adr: int | None
     object_scalable: bool
-    """False when the object has a non-primitive (mesh) geom: `object_scale` is then 1."""
+    """False when the object has a geom that is neither a primitive nor a mesh used by the
+    object alone (or a mesh with an SDF octree): `object_scale` is then 1."""
+    object_mesh_ids: np.ndarray
+    """(Mo,) the meshes of the object's mesh geoms (empty for primitive objects)."""
+    object_mesh_vert_rows: np.ndarray
+    """Rows of `mesh_vert` of those meshes."""
+    object_bvh_rows: np.ndarray
+    """Rows of `bvh_aabb` of those meshes and of the object's bodies."""
     object_rest_drop_m: float
     """Height (m) of the object's root frame above its lowest collision point at qpos0."""
     policy_dt_s: float
@@ -223,7 +232,15 @@ RANDOMIZED_FIELDS = (
     "dof_damping",
     "dof_armature",
     "qpos0",
+    # mesh objects (only the object's rows are written and restored, see `ModelInfo`)
+    "mesh_vert",
+    "mesh_pos",
+    "mesh_scale",
+    "bvh_aabb",
 )
+MESH_FIELDS = ("mesh_vert", "mesh_pos", "mesh_scale", "bvh_aabb")
+"""The fields of `RANDOMIZED_FIELDS` that `object_scale` writes for a mesh object: per
+mesh / vertex / BVH node, shared by all worlds in MuJoCo Warp 4.0.0."""
 
 
 def _is_collision(m: mujoco.MjModel, g: int) -> bool:
@@ -260,7 +277,32 @@ def model_info(scene) -> ModelInfo:
         ],
         np.int64,
     )
-    scalable = bool(len(obj_geoms)) and all(int(m.geom_type[g]) in _PRIMITIVES for g in obj_geoms)
+    mesh_geoms = [g for g in obj_geoms if int(m.geom_type[g]) == _MESH]
+    meshes = np.unique(np.array([m.geom_dataid[g] for g in mesh_geoms], np.int64))
+    # A mesh is scaled in place: it must belong to the object alone (and have no SDF octree).
+    shared = any(
+        m.geom_type[g] == _MESH and m.geom_dataid[g] in set(meshes.tolist())
+        for g in range(m.ngeom)
+        if m.geom_bodyid[g] not in ob
+    )
+    scalable = (
+        bool(len(obj_geoms))
+        and all(int(m.geom_type[g]) in _PRIMITIVES or g in mesh_geoms for g in obj_geoms)
+        and not shared
+        and not any(m.mesh_octnum[k] for k in meshes)
+    )
+
+    def rows(adr: np.ndarray, num: np.ndarray) -> np.ndarray:
+        spans = [np.arange(a, a + k) for a, k in zip(adr, num, strict=True) if a >= 0]
+        return np.concatenate(spans).astype(np.int64) if spans else np.zeros(0, np.int64)
+
+    vert_rows = rows(m.mesh_vertadr[meshes], m.mesh_vertnum[meshes])
+    bvh_rows = np.concatenate(
+        [
+            rows(m.mesh_bvhadr[meshes], m.mesh_bvhnum[meshes]),
+            rows(m.body_bvhadr[obj_bodies], m.body_bvhnum[obj_bodies]),
+        ]
+    )
     drop = 0.0
     if len(obj_col):
         d = mujoco.MjData(m)
@@ -268,8 +310,15 @@ def model_info(scene) -> ModelInfo:
         low = math.inf
         signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
         for g in obj_col:
-            c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
-            corners = d.geom_xpos[g] + (c + signs * h) @ d.geom_xmat[g].reshape(3, 3).T
+            if int(m.geom_type[g]) == _MESH:
+                # The lowest vertex (a rotated bounding box would reach below it).
+                k = m.geom_dataid[g]
+                a, n = m.mesh_vertadr[k], m.mesh_vertnum[k]
+                points = m.mesh_vert[a : a + n].astype(np.float64)
+            else:
+                c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+                points = c + signs * h
+            corners = d.geom_xpos[g] + points @ d.geom_xmat[g].reshape(3, 3).T
             low = min(low, float(corners[:, 2].min()))
         drop = float(d.xpos[obj_bodies[0], 2] - low)
     nominal = {k: getattr(m, k).copy() for k in RANDOMIZED_FIELDS}
@@ -287,6 +336,9 @@ def model_info(scene) -> ModelInfo:
         object_hinge_jnt_ids=hinge_j,
         object_qpos_adr=scene.object_qpos_adr,
         object_scalable=scalable,
+        object_mesh_ids=meshes,
+        object_mesh_vert_rows=vert_rows,
+        object_bvh_rows=bvh_rows,
         object_rest_drop_m=drop,
         policy_dt_s=float(scene.policy_dt_s),
         nominal=nominal,
@@ -322,7 +374,7 @@ class DynamicsParams:
     object_mass_scale: np.ndarray
     """(N,)."""
     object_scale: np.ndarray
-    """(N,) geometric scale (1 for mesh objects)."""
+    """(N,) geometric scale (1 for an object that cannot be scaled, `object_scalable`)."""
     wheel_frictionloss_scale: np.ndarray
     """(N,)."""
     wheel_damping_scale: np.ndarray
@@ -403,7 +455,14 @@ def apply_params(model: mujoco.MjModel, params: DynamicsParams, env_index: int) 
         raise ConfigError(f"env_index must be in [0, {params.num_envs}), got {env_index}")
     nom = info.nominal
     for key in RANDOMIZED_FIELDS:
-        getattr(model, key)[:] = nom[key]
+        if key not in MESH_FIELDS:
+            getattr(model, key)[:] = nom[key]
+    # Mesh data is large (every robot mesh): restore only the object's rows.
+    vr, br, me = info.object_mesh_vert_rows, info.object_bvh_rows, info.object_mesh_ids
+    model.mesh_vert[vr] = nom["mesh_vert"][vr]
+    model.bvh_aabb[br] = nom["bvh_aabb"][br]
+    model.mesh_pos[me] = nom["mesh_pos"][me]
+    model.mesh_scale[me] = nom["mesh_scale"][me]
     # Robot.
     rg, og = info.robot_geom_ids, info.object_collision_geom_ids
     if params.randomize_friction:
@@ -438,6 +497,14 @@ def apply_params(model: mujoco.MjModel, params: DynamicsParams, env_index: int) 
             model.body_ipos[ob] *= s
             model.body_pos[ob[1:]] *= s
             model.jnt_pos[info.object_hinge_jnt_ids] *= s
+            # Mesh geoms: MuJoCo stores each mesh's vertices recentred in the mesh (= geom)
+            # frame, so scaling the vertices, the mesh offset and the geom_pos above about
+            # the body frame equals compiling the mesh with scale s. Bounding volumes (mesh
+            # and body BVHs, centres and half sizes) scale too; normals do not change.
+            model.mesh_vert[vr] *= s
+            model.mesh_pos[me] *= s
+            model.mesh_scale[me] *= s
+            model.bvh_aabb[br] *= s
             if info.object_qpos_adr is not None:
                 # Keep the object's lowest point where it was (it rests on the floor).
                 model.qpos0[info.object_qpos_adr + 2] += (s - 1.0) * info.object_rest_drop_m

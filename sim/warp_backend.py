@@ -47,7 +47,7 @@ import torch
 
 from hoidata.errors import ConfigError
 from sim.backend import BackendBase
-from sim.randomization import RANDOMIZED_FIELDS
+from sim.randomization import MESH_FIELDS, RANDOMIZED_FIELDS
 from sim.scene import SceneConfig, SimScene, build_scene
 from sim.state import SimState
 
@@ -60,11 +60,11 @@ DEFAULT_NJMAX = 384
 """Constraint rows per world (the standing G1: 112 contact rows plus joint limits)."""
 
 BATCHED_FIELDS = tuple(
-    # written by sim.randomization.apply_params (geom_priority: one array for all worlds in
-    # MuJoCo Warp 4.0.0, see `set_dynamics`)
+    # written by sim.randomization.apply_params (geom_priority and the mesh fields: one array
+    # for all worlds in MuJoCo Warp 4.0.0, see `set_dynamics`)
     f
     for f in RANDOMIZED_FIELDS
-    if f != "geom_priority"
+    if f != "geom_priority" and f not in MESH_FIELDS
 ) + (
     # derived by mj_setConst from the above
     "body_subtreemass",
@@ -292,7 +292,9 @@ class WarpBackend(BackendBase):
         written into the device model's per-world arrays. It takes effect at the next step;
         `reset` starts from the env's qpos0. `geom_priority` is shared by all worlds in
         MuJoCo Warp 4.0.0 (not batchable): a `ConfigError` if envs would disagree on it
-        (friction randomized in some envs only, e.g. a first call with a few `env_ids`)."""
+        (friction randomized in some envs only, e.g. a first call with a few `env_ids`).
+        Mesh data (vertices, BVHs) is shared by all worlds too: a `ConfigError` if a mesh
+        object's `object_scale` is not 1 (use `RandomizationConfig(object_scale=None)`)."""
         from sim.randomization import apply_params
 
         if params.num_envs != self.num_envs:
@@ -306,6 +308,13 @@ class WarpBackend(BackendBase):
         ):
             raise ConfigError("params were sampled for another scene (see env.model_info)")
         ids = self._ids(env_ids).cpu().numpy()
+        info = params.info
+        if len(info.object_mesh_ids) and (params.object_scale[ids] != 1.0).any():
+            raise ConfigError(
+                "object_scale cannot scale a mesh object on the GPU backend: MuJoCo Warp "
+                "4.0.0 holds one copy of the mesh vertices and BVHs for all worlds; use "
+                "RandomizationConfig(object_scale=None) with WarpBackend (or the CpuBackend)"
+            )
         fields = [f for f in BATCHED_FIELDS if hasattr(m, f) and getattr(m, f).size]
         n = self.num_envs
         dyn = self._dyn or {

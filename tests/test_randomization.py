@@ -331,23 +331,193 @@ def test_restitution_makes_the_object_bounce_higher(objects):
     assert ratios[0] < 0.2 and 0.3 < ratios[1] < 0.5
 
 
-def test_mesh_object_is_not_scaled_but_mass_is(tmp_path):
+@pytest.fixture(scope="module")
+def mesh_asset(tmp_path_factory):
+    """A mesh crate, rotated and off its frame's origin (non-trivial mesh_pos / geom_pos)."""
     trimesh = pytest.importorskip("trimesh")
     from hoidata.objects.library import build_object
 
-    path = tmp_path / "crate.stl"
-    trimesh.creation.box(extents=(0.4, 0.3, 0.2)).export(path)
-    asset = build_object(path, tmp_path / "lib", density=500.0, template_points=16)
-    scene = build_scene(SceneConfig(object_folder=asset.folder))
+    tmp = tmp_path_factory.mktemp("mesh")
+    crate = trimesh.creation.box(extents=(0.4, 0.3, 0.2))
+    crate.apply_transform(trimesh.transformations.rotation_matrix(0.4, [1, 2, 3]))
+    crate.apply_translation([0.05, -0.03, 0.1])
+    crate.export(tmp / "crate.stl")
+    return build_object(tmp / "crate.stl", tmp / "lib", density=500.0, template_points=16)
+
+
+@pytest.fixture(scope="module")
+def flat_mesh_asset(tmp_path_factory):
+    """A mesh crate on a flat face (it rests without tipping), off its frame's origin."""
+    trimesh = pytest.importorskip("trimesh")
+    from hoidata.objects.library import build_object
+
+    tmp = tmp_path_factory.mktemp("flat")
+    crate = trimesh.creation.box(extents=(0.4, 0.3, 0.2))
+    crate.apply_translation([0.05, -0.03, 0.05])  # bottom face at z = -0.05, top at 0.15
+    crate.export(tmp / "flat.stl")
+    return build_object(tmp / "flat.stl", tmp / "lib", density=500.0, template_points=16)
+
+
+def _scaled_scene(asset, s, monkeypatch, **scene_kw):
+    """Ground truth: the scene compiled with the object's meshes scaled by `s` in the MjSpec
+    (its explicit inertial: mass x s^3, inertia x s^5, CoM x s), placed at the scaled rest
+    height."""
+    from hoidata.objects import library
+
+    spec = library.ObjectAsset.spec
+
+    def scaled_spec(self):
+        sp = spec(self)
+        for mesh in sp.meshes:
+            mesh.scale = [s, s, s]
+        body = sp.body(self.name)
+        body.mass *= s**3
+        body.fullinertia = np.asarray(body.fullinertia) * s**5
+        body.ipos = np.asarray(body.ipos) * s
+        for geom in body.geoms:
+            geom.pos = np.asarray(geom.pos) * s
+        return sp
+
+    with monkeypatch.context() as mp:
+        mp.setattr(library.ObjectAsset, "spec", scaled_spec)
+        pos = (1.0, 0.0, s * asset.rest_height_m + 0.002)
+        return build_scene(SceneConfig(object_folder=asset.folder, object_pos=pos, **scene_kw))
+
+
+def _arrays(m) -> dict[str, np.ndarray]:
+    out = {}
+    for name in dir(m):
+        value = getattr(m, name, None) if not name.startswith("_") else None
+        if isinstance(value, np.ndarray):
+            out[name] = value
+    return out
+
+
+@pytest.mark.parametrize("s", [0.8, 1.2])
+def test_mesh_object_scale_matches_the_compiled_scaled_mesh(mesh_asset, s, monkeypatch):
+    scene = build_scene(SceneConfig(object_folder=mesh_asset.folder))
     info = model_info(scene)
-    assert not info.object_scalable
+    assert info.object_scalable and len(info.object_mesh_ids) == 2  # visual + 1 collision
+    assert info.object_rest_drop_m == pytest.approx(mesh_asset.rest_height_m, abs=1e-6)
     p = sample_params(RandomizationConfig(), info, np.random.default_rng(0), 8)
+    assert p.object_scale.std() > 0  # mesh objects are scaled now
+    p = sample_params(RandomizationConfig.disabled(), info, np.random.default_rng(0), 1)
+    p.object_scale[0] = s
+    m0, m = scene.model, _fresh(scene)
+    apply_params(m, p, 0)
+    truth = _scaled_scene(mesh_asset, s, monkeypatch).model
+    ours, ref, nom = _arrays(m), _arrays(truth), _arrays(m0)
+    assert ours.keys() == ref.keys()
+    # Every model array equals the compiled one: mesh_vert, mesh_pos, mesh_scale, bvh_aabb
+    # (mesh and body BVHs), geom_pos / size / aabb / rbound, body_mass / inertia / ipos,
+    # qpos0, and what mj_setConst derives from them. Not compared: the root body's
+    # body_pos and qpos_spring (where the truth was placed; apply_params moves qpos0),
+    # and mesh_extrema (below).
+    ob = info.object_body_ids[0]
+    changed = set()
+    for name, value in ref.items():
+        a, b = ours[name], value
+        if name in ("body_pos", "qpos_spring"):
+            a, b = a.copy(), b.copy()
+            a[ob if name == "body_pos" else slice(None)] = 0
+            b[ob if name == "body_pos" else slice(None)] = 0
+        if name == "mesh_extrema" or a.dtype.kind not in "fiub":
+            continue
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=name)
+        if not np.array_equal(ours[name], nom[name]):
+            changed.add(name)
+    must = {"mesh_vert", "mesh_pos", "mesh_scale", "bvh_aabb", "geom_pos", "geom_size"}
+    must |= {"geom_aabb", "geom_rbound", "body_mass", "body_inertia", "body_ipos", "qpos0"}
+    assert must <= changed, must - changed
+    # mesh_extrema (vertex per 27 support directions) may break ties differently; ours
+    # must still be a vertex of maximal support in every direction.
+    dirs = np.array(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij")).reshape(3, -1).T
+    for k in info.object_mesh_ids:
+        adr = m.mesh_graphadr[k]
+        if adr < 0:
+            continue
+        nv = m.mesh_graph[adr]
+        hull = m.mesh_vert[m.mesh_vertadr[k] + m.mesh_graph[adr + 2 + nv : adr + 2 + 2 * nv]]
+        support = np.einsum("ij,ij->i", dirs, hull[m.mesh_extrema[k]])
+        np.testing.assert_allclose(support, (dirs @ hull.T).max(axis=1), atol=1e-6)
+    # Robot meshes untouched; applying s = 1 again restores the nominal model exactly.
+    p.object_scale[0] = 1.0
+    apply_params(m, p, 0)
+    for name in ("mesh_vert", "mesh_pos", "mesh_scale", "bvh_aabb", "geom_aabb", "qpos0"):
+        np.testing.assert_array_equal(getattr(m, name), getattr(m0, name), err_msg=name)
+
+
+@pytest.mark.parametrize("s", [0.8, 1.2])
+def test_scaled_mesh_object_rests_and_rays_hit_its_scaled_top(flat_mesh_asset, s, monkeypatch):
+    mesh_asset = flat_mesh_asset
+    scene = build_scene(SceneConfig(object_folder=mesh_asset.folder, fixed_base=True))
+    info = model_info(scene)
+    p = sample_params(RandomizationConfig.disabled(), info, np.random.default_rng(0), 1)
+    p.object_scale[0] = s
+    m0, m = scene.model, _fresh(scene)
+    apply_params(m, p, 0)
+    z = scene.object_qpos_adr + 2
+    assert m.qpos0[z] == pytest.approx(s * mesh_asset.rest_height_m + 0.002, abs=1e-6)
+    ob = info.object_body_ids[0]
+
+    def lowest(model, data) -> float:
+        low = np.inf
+        for g in info.object_collision_geom_ids:
+            k = model.geom_dataid[g]
+            v = model.mesh_vert[
+                model.mesh_vertadr[k] : model.mesh_vertadr[k] + model.mesh_vertnum[k]
+            ]
+            world = data.geom_xpos[g] + v @ data.geom_xmat[g].reshape(3, 3).T
+            low = min(low, world[:, 2].min())
+        return float(low)
+
+    def ray_top(model, data) -> float:
+        geomid = np.zeros(1, np.int32)
+        x, y = data.xpos[ob, :2]
+        dist = mujoco.mj_ray(model, data, [x, y, 3.0], [0, 0, -1], None, 1, -1, geomid)
+        assert model.geom_bodyid[geomid[0]] == ob
+        return 3.0 - dist
+
+    datas = {}
+    for name, model in (("nominal", m0), ("ours", m)):
+        d = mujoco.MjData(model)
+        mujoco.mj_forward(model, d)
+        datas[name] = d
+    d0, d = datas["nominal"], datas["ours"]
+    # At qpos0 the lowest point is 2 mm above the floor, as without scaling.
+    assert lowest(m, d) == pytest.approx(0.002, abs=1e-6)
+    assert lowest(m0, d0) == pytest.approx(0.002, abs=1e-6)
+    # A ray down the body's vertical hits the top scaled about the body frame.
+    top0, top = ray_top(m0, d0), ray_top(m, d)
+    assert top - d.xpos[ob, 2] == pytest.approx(s * (top0 - d0.xpos[ob, 2]), abs=1e-6)
+    truth = _scaled_scene(mesh_asset, s, monkeypatch, fixed_base=True).model
+    dt = mujoco.MjData(truth)
+    mujoco.mj_forward(truth, dt)
+    assert top == pytest.approx(ray_top(truth, dt), abs=1e-6)
+    # Dropped 2 mm, it settles on the floor (no sinking, no floating), as the compiled one.
+    for model, data in ((m, d), (truth, dt)):
+        mujoco.mj_step(model, data, 500)
+        dof = model.jnt_dofadr[model.body_jntadr[ob]]
+        assert np.linalg.norm(data.qvel[dof : dof + 6]) < 1e-3
+        assert -2e-3 < lowest(model, data) < 5e-4
+    q = slice(scene.object_qpos_adr, scene.object_qpos_adr + 7)
+    np.testing.assert_allclose(d.qpos[q], dt.qpos[q], atol=1e-6)
+    assert d.xpos[ob, 2] == pytest.approx(s * mesh_asset.rest_height_m, abs=1e-3)
+    assert mesh_asset.rest_height_m == pytest.approx(0.05, abs=1e-6)
+    assert top == pytest.approx(0.002 + s * 0.2, abs=1e-6)  # the top face, at qpos0
+
+
+def test_mesh_object_mass_scale(mesh_asset):
+    scene = build_scene(SceneConfig(object_folder=mesh_asset.folder))
+    info = model_info(scene)
+    p = sample_params(RandomizationConfig(object_scale=None), info, np.random.default_rng(0), 8)
     assert (p.object_scale == 1.0).all() and p.object_mass_scale.std() > 0
     m = _fresh(scene)
     apply_params(m, p, 3)
     ob = info.object_body_ids[0]
     assert m.body_mass[ob] == pytest.approx(scene.model.body_mass[ob] * p.object_mass_scale[3])
     np.testing.assert_array_equal(m.geom_size, scene.model.geom_size)
+    np.testing.assert_array_equal(m.mesh_vert, scene.model.mesh_vert)
 
 
 def test_backend_randomized_is_deterministic_threaded():

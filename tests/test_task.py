@@ -400,7 +400,9 @@ def test_rsl_rl_style_accessors(env, reference):
 
 def test_the_task_on_the_warp_backend_matches_the_cpu_backend(task_cfg, reference):
     pytest.importorskip("mujoco_warp")
-    cfg = dataclasses.replace(task_cfg, random_start=False, randomization=RandomizationConfig())
+    # The OMOMO box is a mesh: MuJoCo Warp 4.0.0 cannot scale its mesh per world.
+    rand = RandomizationConfig(object_scale=None)
+    cfg = dataclasses.replace(task_cfg, random_start=False, randomization=rand)
     envs = [TrackingEnv(cfg, 2, seed=4, references=[reference], backend=b) for b in ("cpu", "warp")]
     try:
         cpu, gpu = envs

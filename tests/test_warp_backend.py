@@ -366,3 +366,35 @@ def test_set_dynamics_subset(randomized, cart_scene):
         g.set_dynamics(off, [0])
     with pytest.raises(ConfigError, match="params hold"):
         g.set_dynamics(sample_params(RandomizationConfig(), g.model_info, g.rng, 2))
+
+
+def test_mesh_object_scale_is_refused(tmp_path):
+    """MuJoCo Warp 4.0.0 holds one copy of the mesh data for all worlds: a mesh object's
+    object_scale raises (naming the fix) instead of diverging from the CPU backend."""
+    import dataclasses
+
+    trimesh = pytest.importorskip("trimesh")
+    from hoidata.objects.library import build_object
+    from sim.randomization import MESH_FIELDS, RandomizationConfig, sample_params
+    from sim.scene import SceneConfig
+    from sim.warp_backend import BATCHED_FIELDS
+
+    assert not set(MESH_FIELDS) & set(BATCHED_FIELDS)
+    warp_model = {f.name: f.type for f in dataclasses.fields(mjw.Model)}
+    # (nmeshvert,) vec3: no world axis, unlike the batchable (*, ngeom) geom_rbound
+    assert warp_model["mesh_vert"].ndim == 1 and warp_model["geom_rbound"].ndim == 2
+    trimesh.creation.box(extents=(0.4, 0.3, 0.2)).export(tmp_path / "crate.stl")
+    asset = build_object(tmp_path / "crate.stl", tmp_path / "lib", template_points=16)
+    mesh_scene = build_scene(SceneConfig(object_folder=asset.folder))
+    wp.config.quiet = True
+    with pytest.raises(
+        ConfigError, match=r"object_scale.*RandomizationConfig\(object_scale=None\)"
+    ):
+        WarpBackend(N, scene=mesh_scene, device=_device(), randomization=RandomizationConfig())
+    cfg = RandomizationConfig(object_scale=None)
+    g = WarpBackend(N, scene=mesh_scene, seed=3, device=_device(), randomization=cfg)
+    assert (g.params.object_scale == 1).all() and g.params.object_mass_scale.std() > 0
+    c = CpuBackend(N, scene=mesh_scene, seed=3, randomization=cfg)
+    np.testing.assert_array_equal(c.models[1].mesh_vert, mesh_scene.model.mesh_vert)
+    with pytest.raises(ConfigError, match="object_scale"):
+        g.set_dynamics(sample_params(RandomizationConfig(), g.model_info, g.rng, N), [1])
