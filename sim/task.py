@@ -318,6 +318,11 @@ class TrackingEnv:
         self._joint_offset = torch.as_tensor(
             params.joint_offset_rad, dtype=torch.float32, device=dev
         )
+        # the object as each env simulates it: the template scaled by the env's object scale
+        # (the teacher's template points and the hand-object test; the student sees the
+        # canonical template)
+        scale = torch.as_tensor(params.object_scale, dtype=torch.float32, device=dev)
+        self._template_env = self._template_o[None] * scale[:, None, None]
         self._delay = None
         self._push = PushSchedule(
             n, dr or RandomizationConfig.disabled(), self.step_dt_s, device=dev, generator=self._gen
@@ -619,7 +624,7 @@ class TrackingEnv:
         pts = (
             quat_apply(
                 object_quat_w[:, None, :].expand(-1, self._template_o.shape[0], -1),
-                self._template_o[None].expand(object_pos_w.shape[0], -1, -1),
+                self._template_env,
             )
             + object_pos_w[:, None, :]
         )
@@ -679,7 +684,7 @@ class TrackingEnv:
             pts_w = (
                 quat_apply(
                     oq[:, None, :].expand(-1, self._template_o.shape[0], -1),
-                    self._template_o[None].expand(n, -1, -1),
+                    self._template_env,
                 )
                 + op[:, None, :]
             )

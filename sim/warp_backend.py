@@ -27,8 +27,9 @@ randomization=cfg)` or `set_dynamics(params)` builds each env's model on the hos
 changed fields into batched (N, ...) copies of the device model's fields (`BATCHED_FIELDS`;
 MuJoCo Warp reads field[worldid % field.shape[0]]), so every world gets the CPU path's values,
 derived constants included. `geom_priority` is not batchable in MuJoCo Warp 4.0.0: it stays
-one array shared by the worlds (the randomization sets it the same way in every env).
-`apply_push` adds a root velocity change on the device. Without randomization the device
+one array shared by the worlds (the randomization sets it the same way in every env), and
+mesh vertices are not per world either, so a mesh object's `object_scale` must stay 1 (a
+`ConfigError` says so). `apply_push` adds a root velocity change on the device. Without randomization the device
 model keeps its shared (1, ...) fields.
 
 Warp and MuJoCo Warp are imported when a `WarpBackend` is made, never by `sim` itself; a
