@@ -1,6 +1,7 @@
 """The environment a benchmark script runs in, set up before numpy or the repo's packages
 are imported: the repository root on sys.path (run as a script, sys.path[0] is bench/,
-where bench/retarget.py would shadow the `retarget` package), MENAGERIE_ROOT defaulting
+where bench/retarget.py or bench/sim.py would shadow the `retarget` or `sim` package),
+MENAGERIE_ROOT defaulting
 to ../shared/menagerie, and optionally one CPU core."""
 
 from __future__ import annotations
@@ -15,11 +16,14 @@ SHARED = REPO.parent / "shared"
 DEFAULT_CLIP = SHARED / "data" / "omomo" / "sub3_largebox_003.pt"
 
 
-def setup(*, one_core: bool) -> None:
-    if one_core:
+def setup(*, one_core: bool, one_blas_thread: bool = False) -> None:
+    """`one_core`: pin the process to one CPU and BLAS to one thread; `one_blas_thread`:
+    BLAS on one thread only (the process may still use several cores)."""
+    if one_core or one_blas_thread:
         # The BLAS pools must be sized before numpy is imported.
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")
+    if one_core:
         if hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     menagerie = SHARED / "menagerie"

@@ -46,14 +46,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 if __name__ == "__main__":
-    for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(_var, "1")
-    _menagerie = REPO.parent / "shared" / "menagerie"
-    if _menagerie.is_dir():
-        os.environ.setdefault("MENAGERIE_ROOT", str(_menagerie))
-    # This file is named sim.py: keep bench/ off the path so `sim` is the package.
-    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != REPO / "bench"]
-    sys.path.insert(0, str(REPO))
+    # run as a script, sys.path[0] is bench/ (where this file would shadow `sim`): _env fixes it
+    import _env  # noqa: E402
+
+    _env.setup(one_core=False, one_blas_thread=True)
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402

@@ -19,19 +19,15 @@ construction time includes compiling the kernels (Warp caches them in ~/.cache/w
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 if __name__ == "__main__":
-    _menagerie = REPO.parent / "shared" / "menagerie"
-    if _menagerie.is_dir():
-        os.environ.setdefault("MENAGERIE_ROOT", str(_menagerie))
-    # keep bench/ off the path (bench/sim.py would shadow the `sim` package)
-    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != REPO / "bench"]
-    sys.path.insert(0, str(REPO))
+    # run as a script, sys.path[0] is bench/ (where bench/sim.py would shadow `sim`)
+    import _env  # noqa: E402
+
+    _env.setup(one_core=False)
 
 import torch  # noqa: E402
 
