@@ -16,10 +16,10 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import torch
 
 from hoidata.atomic import atomic_path
 from hoidata.motion import RobotMotion
-from hoidata.rotations_torch import quat_apply_inverse
 from sim.task import TaskConfig, TrackingEnv
 
 
@@ -40,19 +40,12 @@ def replay_reference(env: TrackingEnv, index: int) -> tuple[RobotMotion, dict]:
     obj_quat = np.zeros((t, 4))
     floor_pen = np.zeros(t)
     obj_pen = np.zeros(t)
-    root_w = quat_apply_inverse(ref.body_quat_w[:, 0], ref.body_ang_vel_w[:, 0]).numpy()
+    frames = torch.arange(t, device=env.device)
+    qpos_all, qvel_all = env.reference_state(env._ref(frames, torch.full_like(frames, index)))
+    qpos_all, qvel_all = qpos_all.cpu().numpy(), qvel_all.cpu().numpy()
     for k in range(t):
-        d.qpos[:] = m.qpos0
-        d.qvel[:] = 0.0
-        d.qpos[0:3] = ref.body_pos_w[k, 0].numpy()
-        d.qpos[3:7] = ref.body_quat_w[k, 0].numpy()
-        d.qpos[scene.joint_qpos_adr] = ref.joint_pos[k].numpy()
-        d.qvel[0:3] = ref.body_lin_vel_w[k, 0].numpy()
-        d.qvel[3:6] = root_w[k]
-        if obj_body is not None and ref.has_object:
-            a = scene.object_qpos_adr
-            d.qpos[a : a + 3] = ref.object_pos_w[k].numpy()
-            d.qpos[a + 3 : a + 7] = ref.object_quat_w[k].numpy()
+        d.qpos[:] = qpos_all[k]
+        d.qvel[:] = qvel_all[k]
         mujoco.mj_forward(m, d)
         pos[k] = d.xpos[1 : nb + 1]
         quat[k] = d.xquat[1 : nb + 1]

@@ -34,6 +34,9 @@ TIMESTEP_S = 0.005
 DECIMATION = 4
 POLICY_DT_S = TIMESTEP_S * DECIMATION
 WRIST_TOKEN = "_wrist_"
+#: The G1's hand bodies (the wrist-yaw links) and feet (the ankle-roll links, sole below).
+HAND_BODIES = ("left_wrist_yaw_link", "right_wrist_yaw_link")
+FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
 
 
 @dataclasses.dataclass(frozen=True)

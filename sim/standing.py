@@ -32,9 +32,9 @@ from torch import Tensor
 
 from hoidata.errors import ConfigError
 from hoidata.rotations_torch import projected_gravity, quat_apply, quat_apply_inverse, yaw_quat
+from sim.scene import FOOT_BODIES
 from sim.state import SimState
 
-FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
 #: Height of the ankle-roll frame above the sole with the foot flat, m (the G1's foot
 #: collision capsules: radius 0.01 at z = -0.025).
 ANKLE_ABOVE_SOLE_M = 0.035

@@ -48,11 +48,9 @@ from sim.randomization import (
     sample_params,
 )
 from sim.reference import ReferenceMotion, load_reference
-from sim.scene import SceneConfig
+from sim.scene import FOOT_BODIES, HAND_BODIES, SceneConfig
 from sim.terrain import TerrainConfig
 
-HAND_BODIES = ("left_wrist_yaw_link", "right_wrist_yaw_link")
-FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
 #: Vertical contact force on a foot above which it is in contact, N.
 FOOT_CONTACT_FORCE_N = 5.0
 #: Contact force on a hand above which it touches something, N.
@@ -470,6 +468,32 @@ class TrackingEnv:
 
     # -- reset -------------------------------------------------------------------------
 
+    def reference_state(self, ref: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """MuJoCo (qpos (K, nq), qvel (K, nv)) float64 of reference frames `ref` (`_ref` of K
+        frames): the robot and the object in the reference's poses and velocities. Free
+        joints take their linear velocity in the world frame and their angular velocity in
+        the body frame."""
+        f64 = torch.float64
+        k = ref["joint_pos"].shape[0]
+        qpos = self._qpos0.expand(k, -1).clone()
+        qvel = torch.zeros((k, self._nv), dtype=f64, device=self.device)
+        root_q = ref["root_quat_w"]
+        qpos[:, 0:3] = ref["root_pos_w"].to(f64)
+        qpos[:, 3:7] = root_q.to(f64)
+        qpos[:, self._jq] = ref["joint_pos"].to(f64)
+        qvel[:, 0:3] = ref["root_lin_vel_w"].to(f64)
+        qvel[:, 3:6] = quat_apply_inverse(root_q, ref["root_ang_vel_w"]).to(f64)
+        qvel[:, self._jd] = ref["joint_vel"].to(f64)
+        a = self.backend.scene.object_qpos_adr
+        if a is not None and "object_pos_w" in ref:
+            d = self._object_dof
+            oq = ref["object_quat_w"]
+            qpos[:, a : a + 3] = ref["object_pos_w"].to(f64)
+            qpos[:, a + 3 : a + 7] = oq.to(f64)
+            qvel[:, d : d + 3] = ref["object_lin_vel_w"].to(f64)
+            qvel[:, d + 3 : d + 6] = quat_apply_inverse(oq, ref["object_ang_vel_w"]).to(f64)
+        return qpos, qvel
+
     def _reset_envs(self, ids: Tensor) -> None:
         k = ids.numel()
         num_motions = len(self.references)
@@ -486,25 +510,10 @@ class TrackingEnv:
         for v in self._episode_sums.values():
             v[ids] = 0.0
         ref = self._ref(frame, motion)
-        b = self.backend
-        f64 = torch.float64
-        qpos = self._qpos0.expand(k, -1).clone()
-        qvel = torch.zeros((k, self._nv), dtype=f64, device=self.device)
-        root_q = ref["root_quat_w"]
-        qpos[:, 0:3] = ref["root_pos_w"].to(f64)
-        qpos[:, 3:7] = root_q.to(f64)
-        qpos[:, self._jq] = ref["joint_pos"].to(f64)
-        qvel[:, 0:3] = ref["root_lin_vel_w"].to(f64)
-        qvel[:, 3:6] = quat_apply_inverse(root_q, ref["root_ang_vel_w"]).to(f64)
-        qvel[:, self._jd] = ref["joint_vel"].to(f64)
-        if b.scene.object_qpos_adr is not None and "object_pos_w" in ref:
-            a, d = b.scene.object_qpos_adr, self._object_dof
-            oq = ref["object_quat_w"]
-            qpos[:, a : a + 3] = ref["object_pos_w"].to(f64)
-            qpos[:, a + 3 : a + 7] = oq.to(f64)
-            qvel[:, d : d + 3] = ref["object_lin_vel_w"].to(f64)
-            qvel[:, d + 3 : d + 6] = quat_apply_inverse(oq, ref["object_ang_vel_w"]).to(f64)
-        b.reset(self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel))
+        qpos, qvel = self.reference_state(ref)
+        self.backend.reset(
+            self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel)
+        )
         self.last_actions[ids] = 0.0
         if self._delay is not None:
             self._delay.reset(ids, delays=self._delays[ids])
@@ -615,19 +624,18 @@ class TrackingEnv:
             )
         return rw.compute_rewards(terms, self.cfg.rewards)
 
+    def _object_points_w(self, object_pos_w: Tensor, object_quat_w: Tensor) -> Tensor:
+        """(N, P, 3) the template points of each env's (scaled) object, world."""
+        q = object_quat_w[:, None, :].expand(-1, self._template_o.shape[0], -1)
+        return quat_apply(q, self._template_env) + object_pos_w[:, None, :]
+
     def _hand_object_contact(self, s, object_pos_w: Tensor, object_quat_w: Tensor) -> Tensor:
         """(N, 2) bool: a hand feels a contact force and is within `HAND_OBJECT_DISTANCE_M`
         of the object's template points."""
         dev = self.device
         forces = s.contact_force_w[:, self._hands].to(dev)
         touching = torch.linalg.vector_norm(forces, dim=-1) > HAND_CONTACT_FORCE_N
-        pts = (
-            quat_apply(
-                object_quat_w[:, None, :].expand(-1, self._template_o.shape[0], -1),
-                self._template_env,
-            )
-            + object_pos_w[:, None, :]
-        )
+        pts = self._object_points_w(object_pos_w, object_quat_w)
         hands = s.body_pos_w[:, self._hands].to(dev)
         dist = torch.cdist(hands, pts).amin(-1)
         return touching & (dist < HAND_OBJECT_DISTANCE_M)
@@ -681,13 +689,7 @@ class TrackingEnv:
             op, oq, ov, ow = self._object_pose(s)
             obj = obs_terms.object_state_b(root_pos, root_quat, op, oq, ov, ow)
             teacher.append(obs_terms.uniform_noise(obj, cfg.teacher_object_noise, self._gen))
-            pts_w = (
-                quat_apply(
-                    oq[:, None, :].expand(-1, self._template_o.shape[0], -1),
-                    self._template_env,
-                )
-                + op[:, None, :]
-            )
+            pts_w = self._object_points_w(op, oq)
             teacher.append(obs_terms.points_b(root_pos, root_quat, pts_w))
             contacts_w = obs_terms.object_fixed_points_w(
                 op, oq, ref["object_pos_w"], ref["object_quat_w"], ref["hand_pos_w"]
