@@ -103,6 +103,16 @@ def run_ours(backend: CpuBackend, actions: np.ndarray, record: bool = False, sen
     return total, targets
 
 
+def _bare_step(m, datas: list, ctrl_t: np.ndarray, n: int) -> float:
+    """Seconds of one bare policy step: per env, write ctrl and `n` single mj_step calls."""
+    start = time.perf_counter()
+    for i, d in enumerate(datas):
+        d.ctrl[:] = ctrl_t[i]
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+    return time.perf_counter() - start
+
+
 def run_bare(scene: SimScene, datas: list, ctrl: np.ndarray) -> float:
     """A bare loop: per policy step, per env, set ctrl and mj_step `decimation` times."""
     m = scene.model
@@ -114,12 +124,7 @@ def run_bare(scene: SimScene, datas: list, ctrl: np.ndarray) -> float:
                 mujoco.mj_resetData(m, d)
                 d.qpos[:] = m.qpos0
                 mujoco.mj_forward(m, d)
-        start = time.perf_counter()
-        for i, d in enumerate(datas):
-            d.ctrl[:] = ctrl[t, i]
-            for _ in range(n):
-                mujoco.mj_step(m, d)
-        total += time.perf_counter() - start
+        total += _bare_step(m, datas, ctrl[t], n)
     return total
 
 
@@ -179,12 +184,7 @@ def run_task_bare(scene: SimScene, datas: list, rec: dict) -> float:
     ctrl = rec["ctrl"]
     total = 0.0
     for t in range(len(ctrl)):
-        start = time.perf_counter()
-        for i, d in enumerate(datas):
-            d.ctrl[:] = ctrl[t, i]
-            for _ in range(n):
-                mujoco.mj_step(m, d)
-        total += time.perf_counter() - start
+        total += _bare_step(m, datas, ctrl[t], n)
         for i, s in rec["resets"][t].items():
             mujoco.mj_setState(m, datas[i], s, STATE)
     return total

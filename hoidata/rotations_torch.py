@@ -96,7 +96,9 @@ def projected_gravity(q: Tensor) -> Tensor:
 
 def tilt_angle(a: Tensor, b: Tensor) -> Tensor:
     """Angle (...,) between the gravity directions in the frames a and b (..., 4): the
-    roll/pitch difference, yaw ignored."""
+    roll/pitch difference, yaw ignored; atan2(|g_a x g_b|, g_a . g_b), with the norm clamped
+    at 1e-12 so that the gradient is finite where the angle is zero."""
     ga, gb = projected_gravity(a), projected_gravity(b)
-    cross = torch.linalg.vector_norm(torch.cross(ga, gb, dim=-1), dim=-1)
+    c = torch.cross(ga, gb, dim=-1)
+    cross = torch.sqrt(torch.clamp((c * c).sum(-1), min=1e-24))
     return torch.atan2(cross, (ga * gb).sum(-1))

@@ -19,7 +19,12 @@ import torch
 from torch import Tensor
 
 from hoidata.errors import ConfigError
-from hoidata.rotations_torch import projected_gravity, quat_apply, quat_apply_inverse
+from hoidata.rotations_torch import (
+    projected_gravity,
+    quat_apply,
+    quat_apply_inverse,
+    tilt_angle,
+)
 
 # Default kernel widths (sigma), in the units of the error.
 #: Heading-frame linear velocity tracking, m/s.
@@ -218,8 +223,7 @@ def root_roll_pitch_prior(
     ref_root_quat_wxyz (N, 4). Invariant to a heading change (a yaw about world z,
     q -> q_z(psi) q) of either quaternion.
     """
-    g, g_ref = projected_gravity(root_quat_wxyz), projected_gravity(ref_root_quat_wxyz)
-    alpha = torch.atan2(_safe_norm(torch.cross(g, g_ref, dim=-1)), (g * g_ref).sum(-1))
+    alpha = tilt_angle(root_quat_wxyz, ref_root_quat_wxyz)
     return _kernel(alpha * alpha, sigma)
 
 
