@@ -487,3 +487,32 @@ def _qpos_at(env, frame: int) -> np.ndarray:
     """(1, nq) qpos of the first reference at `frame` (robot and object)."""
     qpos, _ = env.reference_state(env._ref(torch.tensor([frame]), torch.tensor([0])))
     return qpos.numpy()
+
+
+def test_the_teachers_template_is_the_scaled_object(task_cfg, reference):
+    cfg = dataclasses.replace(
+        task_cfg, randomization=RandomizationConfig.disabled(), random_start=False
+    )
+    cfg = dataclasses.replace(
+        cfg, randomization=dataclasses.replace(cfg.randomization, object_scale=(0.8, 1.2))
+    )
+    e = TrackingEnv(cfg, 2, seed=5, references=[reference])
+    try:
+        s = e.params.object_scale
+        assert s[0] != s[1] and ((0.8 <= s) & (s <= 1.2)).all()
+        p = cfg.template_points
+        k = len(e.dynamics_names)
+        # the template block sits before the contacts (6), c_t (1), forces (6 + 3), dynamics (k)
+        end = e.obs["teacher"].shape[1] - (6 + 1 + 6 + 3 + k)
+        pts = e.obs["teacher"][:, end - 3 * p : end].reshape(2, p, 3)
+        nominal = torch.as_tensor(e.object_asset.template()[:p], dtype=torch.float32)
+        d_nom = torch.cdist(nominal, nominal)
+        for i in range(2):
+            # rigid motion + uniform scale: pairwise distances scale by s (object noise aside)
+            torch.testing.assert_close(
+                torch.cdist(pts[i], pts[i]), d_nom * float(s[i]), atol=1e-3, rtol=1e-4
+            )
+        # the student keeps the canonical template
+        torch.testing.assert_close(e.obs["student"][0, -3 * p :].reshape(p, 3), nominal)
+    finally:
+        e.close()
