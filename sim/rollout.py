@@ -13,16 +13,16 @@ states; `write_rollout` writes, into one folder the viewer opens (`vaic view OUT
 
 Policies (`make_policy`): `zero` (hold the current pose), `random` (uniform residuals),
 `track` (PD towards the next reference joint positions: open-loop replay), `stand` (the
-standing controller of `sim.standing`), or a policy file mapping one observation group
-(N, D) to actions (N, 23): an exported program (`torch.export.save`, `.pt2`) or TorchScript.
+standing controller of `sim.standing`). Policy files (ONNX only) are loaded above sim/, by
+`policy.files.load_policy_file`; `run_rollout` takes any callable `policy(obs) -> actions`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -31,7 +31,7 @@ import torch
 
 from commands.stream import CommandStream, write_commands_npz
 from hoidata.atomic import atomic_path
-from hoidata.errors import ConfigError, InputError
+from hoidata.errors import ConfigError
 from hoidata.motion import RobotMotion
 from sim.reference import ReferenceMotion
 from sim.task import TrackingEnv
@@ -44,12 +44,11 @@ def make_policy(
     name: str,
     env: TrackingEnv,
     *,
-    obs_group: str = "student",
     random_scale: float = 0.1,
     seed: int = 0,
 ) -> Policy:
-    """The policy `name` (one of `POLICIES`, or a `.pt2` / TorchScript file) for `env`: a function
-    of the observation dict returning (N, 23) actions."""
+    """The built-in policy `name` (one of `POLICIES`) for `env`: a function of the observation
+    dict returning (N, 23) actions."""
     n, a = env.num_envs, env.num_actions
     if name == "zero":
         return lambda obs: torch.zeros((n, a), device=env.device)
@@ -71,52 +70,11 @@ def make_policy(
 
         controller = StandingController.for_backend(env.backend)
         return lambda obs: controller.actions(env.state).to(env.device)
-    path = Path(name)
-    if not path.is_file():
-        raise ConfigError(
-            f"unknown policy '{name}': expected one of {', '.join(POLICIES)} or a policy file "
-            "(.pt2 from torch.export.save, or TorchScript)"
-        )
-    try:
-        if path.suffix == ".pt2":
-            module = torch.export.load(str(path)).module()
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)
-                module = torch.jit.load(str(path), map_location=env.device)
-    except Exception as exc:  # noqa: BLE001 - any load failure is the file's fault
-        raise InputError(
-            f"not a policy file (torch.export .pt2 or TorchScript): {type(exc).__name__}: {exc}",
-            path=path,
-        ) from None
-    if hasattr(module, "eval") and path.suffix != ".pt2":
-        module.eval()
-    if obs_group not in env.obs:
-        raise ConfigError(f"unknown observation group '{obs_group}'; groups: {', '.join(env.obs)}")
-
-    def scripted(obs):
-        x = obs[obs_group]
-        try:
-            with torch.no_grad():
-                out = module(x)
-        except Exception as exc:  # noqa: BLE001 - the program rejected the observations
-            raise InputError(
-                f"the policy failed on the '{obs_group}' observations of shape {tuple(x.shape)} "
-                f"(export it for this width, with a dynamic batch dimension for several envs): "
-                f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-                path=path,
-            ) from None
-        if not isinstance(out, torch.Tensor):
-            raise InputError(
-                f"the policy returned {type(out).__name__}, expected a ({n}, {a}) tensor", path=path
-            )
-        if out.shape != (n, a):
-            raise InputError(
-                f"the policy returned shape {tuple(out.shape)}, expected ({n}, {a})", path=path
-            )
-        return out
-
-    return scripted
+    raise ConfigError(
+        f"unknown policy '{name}': expected one of {', '.join(POLICIES)} (a policy file, "
+        "ONNX only, is loaded by policy.files.load_policy_file: vaic sim rollout --policy "
+        "FILE.onnx)"
+    )
 
 
 @dataclasses.dataclass
@@ -265,6 +223,18 @@ def write_reference_files(
     return paths
 
 
+def _json_safe(value):
+    """`value` with non-finite floats (a diverged reward sum) as None: JSON has no NaN or
+    Infinity, and a reader of the summary must not meet `-Infinity`."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def write_rollout(env: TrackingEnv, rollout: Rollout, out_dir: str | Path, settings: dict) -> dict:
     """Write the rollout files (module doc) into `out_dir`, atomically; returns the summary
     (all envs; `paths`: the `<clip>.rollout.json` written, one per clip with its envs).
@@ -307,7 +277,11 @@ def write_rollout(env: TrackingEnv, rollout: Rollout, out_dir: str | Path, setti
                 old.unlink()
         path = out / f"{clip}.rollout.json"
         with atomic_path(path, suffix=".json") as tmp:
-            Path(tmp).write_text(json.dumps({"settings": settings, "envs": envs}, indent=2))
+            Path(tmp).write_text(
+                json.dumps(
+                    _json_safe({"settings": settings, "envs": envs}), indent=2, allow_nan=False
+                )
+            )
         paths.append(str(path))
     summary["paths"] = paths
     return summary

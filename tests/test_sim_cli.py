@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -58,27 +59,74 @@ def test_rollout_writes_reference_and_ghost_tracks_for_the_viewer(motion_path, t
     ]
 
 
-def test_an_exported_policy_file_and_bad_policies(motion_path, tmp_path, capsys):
+class _Recurrent(torch.nn.Module):
+    """A tiny C2 policy: one observation group, one recurrent state, near-zero actions."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.inp = torch.nn.Linear(width, 8)
+        self.act = torch.nn.Linear(8, 23)
+
+    def forward(self, obs: torch.Tensor, h: torch.Tensor):
+        h2 = torch.tanh(self.inp(obs) + h)
+        return 1e-3 * self.act(h2), h2
+
+
+def test_an_onnx_policy_file_and_bad_policies(motion_path, tmp_path, capsys):
+    from policy.files import save_onnx_policy
+
+    n_student = 573  # the student group's width with the default TaskConfig (docs/task.md)
+    policy = save_onnx_policy(
+        _Recurrent(n_student),
+        tmp_path / "student.onnx",
+        obs_shapes={"student": (n_student,)},
+        num_actions=23,
+        state_shapes={"h": (8,)},
+    )  # the default exporter (torch.export-based), as training uses it
+    out = tmp_path / "sim"
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--max-steps", "5", "--num-envs", "2"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "sub3_largebox_003.rollout.json").read_text())
+    assert [e["steps"] for e in summary["envs"]] == [5, 5]
+    assert summary["settings"]["policy"] == str(policy)
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", "dance"])
+    assert code == 2 and "unknown policy 'dance'" in capsys.readouterr().err
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(junk)])
+    err = capsys.readouterr().err
+    assert code == 2 and str(junk) in err and "not an ONNX model" in err
+    code = main(["sim", "rollout", str(tmp_path / "missing.npz"), "--out", str(out)])
+    assert code == 2 and "no such motion file" in capsys.readouterr().err
+
+
+def test_a_torch_export_policy_is_refused_without_running_its_payload(
+    motion_path, tmp_path, capsys
+):
+    import pickle
+    import zipfile
+
+    marker = tmp_path / "PWNED"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.makedirs, (str(marker),))
+
     class Zero(torch.nn.Module):
         def forward(self, obs: torch.Tensor) -> torch.Tensor:
             return torch.zeros(obs.shape[0], 23)
 
-    policy = tmp_path / "zero.pt2"
-    n_student = 573  # the student group's width with the default TaskConfig (docs/task.md)
-    torch.export.save(torch.export.export(Zero(), (torch.zeros(1, n_student),)), str(policy))
-    out = tmp_path / "sim"
-    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--max-steps", "5"])  # fmt: skip
-    assert code == 0
-    assert json.loads((out / "sub3_largebox_003.rollout.json").read_text())["envs"][0]["steps"] == 5
-    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", "dance"])
-    assert code == 2 and "unknown policy 'dance'" in capsys.readouterr().err
-    junk = tmp_path / "junk.pt"
-    junk.write_bytes(b"not a model")
-    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(junk)])
+    real = tmp_path / "real.pt2"
+    torch.export.save(torch.export.export(Zero(), (torch.zeros(1, 573),)), str(real))
+    evil = tmp_path / "evil.pt2"
+    with zipfile.ZipFile(real) as src, zipfile.ZipFile(evil, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, src.read(item))
+        dst.writestr("real/data/weights/model_weights_config.pkl", pickle.dumps(Payload()))
+    code = main(["sim", "rollout", str(motion_path), "--out", str(tmp_path / "sim"), "--policy", str(evil), "--max-steps", "2"])  # fmt: skip
     err = capsys.readouterr().err
-    assert code == 2 and str(junk) in err and "not a policy file" in err
-    code = main(["sim", "rollout", str(tmp_path / "missing.npz"), "--out", str(out)])
-    assert code == 2 and "no such motion file" in capsys.readouterr().err
+    assert code == 2 and str(evil) in err and "ONNX" in err and "Traceback" not in err
+    assert not marker.exists()
 
 
 def test_play_replays_the_reference_in_the_task_scene(motion_path, tmp_path):
@@ -95,17 +143,22 @@ def test_play_replays_the_reference_in_the_task_scene(motion_path, tmp_path):
 
 
 def test_a_policy_for_another_width_and_an_out_folder_over_the_input(motion_path, tmp_path, capsys):
-    class Zero(torch.nn.Module):
-        def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            return torch.zeros(obs.shape[0], 23)
+    from policy.files import save_onnx_policy
 
-    policy = tmp_path / "student.pt2"
-    torch.export.save(torch.export.export(Zero(), (torch.zeros(1, 573),)), str(policy))
+    # exported for the student's width as the teacher group: a clear error naming the file
+    policy = save_onnx_policy(
+        _Recurrent(573),
+        tmp_path / "teacher.onnx",
+        obs_shapes={"teacher": (573,)},
+        num_actions=23,
+        state_shapes={"h": (8,)},
+        dynamo=False,
+    )
     out = tmp_path / "sim"
-    # exported for the student's width, given the teacher's: a clear error naming the file
-    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--obs-group", "teacher", "--max-steps", "2"])  # fmt: skip
+    code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--max-steps", "2"])  # fmt: skip
     err = capsys.readouterr().err
-    assert code == 2 and str(policy) in err and "'teacher' observations of shape (1, 1008)" in err
+    assert code == 2 and str(policy) in err
+    assert "input 'teacher' takes [N, 573], the env's 'teacher' observations are [N, 1008]" in err
     # writing OUT/<clip>.npz over the input motion itself is refused, before anything is written
     before = motion_path.read_bytes()
     for action in ("rollout", "play"):

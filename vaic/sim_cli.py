@@ -30,10 +30,8 @@ class SimCommand:
     """Folder of the written motion files."""
     policy: str = "track"
     """rollout: zero, random, track (PD towards the next reference pose), stand (the
-    standing controller), or a policy file mapping --obs-group (N, D) to (N, 23) actions:
-    a torch.export program (.pt2) or TorchScript."""
-    obs_group: Literal["teacher", "student"] = "student"
-    """rollout: the observation group a policy file takes."""
+    standing controller), or a policy file: ONNX (vaic-policy/1, docs/security.md), taking
+    the observation groups its inputs name; .pt2/.pt/TorchScript/pickle are refused."""
     num_envs: int = 1
     """rollout: parallel envs (each writes OUT/<clip>.rollout_<k>.npz)."""
     random_start: bool = False
@@ -105,17 +103,37 @@ def run_sim(cmd: SimCommand) -> int:
     return _rollout(cmd)
 
 
+def _policy(cmd: SimCommand, env):
+    """A built-in policy by name, else a policy file through `policy.files` (checked against
+    the env's observation shapes before onnxruntime loads it)."""
+    from sim.rollout import POLICIES, make_policy
+
+    if cmd.policy in POLICIES:
+        return make_policy(cmd.policy, env, seed=cmd.seed)
+    path = Path(cmd.policy)
+    if not path.is_file():
+        raise ConfigError(
+            f"unknown policy '{cmd.policy}': expected one of {', '.join(POLICIES)} or a "
+            "policy file (.onnx, docs/security.md)"
+        )
+    from policy.files import load_policy_file
+
+    obs = env.get_observations()
+    shapes = {k: tuple(obs[k].shape[1:]) for k in obs.keys()}
+    return load_policy_file(path, shapes, env.num_actions, env.device)
+
+
 def _rollout(cmd: SimCommand) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from sim.rollout import make_policy, run_rollout, write_rollout
+    from sim.rollout import run_rollout, write_rollout
     from sim.task import TrackingEnv
 
     cfg = _task_cfg(cmd)
     env = TrackingEnv(cfg, cmd.num_envs, seed=cmd.seed)
     try:
-        policy = make_policy(cmd.policy, env, obs_group=cmd.obs_group, seed=cmd.seed)
+        policy = _policy(cmd, env)
         rollout = run_rollout(env, policy, cmd.max_steps)
         settings = {
             "policy": cmd.policy,
