@@ -106,8 +106,7 @@ def read_policy_bytes(path: str | Path, max_bytes: int = MAX_POLICY_BYTES) -> by
 
 
 def _graph_tensors(graph) -> Iterator:
-    for t in graph.initializer:
-        yield t
+    yield from graph.initializer
     for st in graph.sparse_initializer:
         yield st.values
         yield st.indices
