@@ -1,18 +1,38 @@
-"""Retarget many clips: expand paths, run clips in parallel processes, write each output
-atomically, keep going past bad clips, and summarize."""
+"""Retarget many clips: expand paths, run clips in parallel processes, commit each clip's
+outputs as one unit, keep going past bad clips, stop cleanly on a signal, and summarize.
+
+A clip's unit is OUT/<clip>.npz (the motion), OUT/<clip>.quality.json (its report) and
+OUT/<clip>.manifest.json, written last: the sha256 of the source clip, of the settings and of
+the two outputs. Both outputs are written to temporary files first; the old manifest is
+removed before they are renamed into place and the new one written after, so a kill at any
+point leaves no manifest that vouches for a mismatched pair. `--skip-existing` skips a clip
+only where its manifest matches the source, the settings and both files.
+
+Worker processes die with the batch (a parent-death signal and a watchdog); SIGINT and
+SIGTERM stop the batch: no new clip starts, running ones are stopped (their temporary files
+removed) and the outcome says which clips finished. Temporary files that a killed write left
+(`.<output name>.*.tmp*`) are removed when the next batch starts on the same outputs.
+"""
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import glob
+import hashlib
 import json
 import multiprocessing as mp
+import os
+import signal
+import tempfile
+import threading
+import time
 import traceback
 from pathlib import Path
 
-from hoidata.atomic import atomic_open
-from hoidata.errors import ConfigError, VaicError
+from hoidata.atomic import atomic_open, ensure_writable_dir
+from hoidata.errors import ConfigError, OutputError, VaicError
 from hoidata.motion import is_motion_file
 from hoidata.readers import CLIP_SUFFIXES, ClipOptions, find_spec, load_clip
 from hoidata.robot import RobotSource
@@ -20,6 +40,8 @@ from retarget.config import RetargetConfig
 
 QUALITY_SUFFIX = ".quality.json"
 MOTION_SUFFIX = ".npz"
+MANIFEST_SUFFIX = ".manifest.json"
+MANIFEST_FORMAT = "vaic-retarget-unit/1"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,7 +51,7 @@ class ClipOutcome:
     source: str
     name: str
     status: str
-    """'ok', 'skipped' or 'failed'."""
+    """'ok', 'skipped', 'failed' or 'interrupted' (stopped by a signal, nothing written)."""
     quality: dict | None = None
     error: str | None = None
     motion_path: str | None = None
@@ -80,6 +102,10 @@ def output_paths(out_dir: Path, clip_path: Path) -> tuple[Path, Path]:
     )
 
 
+def manifest_path(out_dir: Path, clip_path: Path) -> Path:
+    return out_dir / f"{clip_path.stem}{MANIFEST_SUFFIX}"
+
+
 @dataclasses.dataclass(frozen=True)
 class BatchJob:
     """Everything a worker process needs for one clip (picklable)."""
@@ -116,12 +142,8 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             human_wrist_dist_m=wrist_dist,
             keypoint_error_m=result.keypoint_error_m,
         )
-        motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
-        result.motion.save(motion_path)
         quality = report.to_dict()
-        with atomic_open(quality_path) as fh:
-            json.dump({"clip": name, "source": src, **quality}, fh, indent=2, sort_keys=True)
-            fh.write("\n")
+        motion_path = commit_unit(job, result.motion, {"clip": name, "source": src, **quality})
         return ClipOutcome(src, name, "ok", quality=quality, motion_path=str(motion_path))
     except VaicError as exc:
         return ClipOutcome(src, name, "failed", error=str(exc))
@@ -133,6 +155,142 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             "failed",
             error=f"{src}: unexpected {type(exc).__name__}: {exc} (at {Path(last.filename).name}:{last.lineno})",
         )
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def job_settings(job: BatchJob) -> dict:
+    """What besides the source decides a clip's outputs: the options, the retargeting
+    config, the robot, and the sha256 of the files they name (spec, mesh, robot MJCF,
+    height_dict.pkl found beside or above the clip)."""
+    from hoidata.clip import find_upward
+    from hoidata.heights import HEIGHT_FILE_NAME
+
+    files = {
+        "spec": job.clip_options.spec or find_spec(job.clip_path),
+        "object_mesh": job.clip_options.object_mesh,
+        "robot_xml": job.robot.xml,
+        "height_dict": find_upward(job.clip_path, HEIGHT_FILE_NAME),
+    }
+    return json.loads(
+        json.dumps(
+            {
+                "clip_options": dataclasses.asdict(job.clip_options),
+                "retarget": dataclasses.asdict(job.retarget),
+                "robot": dataclasses.asdict(job.robot),
+                "files": {k: _sha256(Path(p)) for k, p in files.items() if p and Path(p).is_file()},
+            },
+            sort_keys=True,
+            default=str,
+        )
+    )
+
+
+def _digest(value) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()
+
+
+def _temp_beside(target: Path, suffix: str = "") -> Path:
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{suffix}", dir=target.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def commit_unit(job: BatchJob, motion, quality: dict) -> Path:
+    """Write the clip's motion and quality report as one unit (module doc); returns the
+    motion's path."""
+    motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+    manifest = manifest_path(job.out_dir, job.clip_path)
+    ensure_writable_dir(job.out_dir)
+    temps: list[Path] = []
+    try:
+        temps.append(_temp_beside(motion_path, MOTION_SUFFIX))
+        motion.save(temps[0])
+        temps.append(_temp_beside(quality_path))
+        with open(temps[1], "w") as fh:
+            json.dump(quality, fh, indent=2, sort_keys=True)
+            fh.write("\n")
+        mode = 0o666 & ~_umask()
+        for t in temps:
+            os.chmod(t, mode)
+        record = {
+            "format": MANIFEST_FORMAT,
+            "clip": job.clip_path.stem,
+            "source": str(job.clip_path),
+            "source_sha256": _sha256(job.clip_path),
+            "settings_sha256": _digest(job_settings(job)),
+            "files": {
+                motion_path.name: _sha256(temps[0]),
+                quality_path.name: _sha256(temps[1]),
+            },
+        }
+        manifest.unlink(missing_ok=True)  # from here until the end, no manifest vouches
+        try:
+            os.replace(temps[0], motion_path)
+            os.replace(temps[1], quality_path)
+        except OSError as exc:
+            raise OutputError(
+                f"cannot write here: {exc.strerror or exc}", path=motion_path
+            ) from None
+        with atomic_open(manifest) as fh:
+            json.dump(record, fh, indent=2, sort_keys=True)
+            fh.write("\n")
+    finally:
+        for t in temps:
+            with contextlib.suppress(FileNotFoundError):
+                t.unlink()
+    return motion_path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def verify_unit(job: BatchJob) -> dict | None:
+    """The quality report of a clip whose committed unit matches its source, its settings
+    and its files (then `--skip-existing` skips it), else None."""
+    motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+    try:
+        record = json.loads(manifest_path(job.out_dir, job.clip_path).read_text())
+        if record.get("format") != MANIFEST_FORMAT or not job.clip_path.is_file():
+            return None
+        if record.get("source_sha256") != _sha256(job.clip_path):
+            return None
+        if record.get("settings_sha256") != _digest(job_settings(job)):
+            return None
+        files = record.get("files", {})
+        for p in (motion_path, quality_path):
+            if files.get(p.name) != _sha256(p):
+                return None
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
+    return read_existing_quality(quality_path)
+
+
+def leftover_temp_files(jobs: list[BatchJob]) -> list[Path]:
+    """Temporary files of these jobs' outputs that killed writes left behind."""
+    found = []
+    by_dir: dict[Path, set[str]] = {}
+    for job in jobs:
+        names = by_dir.setdefault(job.out_dir, set())
+        names.update(p.name for p in output_paths(job.out_dir, job.clip_path))
+        names.add(manifest_path(job.out_dir, job.clip_path).name)
+    for folder, names in by_dir.items():
+        if not folder.is_dir():
+            continue
+        for p in folder.iterdir():
+            n = p.name
+            if n.startswith(".") and ".tmp" in n and any(f"{name}." in n for name in names):
+                found.append(p)
+    return sorted(found)
 
 
 def read_existing_quality(path: Path) -> dict | None:
@@ -149,6 +307,91 @@ def read_existing_quality(path: Path) -> dict | None:
     return quality
 
 
+class BatchStopped(BaseException):
+    """SIGINT or SIGTERM arrived during a batch (raised in the main thread)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> None:
+    """SIGINT and SIGTERM raise `BatchStopped` in the main thread while the block runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise BatchStopped(signum)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+# -- worker processes: die with the parent, stop cleanly when terminated -------------------
+_IN_JOB = False
+
+
+class _WorkerStop(BaseException):
+    pass
+
+
+def _worker_on_term(signum, frame):
+    if _IN_JOB:
+        raise _WorkerStop()  # unwinds the job: its temporary files are removed
+    os._exit(128 + signum)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)  # the parent died: stop (cleanly if possible)
+    time.sleep(5.0)
+    os._exit(1)
+
+
+def _worker_init(parent_pid: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the parent decides
+    signal.signal(signal.SIGTERM, _worker_on_term)
+    with contextlib.suppress(Exception):  # Linux: SIGTERM when the parent dies
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
+
+
+def _worker_run(job: BatchJob) -> ClipOutcome:
+    global _IN_JOB
+    _IN_JOB = True
+    try:
+        return run_one(job)
+    except _WorkerStop:
+        os._exit(128 + signal.SIGTERM)
+    finally:
+        _IN_JOB = False
+
+
+def _stop_workers(pool: cf.ProcessPoolExecutor) -> None:
+    procs = list(getattr(pool, "_processes", {}).values())  # no public API for this
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.terminate()
+    deadline = time.monotonic() + 10.0
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(2.0)
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
 def run_batch(
     jobs: list[BatchJob],
     *,
@@ -156,14 +399,18 @@ def run_batch(
     skip_existing: bool = False,
     show_progress: bool = True,
 ) -> list[ClipOutcome]:
-    """Run jobs (in `workers` processes when > 1), in input order in the result."""
+    """Run jobs (in `workers` processes when > 1), in input order in the result. On SIGINT
+    or SIGTERM the batch stops: clips not finished are 'interrupted' in the result."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    for leftover in leftover_temp_files(jobs):
+        with contextlib.suppress(OSError):
+            leftover.unlink()
     outcomes: dict[int, ClipOutcome] = {}
     todo: list[tuple[int, BatchJob]] = []
     claimed: dict[Path, Path] = {}
     for k, job in enumerate(jobs):
-        motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+        motion_path, _ = output_paths(job.out_dir, job.clip_path)
         first = claimed.setdefault(motion_path, job.clip_path)
         if first != job.clip_path:
             outcomes[k] = ClipOutcome(
@@ -174,8 +421,8 @@ def run_batch(
                 f"{motion_path} it would overwrite; retarget it into another --out",
             )
             continue
-        if skip_existing and motion_path.is_file() and quality_path.is_file():
-            quality = read_existing_quality(quality_path)
+        if skip_existing:
+            quality = verify_unit(job)
             if quality is not None:
                 outcomes[k] = ClipOutcome(
                     str(job.clip_path),
@@ -193,34 +440,63 @@ def run_batch(
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, disable=not show_progress, transient=False) as bar:
+    stopped: BatchStopped | None = None
+    with (
+        Progress(*columns, disable=not show_progress, transient=False) as bar,
+        _stop_on_signals(),
+    ):
         clips_task = bar.add_task("clips", total=len(jobs), completed=len(outcomes))
-        if workers <= 1:
-            frame_task = bar.add_task("frames", total=1, visible=False)
-            for k, job in todo:
-                bar.update(frame_task, description=job.clip_path.stem, completed=0, visible=True)
+        try:
+            if workers <= 1:
+                frame_task = bar.add_task("frames", total=1, visible=False)
+                for k, job in todo:
+                    bar.update(
+                        frame_task, description=job.clip_path.stem, completed=0, visible=True
+                    )
 
-                def on_frame(done: int, total: int) -> None:
-                    bar.update(frame_task, completed=done, total=total)
+                    def on_frame(done: int, total: int) -> None:
+                        bar.update(frame_task, completed=done, total=total)
 
-                outcomes[k] = run_one(job, progress=on_frame)
-                bar.advance(clips_task)
-            bar.update(frame_task, visible=False)
-        else:
-            ctx = mp.get_context("spawn")
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = {pool.submit(run_one, job): k for k, job in todo}
-                for fut in cf.as_completed(futures):
-                    k = futures[fut]
-                    try:
-                        outcomes[k] = fut.result()
-                    except Exception as exc:  # the worker process died
-                        job = jobs[k]
-                        outcomes[k] = ClipOutcome(
-                            str(job.clip_path),
-                            job.clip_path.stem,
-                            "failed",
-                            error=f"worker died: {exc}",
-                        )
+                    outcomes[k] = run_one(job, progress=on_frame)
                     bar.advance(clips_task)
+                bar.update(frame_task, visible=False)
+            else:
+                _run_pool(todo, jobs, workers, outcomes, lambda: bar.advance(clips_task))
+        except BatchStopped as exc:
+            stopped = exc
+    if stopped is not None:
+        for k, job in todo:
+            if k not in outcomes:
+                outcomes[k] = ClipOutcome(
+                    str(job.clip_path),
+                    job.clip_path.stem,
+                    "interrupted",
+                    error=f"not finished: the batch was stopped by {stopped}",
+                )
     return [outcomes[k] for k in range(len(jobs))]
+
+
+def _run_pool(todo, jobs, workers: int, outcomes: dict, advance) -> None:
+    ctx = mp.get_context("spawn")
+    pool = cf.ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+    )
+    try:
+        futures = {pool.submit(_worker_run, job): k for k, job in todo}
+        for fut in cf.as_completed(futures):
+            k = futures[fut]
+            try:
+                outcomes[k] = fut.result()
+            except Exception as exc:  # the worker process died
+                job = jobs[k]
+                outcomes[k] = ClipOutcome(
+                    str(job.clip_path),
+                    job.clip_path.stem,
+                    "failed",
+                    error=f"worker died: {exc}",
+                )
+            advance()
+    except BaseException:
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)

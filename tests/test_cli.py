@@ -71,6 +71,7 @@ def test_batch_with_a_bad_clip(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert code == 1
     assert sorted(p.name for p in out.iterdir()) == [
+        "sub3_largebox_003.manifest.json",
         "sub3_largebox_003.npz",
         "sub3_largebox_003.quality.json",
     ]

@@ -41,7 +41,8 @@ class RetargetCommand:
     workers: int = 1
     """Clips retargeted in parallel processes."""
     skip_existing: bool = False
-    """Skip clips whose motion and quality report already exist (resume a batch)."""
+    """Skip clips whose committed outputs (OUT/<clip>.manifest.json) match the clip file and
+    these settings (resume a batch)."""
     spec: Path | None = None
     """Skeleton spec (YAML/JSON) for generic or BVH input; see docs/skeleton_spec.md."""
     units: str | None = None
@@ -138,8 +139,8 @@ def run_retarget(cmd: RetargetCommand) -> int:
     )
     rows = []
     for o in outcomes:
-        if o.status == "failed":
-            rows.append((o.name, o.error or "failed"))
+        if o.status in ("failed", "interrupted"):
+            rows.append((o.name, o.error or o.status))
         else:
             fields = {f.name for f in dataclasses.fields(QualityReport)}
             rows.append(
@@ -150,16 +151,28 @@ def run_retarget(cmd: RetargetCommand) -> int:
             )
     console.print(quality_table(rows))
     failed = [o for o in outcomes if o.status == "failed"]
+    stopped = [o for o in outcomes if o.status == "interrupted"]
     ok = sum(o.status == "ok" for o in outcomes)
     skipped = sum(o.status == "skipped" for o in outcomes)
     console.print(
-        f"{ok} retargeted, {skipped} skipped, {len(failed)} failed -> {cmd.out}/"
+        f"{ok} retargeted, {skipped} skipped, {len(failed)} failed"
+        + (f", {len(stopped)} not finished (interrupted)" if stopped else "")
+        + f" -> {cmd.out}/"
         + (
             ""
             if not failed
             else "\nfailed:\n" + "\n".join(f"  {o.name}: {o.error}" for o in failed)
         )
     )
+    if stopped:
+        import signal
+
+        name = stopped[0].error.rsplit(" ", 1)[-1]
+        console.print(
+            f"interrupted by {name}: the finished clips are committed; run again with "
+            f"--skip-existing to do the {len(stopped)} others"
+        )
+        return 128 + getattr(signal, name, signal.SIGINT).value
     return 1 if failed else 0
 
 

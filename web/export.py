@@ -31,13 +31,17 @@ DEFAULT_MAX_FRAMES = 3000
 
 
 def quiet_server(host: str = "127.0.0.1", port: int = 0, *, verbose: bool = False):
-    """A ViserServer; without `verbose`, its start banner is not printed."""
+    """A ViserServer that refuses foreign origins and hosts (web.origin); without `verbose`,
+    its start banner is not printed."""
     import viser
 
-    if verbose:
-        return viser.ViserServer(host=host, port=port, verbose=True)
-    with contextlib.redirect_stdout(io.StringIO()):
-        return viser.ViserServer(host=host, port=port, verbose=False)
+    from web.origin import guard_viser_server
+
+    with guard_viser_server(host):
+        if verbose:
+            return viser.ViserServer(host=host, port=port, verbose=True)
+        with contextlib.redirect_stdout(io.StringIO()):
+            return viser.ViserServer(host=host, port=port, verbose=False)
 
 
 def export_frames(track: TrackData, fps_cap: float, max_frames: int) -> tuple[np.ndarray, float]:
