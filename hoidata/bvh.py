@@ -28,6 +28,7 @@ from hoidata.clip import MAX_HEIGHT_M, MIN_HEIGHT_M, REQUIRED_ROLES, ROLES, HOIC
 from hoidata.errors import ClipError
 from hoidata.frames import UNIT_SCALE_M, points_to_world, unit_scale, up_axis_rotation
 from hoidata.generic import SkeletonSpec
+from hoidata.limits import FPS_RANGE, MAX_BVH_DEPTH
 
 POSITION_CHANNELS: tuple[str, ...] = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS: tuple[str, ...] = ("Xrotation", "Yrotation", "Zrotation")
@@ -171,8 +172,13 @@ def _parse_end_site(tok: _Tokens, parent: int, tree: _Hierarchy) -> None:
     tok.expect("}")
 
 
-def _parse_joint(tok: _Tokens, parent: int, tree: _Hierarchy) -> None:
+def _parse_joint(tok: _Tokens, parent: int, tree: _Hierarchy, depth: int = 0) -> None:
     """Parse one ROOT / JOINT block (its keyword already consumed) and its children."""
+    if depth >= MAX_BVH_DEPTH:
+        raise tok.error(
+            f"the hierarchy nests joints more than {MAX_BVH_DEPTH} deep (a human skeleton is "
+            "about 10): not a skeleton vaic reads"
+        )
     name = tok.rest_of_line("a joint name")
     tok.expect("{")
     offset = _parse_offset(tok) if tok.peek() == "OFFSET" else np.zeros(3)
@@ -186,7 +192,7 @@ def _parse_joint(tok: _Tokens, parent: int, tree: _Hierarchy) -> None:
         if token == "}":
             return
         if token == "JOINT":
-            _parse_joint(tok, index, tree)
+            _parse_joint(tok, index, tree, depth + 1)
         elif token == "End":
             _parse_end_site(tok, index, tree)
         else:
@@ -264,9 +270,11 @@ def _parse_motion(
             field="MOTION",
         )
     frame_time_s = _header_value(lines, motion_at + 2, "Frame Time", path)
-    if not np.isfinite(frame_time_s) or frame_time_s <= 0:
+    lo, hi = FPS_RANGE
+    if not (np.isfinite(frame_time_s) and 1.0 / hi <= frame_time_s <= 1.0 / lo):
         raise ClipError(
-            f"line {motion_at + 3}: expected a positive frame time in seconds, got {frame_time_s:g}",
+            f"line {motion_at + 3}: expected a frame time of {1 / hi:g} to {1 / lo:g} s "
+            f"({lo:g}-{hi:g} fps), got {frame_time_s:g}",
             path=path,
             field="MOTION",
         )

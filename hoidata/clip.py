@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from hoidata.errors import ClipError
+from hoidata.limits import FPS_RANGE, fps_ok
 
 #: Semantic roles a skeleton maps onto its joints. The retargeter reads joints by role,
 #: never by a source's own names.
@@ -45,6 +46,8 @@ ROLES: tuple[str, ...] = REQUIRED_ROLES + OPTIONAL_ROLES
 QUAT_NORM_TOLERANCE = 1e-3
 #: Plausible body heights in metres; outside it the units are probably wrong.
 MIN_HEIGHT_M = 0.5
+MAX_POSITION_M = 1e4
+"""Farthest a joint may be from the origin, metres (a capture volume is tens of metres)."""
 MAX_HEIGHT_M = 2.6
 
 
@@ -176,8 +179,9 @@ def validate(clip: HOIClip) -> None:
     Repairs (in place, since arrays are owned by the clip): quaternions are normalized,
     with a ClipWarning when any was off by more than QUAT_NORM_TOLERANCE.
     """
-    if not isinstance(clip.fps, int | float) or not np.isfinite(clip.fps) or clip.fps <= 0:
-        raise _fail(clip, "fps", f"expected a positive frame rate, got {clip.fps!r}")
+    if not fps_ok(clip.fps):
+        lo, hi = FPS_RANGE
+        raise _fail(clip, "fps", f"expected a frame rate in [{lo:g}, {hi:g}] fps, got {clip.fps!r}")
     pos = clip.joint_pos_w
     if not isinstance(pos, np.ndarray) or pos.ndim != 3 or pos.shape[-1] != 3:
         shape = getattr(pos, "shape", type(pos).__name__)
@@ -195,6 +199,14 @@ def validate(clip: HOIClip) -> None:
         dup = sorted({n for n in clip.joint_names if clip.joint_names.count(n) > 1})
         raise _fail(clip, "joint_names", f"joint names must be unique; repeated: {', '.join(dup)}")
     _check_finite(clip, "joint_pos_w", pos)
+    reach = float(np.abs(pos).max()) if pos.size else 0.0
+    if reach > MAX_POSITION_M:
+        raise _fail(
+            clip,
+            "joint_pos_w",
+            f"joint positions reach {reach:.3g} m from the origin (at most {MAX_POSITION_M:g} m "
+            "is read): a wrong unit or corrupt values, not a capture",
+        )
     missing = [r for r in REQUIRED_ROLES if r not in clip.roles]
     if missing:
         raise _fail(clip, "roles", f"the skeleton must map roles {', '.join(missing)} to joints")

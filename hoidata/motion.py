@@ -16,9 +16,12 @@ import numpy as np
 
 from hoidata.atomic import atomic_path
 from hoidata.errors import MotionError
+from hoidata.limits import FPS_RANGE, fps_ok
 
 MOTION_FORMAT = "vaic.robot_motion"
 MOTION_FORMAT_VERSION = 1
+QUAT_NORM_TOL = 1e-3
+"""How far from 1 a stored quaternion's norm may be (float32 storage: ~1e-7)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,8 +90,9 @@ class RobotMotion:
         def fail(field: str, msg: str) -> MotionError:
             return MotionError(msg, path=path, field=field)
 
-        if not np.isfinite(self.fps) or self.fps <= 0:
-            raise fail("fps", f"expected a positive frame rate, got {self.fps}")
+        lo, hi = FPS_RANGE
+        if not fps_ok(self.fps):
+            raise fail("fps", f"expected a frame rate in [{lo:g}, {hi:g}] fps, got {self.fps}")
         if self.qpos.ndim != 2 or self.qpos.shape[1] != 7 + len(self.joint_names):
             raise fail(
                 "qpos",
@@ -104,9 +108,6 @@ class RobotMotion:
         ):
             if arr.shape != shape:
                 raise fail(name, f"expected shape {shape}, got {arr.shape}")
-        for name in ("qpos", "body_pos_w", "body_quat_w"):
-            if not np.isfinite(getattr(self, name)).all():
-                raise fail(name, "expected finite values")
         if self.object_name is not None:
             for name, shape in (("object_pos_w", (t, 3)), ("object_quat_w", (t, 4))):
                 arr = getattr(self, name)
@@ -114,6 +115,35 @@ class RobotMotion:
                     raise fail(
                         name, f"expected shape {shape}, got {None if arr is None else arr.shape}"
                     )
+        for name in (
+            "qpos",
+            "body_pos_w",
+            "body_quat_w",
+            "object_pos_w",
+            "object_quat_w",
+            "object_mesh_vertices",
+            "human_joint_pos_w",
+        ):
+            arr = getattr(self, name)
+            if arr is not None and not np.isfinite(arr).all():
+                bad = np.argwhere(~np.isfinite(arr))[0].tolist()
+                raise fail(name, f"expected finite values, got {arr[tuple(bad)]} at index {bad}")
+        for name, quats in (
+            ("qpos", self.qpos[:, 3:7]),
+            ("body_quat_w", self.body_quat_w),
+            ("object_quat_w", self.object_quat_w),
+        ):
+            if quats is None or not quats.size:
+                continue
+            err = np.abs(np.linalg.norm(quats, axis=-1) - 1.0)
+            if (err > QUAT_NORM_TOL).any():
+                bad = np.argwhere(err > QUAT_NORM_TOL)[0].tolist()
+                what = "root quaternion qpos[:, 3:7]" if name == "qpos" else "quaternions"
+                raise fail(
+                    name,
+                    f"expected unit {what} (wxyz), got norm "
+                    f"{np.linalg.norm(quats[tuple(bad)]):.6g} at index {bad}",
+                )
         has_v = self.object_mesh_vertices is not None
         has_f = self.object_mesh_faces is not None
         if has_v != has_f:
@@ -241,11 +271,42 @@ class RobotMotion:
         return motion
 
 
+NPZ_MAGIC = b"PK\x03\x04"
+NPY_MAGIC = b"\x93NUMPY"
+
+
+def sniff_npz(path: str | Path, error=MotionError) -> None:
+    """Refuse, naming the file, what is not an .npz/.npy file from its first bytes (random
+    bytes, a pickle, a text file) or a zip that cannot be opened (truncated)."""
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise error("file not found", path=path)
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    if head.startswith(NPY_MAGIC):
+        return
+    if not head.startswith(NPZ_MAGIC):
+        raise error(
+            "not an .npz file: it does not start like one (a zip archive of .npy arrays)"
+            + ("; it is empty" if not head else ""),
+            path=path,
+        )
+    try:
+        with zipfile.ZipFile(path) as z:
+            z.namelist()
+    except Exception as exc:  # noqa: BLE001 - zipfile raises many types on a bad archive
+        raise error(
+            f"not a readable .npz file (truncated or corrupted?): {type(exc).__name__}: {exc}",
+            path=path,
+        ) from None
+
+
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     """All arrays of an `.npz` (never unpickling); MotionError naming the file otherwise."""
     path = Path(path)
-    if not path.is_file():
-        raise MotionError("file not found", path=path)
+    sniff_npz(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}

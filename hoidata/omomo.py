@@ -9,6 +9,9 @@ fields (unused: contact is derived from geometry). File names are
 
 from __future__ import annotations
 
+import io
+import math
+import pickle
 import re
 import zipfile
 from pathlib import Path
@@ -17,6 +20,7 @@ import numpy as np
 
 from hoidata.clip import HOIClip, ObjectTrack
 from hoidata.errors import ClipError
+from hoidata.limits import MAX_CLIP_TENSOR_BYTES
 from hoidata.rotations import xyzw_to_wxyz
 
 OMOMO_FPS = 30.0
@@ -70,9 +74,104 @@ def parse_omomo_name(stem: str) -> tuple[str | None, str | None]:
     return m.group("subject"), m.group("object")
 
 
+_ITEMSIZE = {
+    "DoubleStorage": 8, "FloatStorage": 4, "HalfStorage": 2, "BFloat16Storage": 2,
+    "LongStorage": 8, "IntStorage": 4, "ShortStorage": 2, "CharStorage": 1, "ByteStorage": 1,
+    "BoolStorage": 1, "UntypedStorage": 1,
+}  # fmt: skip
+
+
+class _Stub:
+    """Stands for whatever a scanned pickle builds: calls and state are recorded, never run."""
+
+    def __init__(self, *args, **kwargs):
+        self.args = args
+
+    def __setstate__(self, state):
+        pass
+
+
+class _SizeScanner(pickle.Unpickler):
+    """Reads a torch zip archive's data.pkl without running it: storages and tensors are
+    recorded as declared (persistent ids and `_rebuild_tensor_v2` arguments)."""
+
+    def __init__(self, data: bytes):
+        super().__init__(io.BytesIO(data))
+        self.storages: dict[str, tuple[int, int]] = {}
+        self.tensors: list[tuple[str, int, tuple, tuple]] = []
+
+    def find_class(self, module, name):
+        if (module, name) in (
+            ("torch._utils", "_rebuild_tensor_v2"),
+            ("torch._utils", "_rebuild_tensor"),
+        ):
+            scanner = self
+
+            def rebuild(storage, offset, size, stride, *rest):
+                scanner.tensors.append((storage, int(offset), tuple(size), tuple(stride)))
+                return _Stub()
+
+            return rebuild
+        if module == "torch" and name.endswith("Storage"):
+            return name
+        return _Stub
+
+    def persistent_load(self, pid):
+        if not (isinstance(pid, tuple) and len(pid) >= 5 and pid[0] == "storage"):
+            raise pickle.UnpicklingError("unexpected persistent id")
+        kind, key, numel = pid[1], str(pid[2]), int(pid[4])
+        itemsize = _ITEMSIZE.get(kind if isinstance(kind, str) else "", 4)
+        self.storages[key] = (numel, itemsize)
+        return key
+
+
+def check_declared_sizes(path: Path, max_bytes: int = MAX_CLIP_TENSOR_BYTES) -> None:
+    """Refuse a torch zip archive whose tensors declare more data than the archive holds or
+    than `max_bytes`, before torch allocates any of it. Nothing of the pickle is run."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            pkl = next(
+                (n for n in z.namelist() if n.endswith("/data.pkl") or n == "data.pkl"), None
+            )
+            if pkl is None:
+                return  # not a torch archive: torch.load says so
+            prefix = pkl[: -len("data.pkl")]
+            records = {i.filename: i.file_size for i in z.infolist()}
+            scan = _SizeScanner(z.read(pkl))
+            scan.load()
+    except (zipfile.BadZipFile, OSError, EOFError):
+        return  # torch.load reports an unreadable file
+    except Exception as exc:  # noqa: BLE001 - a malformed pickle: refused with the reason
+        raise ClipError(
+            f"not a readable torch tensor file: its data.pkl does not parse ({type(exc).__name__})",
+            path=path,
+        ) from None
+    for key, (numel, itemsize) in scan.storages.items():
+        nbytes = numel * itemsize
+        held = records.get(f"{prefix}data/{key}", 0)
+        if nbytes > max_bytes or nbytes > held:
+            raise ClipError(
+                f"declares a tensor storage of {nbytes:,} bytes but holds {held:,} "
+                f"(limit {max_bytes:,}): a truncated or crafted file, not read",
+                path=path,
+            )
+    for key, offset, size, stride in scan.tensors:
+        numel = scan.storages.get(key, (0, 1))[0] if isinstance(key, str) else 0
+        if any(int(d) < 0 for d in size) or len(size) != len(stride):
+            raise ClipError(f"declares a tensor of shape {size}", path=path)
+        last = offset + sum((int(d) - 1) * int(st) for d, st in zip(size, stride, strict=True))
+        if math.prod(size) and last >= numel:
+            raise ClipError(
+                f"declares a tensor of shape {size} over a storage of {numel:,} values: a "
+                "truncated or crafted file, not read",
+                path=path,
+            )
+
+
 def _load_tensor(path: Path) -> np.ndarray:
     import torch
 
+    check_declared_sizes(path)
     try:
         data = torch.load(str(path), map_location="cpu", weights_only=True)
     except FileNotFoundError:

@@ -63,9 +63,12 @@ def read_clip_file(path: Path, options: ClipOptions) -> HOIClip:
     if suffix == ".pt":
         from hoidata.omomo import OMOMO_FPS, read_omomo
 
-        return read_omomo(path, fps=options.fps or OMOMO_FPS)
+        return read_omomo(path, fps=OMOMO_FPS if options.fps is None else options.fps)
     if suffix in (".npz", ".npy"):
         from hoidata.generic import read_generic, read_skeleton_spec
+        from hoidata.motion import sniff_npz
+
+        sniff_npz(path, error=ClipError)  # unreadable files say so, not "needs a spec"
 
         spec_path = options.spec or find_spec(path)
         if spec_path is None:

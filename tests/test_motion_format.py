@@ -16,6 +16,10 @@ JOINTS = ("left_hip", "right_hip", "waist")
 BODIES = ("pelvis", "torso")
 
 
+def _unit(q: np.ndarray) -> np.ndarray:
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
 def make_motion(with_object: bool = True, **overrides) -> RobotMotion:
     rng = np.random.default_rng(0)
     qpos = rng.normal(size=(T, 7 + len(JOINTS)))
@@ -26,7 +30,7 @@ def make_motion(with_object: bool = True, **overrides) -> RobotMotion:
         joint_names=JOINTS,
         body_names=BODIES,
         body_pos_w=rng.normal(size=(T, len(BODIES), 3)),
-        body_quat_w=rng.normal(size=(T, len(BODIES), 4)),
+        body_quat_w=_unit(rng.normal(size=(T, len(BODIES), 4))),
         robot="menagerie:unitree_g1/g1_mjlab",
         source="/data/sub3_largebox_003.pt",
         settings={"ik": {"iterations": 20, "damping": 1e-3}, "names": ["a", "b"], "flag": True},
@@ -39,7 +43,7 @@ def make_motion(with_object: bool = True, **overrides) -> RobotMotion:
         fields.update(
             object_name="largebox",
             object_pos_w=rng.normal(size=(T, 3)),
-            object_quat_w=rng.normal(size=(T, 4)),
+            object_quat_w=_unit(rng.normal(size=(T, 4))),
             object_mesh_vertices=rng.normal(size=(8, 3)),
             object_mesh_faces=rng.integers(0, 8, size=(12, 3)),
             human_joint_names=("Hips", "Head", "LeftHand", "RightHand"),
@@ -110,7 +114,7 @@ def test_save_load_round_trip(tmp_path, with_object):
 def test_round_trip_minimal_motion(tmp_path):
     motion = RobotMotion(
         fps=50.0,
-        qpos=np.zeros((1, 7)),
+        qpos=np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]),
         joint_names=(),
         body_names=("pelvis",),
         body_pos_w=np.zeros((1, 1, 3)),
@@ -176,6 +180,16 @@ def test_accessors():
         ({"object_quat_w": None}, "object_quat_w"),
         ({"object_quat_w": np.zeros((T, 3))}, "object_quat_w"),
         ({"human_joint_pos_w": np.zeros((T, 3, 3))}, "human_joint_pos_w"),
+        # issue 15: NaN object positions, a zero object quaternion, absurd frame rates
+        ({"object_pos_w": np.full((T, 3), np.nan)}, "object_pos_w"),
+        ({"object_quat_w": np.zeros((T, 4))}, "object_quat_w"),
+        ({"body_quat_w": np.full((T, len(BODIES), 4), 0.9)}, "body_quat_w"),
+        ({"qpos": np.zeros((T, 7 + len(JOINTS)))}, "qpos"),
+        ({"human_joint_pos_w": np.full((T, 4, 3), np.inf)}, "human_joint_pos_w"),
+        ({"object_mesh_vertices": np.full((8, 3), np.nan)}, "object_mesh_vertices"),
+        ({"fps": 1e-300}, "fps"),
+        ({"fps": 1e300}, "fps"),
+        ({"fps": 0.5}, "fps"),
     ],
 )
 def test_validation_names_the_field(overrides, field):

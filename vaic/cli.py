@@ -103,8 +103,14 @@ def run_retarget(cmd: RetargetCommand) -> int:
     from retarget.quality import QualityReport, quality_table
 
     console = Console(width=max(Console().width, 150))
+    from hoidata.limits import check_fps, check_height
+
     if cmd.workers < 1:
         raise VaicError(f"--workers must be >= 1, got {cmd.workers}")
+    if cmd.fps is not None:
+        check_fps(cmd.fps, "--fps")
+    if cmd.human_height is not None:
+        check_height(cmd.human_height, "--human-height")
     if cmd.object_mesh is not None and not cmd.object_mesh.is_file():
         raise VaicError(f"{cmd.object_mesh}: --object-mesh: file not found")
     if cmd.objects is not None and not cmd.objects.is_dir():
@@ -180,11 +186,13 @@ def run_export(cmd: ExportCommand) -> int:
     from rich.console import Console
     from rich.markup import escape
 
+    from hoidata.limits import check_fps
     from hoidata.motion import RobotMotion, is_motion_file
     from retarget.export import default_suffix, export_motion
 
     console = Console(width=max(Console().width, 120))
     default_suffix(cmd.format)  # unknown formats fail here, listing the valid ones
+    check_fps(cmd.fps, "--fps")
     files: list[Path] = []
     for raw in cmd.paths:
         matches = [Path(p) for p in sorted(glob.glob(raw, recursive=True))] or [Path(raw)]
@@ -202,12 +210,11 @@ def run_export(cmd: ExportCommand) -> int:
         try:
             export_motion(RobotMotion.load(path), cmd.format, target, fps=cmd.fps, robot=robot)
             console.print(f"[green]ok[/green] {path} -> {target}")
-        except VaicError as exc:
+        except Exception as exc:  # noqa: BLE001 - one bad motion never ends the run
+            from vaic.commands_cli import _failure_message
+
             failed.append(path)
-            message = str(exc)
-            if str(path) not in message:  # e.g. a motion too short to export: say which file
-                message = f"{path}: {message}"
-            console.print(f"[red]failed[/red] {escape(message)}")
+            console.print(f"[red]failed[/red] {escape(_failure_message(path, exc))}")
     console.print(f"{len(files) - len(failed)} exported, {len(failed)} failed -> {cmd.out}/")
     return 1 if failed else 0
 

@@ -92,6 +92,20 @@ def expand_motion_paths(paths: tuple[str, ...] | list[str]) -> list[Path]:
     return list(dict.fromkeys(files))
 
 
+def _failure_message(path: Path, exc: Exception) -> str:
+    """What went wrong with one input, naming it; an unforeseen error says where it rose
+    (as `vaic retarget` does) instead of ending the run with a traceback."""
+    if isinstance(exc, VaicError | OSError):
+        return str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}"
+    import traceback
+
+    last = traceback.extract_tb(exc.__traceback__)[-1]
+    return (
+        f"{path}: unexpected {type(exc).__name__}: {exc} "
+        f"(at {Path(last.filename).name}:{last.lineno})"
+    )
+
+
 def _validate(cmd: CommandsCommand) -> None:
     """Settings errors fail the whole run (exit 2 from `vaic`), before any file."""
     import math
@@ -101,9 +115,9 @@ def _validate(cmd: CommandsCommand) -> None:
     from commands.phase import HANDS, min_phase_frames
     from commands.velocity import quantize, smoothing_window
     from hoidata.errors import ConfigError
+    from hoidata.limits import check_fps
 
-    if not math.isfinite(cmd.fps) or cmd.fps <= 0:
-        raise ConfigError(f"--fps: expected a positive frame rate, got {cmd.fps}")
+    check_fps(cmd.fps, "--fps")
     quantize(np.zeros(1), cmd.resolution)
     min_phase_frames(cmd.min_phase_s, cmd.fps)
     smoothing_window(cmd.smooth_s, cmd.fps, 3)
@@ -181,8 +195,8 @@ def run_commands(cmd: CommandsCommand) -> int:
                         f"[green]ok[/green] {path} -> "
                         + ", ".join(str(p) for p in written.values())
                     )
-            except (VaicError, OSError) as exc:
-                message = str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}"
+            except Exception as exc:  # noqa: BLE001 - one bad file never ends the run
+                message = _failure_message(path, exc)
                 failed.append((path, message))
                 rows.append((path.name, message))
                 if not cmd.summary:
