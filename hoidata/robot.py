@@ -15,9 +15,7 @@ import mujoco
 import numpy as np
 
 from hoidata.errors import RobotError
-
-DEFAULT_ROBOT = "unitree_g1"
-DEFAULT_ENTRY = "g1_mjlab"
+from hoidata.robot_defaults import DEFAULT_ENTRY, DEFAULT_ROBOT
 
 
 @dataclasses.dataclass(frozen=True)

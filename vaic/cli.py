@@ -2,24 +2,43 @@
 
 vaic retarget PATH... --out DIR     HOI clips -> G1 motions + quality reports
 vaic info FILE [--json]             summarize a clip or motion file
+
+The registry `COMMANDS` is lazy: `vaic --help` lists the commands from their summaries and
+`vaic NAME ...` imports only NAME's module, so that no command pays for the imports of
+another (torch, scipy.signal, MuJoCo are imported by the commands that use them).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import glob
+import importlib
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import tyro
 
-from hoidata.atomic import ensure_writable_dir
 from hoidata.errors import VaicError
-from hoidata.readers import ClipOptions
-from hoidata.robot import DEFAULT_ENTRY, DEFAULT_ROBOT, RobotSource
-from retarget.config import RetargetConfig
+from hoidata.robot_defaults import DEFAULT_ENTRY, DEFAULT_ROBOT
+
+if TYPE_CHECKING:
+    from retarget.config import RetargetConfig
+
+#: Positional inputs: shown as `PATH...` and `(required)` in --help.
+Inputs = Annotated[
+    tuple[str, ...],
+    tyro.conf.Positional,
+    tyro.conf.arg(metavar="PATH...", help_behavior_hint="(required)"),
+]
+
+
+def _retarget_config() -> RetargetConfig:
+    from retarget.config import RetargetConfig
+
+    return RetargetConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,7 +47,7 @@ class RetargetCommand:
     OUT/<clip>.quality.json (its quality report) per clip, then prints a summary table.
     Exits 1 if any clip failed; the others are still written."""
 
-    paths: Annotated[tuple[str, ...], tyro.conf.Positional]
+    paths: Inputs
     """Clip files (.pt OMOMO, .npz/.npy with a skeleton spec, .bvh), folders (searched
     recursively) or glob patterns."""
     out: Path = Path("out")
@@ -62,7 +81,7 @@ class RetargetCommand:
     """Entry point of the menagerie robot."""
     no_progress: bool = False
     """Hide the progress bars."""
-    config: RetargetConfig = dataclasses.field(default_factory=RetargetConfig)
+    config: RetargetConfig = dataclasses.field(default_factory=_retarget_config)
     """Retargeting settings."""
 
 
@@ -72,7 +91,7 @@ class ExportCommand:
     with velocities), GMR pickle, or USD (Isaac Sim, usdview). Writes
     OUT/<clip>.mjlab.npz, OUT/<clip>.gmr.pkl or OUT/<clip>.usd; exits 1 if any failed."""
 
-    paths: Annotated[tuple[str, ...], tyro.conf.Positional]
+    paths: Inputs
     """Motion files written by `vaic retarget`, folders of them, or globs."""
     format: str = "mjlab"
     """mjlab, gmr or usd."""
@@ -88,7 +107,9 @@ class ExportCommand:
 class InfoCommand:
     """Summarize a clip (.pt, .npz/.npy with spec, .bvh) or a vaic motion file (.npz)."""
 
-    file: Annotated[Path, tyro.conf.Positional]
+    file: Annotated[
+        Path, tyro.conf.Positional, tyro.conf.arg(metavar="FILE", help_behavior_hint="(required)")
+    ]
     """The file to describe."""
     json: bool = False
     """Print JSON instead of a table."""
@@ -99,6 +120,9 @@ class InfoCommand:
 def run_retarget(cmd: RetargetCommand) -> int:
     from rich.console import Console
 
+    from hoidata.atomic import ensure_writable_dir
+    from hoidata.readers import ClipOptions
+    from hoidata.robot import RobotSource
     from retarget.batch import BatchJob, expand_inputs, run_batch
     from retarget.quality import QualityReport, quality_table
 
@@ -186,8 +210,10 @@ def run_export(cmd: ExportCommand) -> int:
     from rich.console import Console
     from rich.markup import escape
 
+    from hoidata.atomic import ensure_writable_dir
     from hoidata.limits import check_fps
     from hoidata.motion import RobotMotion, is_motion_file
+    from hoidata.robot import RobotSource
     from retarget.export import default_suffix, export_motion
 
     console = Console(width=max(Console().width, 120))
@@ -236,51 +262,90 @@ def run_info(cmd: InfoCommand) -> int:
     return 0
 
 
-def _commands_entry():
-    from vaic.commands_cli import CommandsCommand, run_commands
+def _retarget_entry():
+    from retarget.config import RetargetConfig
 
-    return CommandsCommand, run_commands
-
-
-def _objects_entry():
-    from vaic.objects_cli import ObjectsCommand, run_objects
-
-    return ObjectsCommand, run_objects
+    globals()["RetargetConfig"] = RetargetConfig  # the annotation tyro resolves
+    return RetargetCommand, run_retarget
 
 
-def _sim_entry():
-    from vaic.sim_cli import SimCommand, run_sim
+@dataclasses.dataclass(frozen=True)
+class Lazy:
+    """A registry entry imported when its command runs: `module:attribute` of the command
+    dataclass and of its runner (or of an entry function returning both)."""
 
-    return SimCommand, run_sim
+    command: str
+    runner: str | None = None
+    summary: str = ""
+    """One line for `vaic --help`."""
 
+    def load(self) -> tuple[type, Callable[[object], int]]:
+        def attr(spec: str):
+            module, _, name = spec.partition(":")
+            return getattr(importlib.import_module(module), name)
 
-def _view_entry():
-    from vaic.view_cli import ViewCommand, run_view
-
-    return ViewCommand, run_view
+        if self.runner is None:
+            return attr(self.command)()
+        return attr(self.command), attr(self.runner)
 
 
 COMMANDS = {
-    "retarget": (RetargetCommand, run_retarget),
-    "export": (ExportCommand, run_export),
-    "objects": _objects_entry(),
-    "commands": _commands_entry(),
-    "view": _view_entry(),
-    "sim": _sim_entry(),
-    "info": (InfoCommand, run_info),
-}
+    "retarget": Lazy("vaic.cli:_retarget_entry", summary="HOI clips -> G1 motions and quality reports"),
+    "export": Lazy("vaic.cli:ExportCommand", "vaic.cli:run_export", "motions -> mjlab npz, GMR pickle or USD"),
+    "objects": Lazy("vaic.objects_cli:ObjectsCommand", "vaic.objects_cli:run_objects", "object meshes -> simulation-ready assets; list, show"),
+    "commands": Lazy("vaic.commands_cli:CommandsCommand", "vaic.commands_cli:run_commands", "motions -> command streams v_t, c_t at 50 fps"),
+    "view": Lazy("vaic.view_cli:ViewCommand", "vaic.view_cli:run_view", "browser viewer of motion files (127.0.0.1)"),
+    "sim": Lazy("vaic.sim_cli:SimCommand", "vaic.sim_cli:run_sim", "the MuJoCo tracking task: play references, roll policies out"),
+    "info": Lazy("vaic.cli:InfoCommand", "vaic.cli:run_info", "summarize a clip or motion file"),
+}  # fmt: skip
+"""name -> `Lazy(...)` (or an eager `(CommandClass, run_function)` pair)."""
+
+TYRO_CONFIG = (tyro.conf.FlagCreatePairsOff,)
+"""One flag per bool (`--no-progress`, not also `--no-no-progress`)."""
+
+
+def _load(entry) -> tuple[type, Callable[[object], int]]:
+    return entry.load() if isinstance(entry, Lazy) else tuple(entry)
+
+
+def _summary(entry) -> str:
+    if isinstance(entry, Lazy) and entry.summary:
+        return entry.summary
+    cls, _ = _load(entry)
+    return (cls.__doc__ or "").strip().split(". ")[0].splitlines()[0]
+
+
+def _print_help(file=None) -> None:
+    width = max(len(n) for n in COMMANDS)
+    lines = [
+        f"usage: vaic [-h] {{{','.join(COMMANDS)}}} ...",
+        "",
+        "vaic: human-object interaction mocap to humanoid robot motions.",
+        "",
+        "commands:",
+        *(f"  {name:<{width}}  {_summary(e)}" for name, e in COMMANDS.items()),
+        "",
+        "Run `vaic COMMAND --help` for a command's options.",
+    ]
+    print("\n".join(lines), file=file or sys.stdout)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `vaic`; returns the exit code."""
-    args = sys.argv[1:] if argv is None else argv
-    cmd = tyro.extras.subcommand_cli_from_dict(
-        {name: cls for name, (cls, _) in COMMANDS.items()},
-        prog="vaic",
-        description="vaic: human-object interaction mocap to humanoid robot motions.",
-        args=args,
-    )
-    runner = next(run for cls, run in COMMANDS.values() if isinstance(cmd, cls))
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        _print_help(sys.stdout if args else sys.stderr)
+        return 0 if args else 2
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        _print_help(sys.stderr)
+        print(
+            f"vaic: error: unknown command '{name}'; commands: {', '.join(COMMANDS)}",
+            file=sys.stderr,
+        )
+        return 2
+    cls, runner = _load(COMMANDS[name])
+    cmd = tyro.cli(cls, args=rest, prog=f"vaic {name}", config=TYRO_CONFIG)
     try:
         return runner(cmd)
     except VaicError as exc:

@@ -11,9 +11,7 @@ from __future__ import annotations
 import dataclasses
 import glob
 from pathlib import Path
-from typing import Annotated, Literal
-
-import tyro
+from typing import Literal
 
 from commands.contacts import BODY_OBJECT_THRESHOLD_M, FOOT_FLOOR_THRESHOLD_M
 from commands.phase import MIN_PHASE_S
@@ -21,6 +19,7 @@ from commands.stream import POLICY_FPS
 from commands.velocity import RESOLUTION, SMOOTH_S
 from hoidata.errors import VaicError
 from hoidata.robot import DEFAULT_ENTRY, DEFAULT_ROBOT, RobotSource
+from vaic.cli import Inputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +29,7 @@ class CommandsCommand:
     OUT/<clip>.commands.npz, OUT/<clip>.commands.mcap (Foxglove), OUT/<clip>.commands.png
     and OUT/<clip>.contacts.npz; exits 1 if any file failed, the others are written."""
 
-    paths: Annotated[tuple[str, ...], tyro.conf.Positional]
+    paths: Inputs
     """Motion files written by `vaic retarget`, folders of them (searched recursively),
     or glob patterns."""
     out: Path = Path("out/commands")

@@ -1,8 +1,8 @@
 """`vaic objects`: build, list and show the object library.
 
-vaic objects build MESH_OR_KIND... [--out objects/] [--mass-kg M | --density D]
-vaic objects list [--out objects/]
-vaic objects show NAME... [--out objects/] [--json]
+vaic objects build MESH_OR_KIND... [--out out/objects/] [--mass-kg M | --density D]
+vaic objects list [--out out/objects/]
+vaic objects show NAME... [--out out/objects/] [--json]
 """
 
 from __future__ import annotations
@@ -28,10 +28,14 @@ class ObjectsCommand:
 
     action: Annotated[Literal["build", "list", "show"], tyro.conf.Positional]
     """build: make assets from INPUTS; list: the assets in --out; show: assets by name."""
-    inputs: Annotated[tuple[str, ...], tyro.conf.Positional] = ()
+    inputs: Annotated[
+        tuple[str, ...],
+        tyro.conf.Positional,
+        tyro.conf.arg(metavar="INPUT...", help_behavior_hint="(build, show: required)"),
+    ] = ()
     """build: mesh files or procedural kinds (box, cart, skateboard); show: object names
     in --out or asset folders; list: library folders (default --out)."""
-    out: Path = Path("objects")
+    out: Path = Path("out/objects")
     """Library folder: each asset is written to OUT/<name>/."""
     name: str | None = None
     """Asset name (one input only); default: the mesh file's stem, or <kind>_<seed>."""
@@ -49,7 +53,9 @@ class ObjectsCommand:
     and takes longer (0.1 takes several seconds on the OMOMO box)."""
     max_parts: int = 16
     """Most convex collision parts per mesh."""
-    param: tuple[str, ...] = ()
+    param: Annotated[
+        tuple[str, ...], tyro.conf.arg(metavar="KEY=VALUE", help_behavior_hint="(default: none)")
+    ] = ()
     """Procedural parameters set explicitly, KEY=VALUE (e.g. wheel_radius_m=0.06)."""
     nominal: bool = False
     """Procedural: start from the nominal parameters instead of sampling them."""

@@ -10,11 +10,11 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Annotated
 
 import tyro
 
 from hoidata.errors import VaicError
+from vaic.cli import Inputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,7 +24,7 @@ class ViewCommand:
     second track, downloads and HTML export). Serves on 127.0.0.1 by default; blocks
     until Ctrl-C. Only files under the given paths are ever read."""
 
-    paths: Annotated[tuple[str, ...], tyro.conf.Positional]
+    paths: Inputs
     """Motion files written by `vaic retarget`, folders of them (searched recursively;
     `<clip>.quality.json`, `<clip>.commands.npz` and `<clip>.contacts.npz` are found by
     name), or globs."""
