@@ -29,6 +29,7 @@ import tempfile
 import threading
 import time
 import traceback
+from collections.abc import Iterator
 from pathlib import Path
 
 from hoidata.atomic import atomic_open, ensure_writable_dir
@@ -316,7 +317,7 @@ class BatchStopped(BaseException):
 
 
 @contextlib.contextmanager
-def _stop_on_signals() -> None:
+def _stop_on_signals() -> Iterator[None]:
     """SIGINT and SIGTERM raise `BatchStopped` in the main thread while the block runs."""
     if threading.current_thread() is not threading.main_thread():
         yield
