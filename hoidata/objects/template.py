@@ -467,3 +467,42 @@ def template_in_root_frame_torch(
     else:
         fp, fq = root_pos_w, root_quat_wxyz
     return template_in_frame_torch(fp, fq, obj_pos_w, obj_quat_wxyz, template)
+
+
+def rot6d_to_matrix_torch(rot6d: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotation matrices from the 6D representation (..., 6).
+
+    The inverse of `hoidata.rotations_torch.quat_to_rot6d` ([R[:, 0], R[:, 1]], Zhou et al.
+    2019) for any input, also a network's unnormalized prediction: Gram-Schmidt makes the
+    two columns orthonormal and the third is their cross product. Differentiable; a
+    degenerate input (zero or parallel columns) gives a finite but meaningless rotation."""
+    import torch
+
+    _check_shape_t(rot6d, 6, "rot6d")
+    a, b = rot6d[..., :3], rot6d[..., 3:]
+    x = a / torch.linalg.vector_norm(a, dim=-1, keepdim=True).clamp(min=1e-8)
+    b = b - (x * b).sum(-1, keepdim=True) * x
+    y = b / torch.linalg.vector_norm(b, dim=-1, keepdim=True).clamp(min=1e-8)
+    z = torch.linalg.cross(x, y, dim=-1)
+    return torch.stack([x, y, z], dim=-1)
+
+
+def template_from_object_state_torch(
+    obj_pos_f: torch.Tensor, obj_rot6d_f: torch.Tensor, template: torch.Tensor
+) -> torch.Tensor:
+    """s_geo = T(s_obj, P) for an object state already expressed in a frame f.
+
+    The same transform as `template_in_frame_torch` (p_f = R p + t with (t, R) the
+    object's pose in f), for the pose as the policy's object state carries it: position
+    (..., 3) and 6D orientation (..., 6) in f (the Object Adapter's prediction s_obj_hat
+    or the task's clean s_obj). `template` (N, 3) or (..., N, 3), object frame. Returns
+    (..., N, 3) in f; differentiable in every input (the student trains through it)."""
+    import torch
+
+    _check_shape_t(obj_pos_f, 3, "obj_pos_f")
+    if template.ndim < 2 or template.shape[-1] != 3:
+        raise MeshError(
+            f"expected shape (N, 3) or (B, N, 3), got {tuple(template.shape)}", field="template"
+        )
+    rot = rot6d_to_matrix_torch(obj_rot6d_f)
+    return torch.einsum("...ij,...nj->...ni", rot, template) + obj_pos_f[..., None, :]
