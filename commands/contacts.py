@@ -49,6 +49,8 @@ FOOT_FLOOR_THRESHOLD_M = 0.01
 #: The robot bodies whose collision geoms are the feet (left, right).
 FOOT_BODIES: tuple[str, str] = ("left_ankle_roll_link", "right_ankle_roll_link")
 SIDES: tuple[str, str] = ("left", "right")
+#: The effectors of an interaction, in the order of `ContactLabels.effector_object_contact`.
+EFFECTORS: tuple[str, str, str, str] = ("left_hand", "right_hand", "left_foot", "right_foot")
 #: Distances are measured exactly up to max(this, 2 x the threshold) and saturate there.
 MIN_DISTMAX_M = 0.05
 
@@ -89,6 +91,14 @@ class ContactLabels:
     @property
     def num_frames(self) -> int:
         return int(self.body_object_contact.shape[0])
+
+    @property
+    def effector_object_contact(self) -> np.ndarray:
+        """(T, 4) bool: left hand, right hand, left foot, right foot (`EFFECTORS`) touch the
+        object (a hand: any of its bodies; a foot: its ankle-roll link)."""
+        index = {n: k for k, n in enumerate(self.robot_body_names)}
+        feet = [self.body_object_contact[:, index[n]] for n in self.foot_bodies]
+        return np.stack([*self.hand_object_contact.T, *feet], axis=1).astype(bool)
 
     @property
     def robot_body_names(self) -> tuple[str, ...]:
@@ -216,6 +226,32 @@ def label_contacts(
         hand_bodies=hand_bodies,
         foot_bodies=FOOT_BODIES,
     )
+
+
+def foot_floor_contact(
+    motion: RobotMotion,
+    *,
+    robot: RobotSource = RobotSource(),
+    foot_floor_threshold_m: float = FOOT_FLOOR_THRESHOLD_M,
+) -> np.ndarray:
+    """(T, 2) bool: the feet within `foot_floor_threshold_m` of the floor, for a motion with
+    or without an object (the foot-floor half of `label_contacts`)."""
+    thr = _check_threshold(foot_floor_threshold_m, "foot_floor_threshold_m")
+    distmax = max(MIN_DISTMAX_M, 2.0 * thr)
+    scene = build_scene(robot)
+    model, data = scene.model, scene.new_data()
+    geoms = _body_geoms(scene)
+    index = {n: k for k, n in enumerate(scene.robot.body_names)}
+    feet = [[int(g) for g in geoms[index[n]]] for n in FOOT_BODIES]
+    floor = int(scene.floor_geom_id)
+    out = np.empty((motion.num_frames, 2), dtype=bool)
+    for t in range(motion.num_frames):
+        data.qpos[: model.nq] = motion.qpos[t][: model.nq]
+        mujoco.mj_kinematics(model, data)
+        for f, gs in enumerate(feet):
+            d = min(mujoco.mj_geomDistance(model, data, g, floor, distmax, None) for g in gs)
+            out[t, f] = d <= thr
+    return out
 
 
 # -- I/O -------------------------------------------------------------------------------

@@ -1,8 +1,10 @@
-"""c_t: the hand-object contact phase, debounced.
+"""c_t: the effector-object contact phase, debounced.
 
-The raw phase is 1 in frames where a hand touches the object (`ContactLabels.
-hand_object_contact`): by default either hand (`hands='either'`), or both hands
-(`hands='both'`). It is then debounced so that no phase (run of equal values) is shorter
+The raw phase is 1 in frames where an effector of the object's kind touches the object
+(`ContactLabels.effector_object_contact`): the hands for a box, a cart and mesh objects
+(OMOMO's are carried), the feet for a skateboard (riding it is standing on its deck);
+`effectors='hands' | 'feet' | 'any'` overrides the kind. For hands, `hands='either'`
+(default) or `hands='both'` (both hands) decides; for feet either foot counts. It is then debounced so that no phase (run of equal values) is shorter
 than `min_duration_s` (default 0.3 s), i.e. `ceil(min_duration_s * fps)` frames.
 
 Debounce rule (deterministic): while some run is shorter than the minimum, take the
@@ -23,6 +25,29 @@ from hoidata.errors import ConfigError
 #: Default minimum phase duration, seconds.
 MIN_PHASE_S = 0.3
 HANDS = ("either", "both")
+EFFECTOR_SETS = ("auto", "hands", "feet", "any")
+#: The effectors whose contact with an object of a kind is the interaction.
+EFFECTORS_BY_KIND = {"box": "hands", "cart": "hands", "skateboard": "feet", "mesh": "hands"}
+_PROCEDURAL_KINDS = ("box", "cart", "skateboard")
+
+
+def object_kind(object_name: str | None) -> str:
+    """The kind of an object by its name: a procedural kind when the name starts with it
+    (`skateboard`, `cart_003`, as `vaic objects build` names them), else 'mesh'."""
+    name = (object_name or "").lower()
+    for kind in _PROCEDURAL_KINDS:
+        if name.startswith(kind):
+            return kind
+    return "mesh"
+
+
+def resolve_effectors(effectors: str, object_name: str | None) -> str:
+    """'hands' | 'feet' | 'any' for a setting in `EFFECTOR_SETS` and the object's name."""
+    if effectors not in EFFECTOR_SETS:
+        raise ConfigError(
+            f"effectors: expected one of {', '.join(EFFECTOR_SETS)}, got '{effectors}'"
+        )
+    return EFFECTORS_BY_KIND[object_kind(object_name)] if effectors == "auto" else effectors
 
 
 def runs(mask: np.ndarray) -> list[tuple[int, int, int]]:
@@ -63,12 +88,17 @@ def min_phase_frames(min_duration_s: float, fps: float) -> int:
     return max(1, math.ceil(min_duration_s * float(fps) - 1e-9))
 
 
-def raw_contact(labels: ContactLabels, hands: str = "either") -> np.ndarray:
-    """(T,) bool: either or both hands touch the object."""
+def raw_contact(
+    labels: ContactLabels, hands: str = "either", effectors: str = "auto"
+) -> np.ndarray:
+    """(T,) bool: the effectors of the object's kind touch the object (module doc)."""
     if hands not in HANDS:
         raise ConfigError(f"hands: expected one of {', '.join(HANDS)}, got '{hands}'")
-    h = np.asarray(labels.hand_object_contact, dtype=bool)
-    return h.any(axis=1) if hands == "either" else h.all(axis=1)
+    which = resolve_effectors(effectors, labels.object_name)
+    e = labels.effector_object_contact
+    h = e[:, :2].any(axis=1) if hands == "either" else e[:, :2].all(axis=1)
+    f = e[:, 2:].any(axis=1)
+    return {"hands": h, "feet": f, "any": h | f}[which]
 
 
 def contact_phase(
@@ -77,12 +107,13 @@ def contact_phase(
     min_duration_s: float = MIN_PHASE_S,
     *,
     hands: str = "either",
+    effectors: str = "auto",
 ) -> np.ndarray:
-    """(T,) uint8 c_t: the debounced hand-object contact phase (see the module doc)."""
+    """(T,) uint8 c_t: the debounced effector-object contact phase (see the module doc)."""
     fps = float(fps)
     if not np.isfinite(fps) or fps <= 0:
         raise ConfigError(f"fps: expected a positive frame rate, got {fps}")
     if abs(fps - float(labels.fps)) > 1e-9 * fps:
         raise ConfigError(f"fps: the labels are at {labels.fps} fps, not {fps}")
-    mask = raw_contact(labels, hands)
+    mask = raw_contact(labels, hands, effectors)
     return debounce(mask, min_phase_frames(min_duration_s, fps)).astype(np.uint8)

@@ -25,13 +25,20 @@ import numpy as np
 
 from commands.contacts import (
     BODY_OBJECT_THRESHOLD_M,
+    EFFECTORS,
     FOOT_FLOOR_THRESHOLD_M,
     ContactLabels,
     contacts_path,
     label_contacts,
     save_contacts,
 )
-from commands.phase import MIN_PHASE_S, contact_phase, min_phase_frames, raw_contact
+from commands.phase import (
+    MIN_PHASE_S,
+    contact_phase,
+    min_phase_frames,
+    raw_contact,
+    resolve_effectors,
+)
 from commands.velocity import RESOLUTION, SMOOTH_S, heading_velocity, quantize, smoothing_window
 from hoidata.atomic import atomic_path
 from hoidata.errors import InputError
@@ -89,6 +96,7 @@ def commands_from_motion(
     min_phase_s: float = MIN_PHASE_S,
     smooth_s: float = SMOOTH_S,
     hands: str = "either",
+    effectors: str = "auto",
     body_object_threshold_m: float = BODY_OBJECT_THRESHOLD_M,
     foot_floor_threshold_m: float = FOOT_FLOOR_THRESHOLD_M,
     robot: RobotSource = RobotSource(),
@@ -106,7 +114,7 @@ def commands_from_motion(
         path=path,
     )
     v_raw = heading_velocity(motion_f.root_pos_w, motion_f.root_quat_wxyz, fps, smooth_s)
-    c = contact_phase(labels, fps, min_phase_s, hands=hands)
+    c = contact_phase(labels, fps, min_phase_s, hands=hands, effectors=effectors)
     t = motion_f.num_frames
     settings = {
         "fps": float(fps),
@@ -117,6 +125,7 @@ def commands_from_motion(
         "smooth_s": float(smooth_s),
         "smooth_window_frames": smoothing_window(smooth_s, fps, t),
         "hands": hands,
+        "effectors": resolve_effectors(effectors, labels.object_name),
         **{f"threshold_{k}": v for k, v in labels.thresholds.items()},
     }
     return CommandStream(
@@ -126,7 +135,7 @@ def commands_from_motion(
         c=c,
         times_s=np.arange(t, dtype=np.float64) / float(fps),
         v_raw=v_raw,
-        contact_raw=raw_contact(labels, hands),
+        contact_raw=raw_contact(labels, hands, effectors),
         labels=labels,
         source="" if path is None else str(path),
         settings=settings,
@@ -164,15 +173,22 @@ def write_commands_npz(stream: CommandStream, path: str | Path) -> Path:
     if stream.labels is not None:
         arrays["hand_object_contact"] = stream.labels.hand_object_contact.astype(bool)
         arrays["foot_floor_contact"] = stream.labels.foot_floor_contact.astype(bool)
+        arrays["effector_object_contact"] = stream.labels.effector_object_contact
+        arrays["effector_names"] = np.array(EFFECTORS, dtype=np.str_)
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **arrays)
     return path
 
 
 def read_commands(path: str | Path) -> dict[str, np.ndarray]:
-    """fps, v (T, 3) [v_x, v_y, v_yaw], c (T,), t_s (T,) from `<clip>.commands.npz`."""
+    """fps, v (T, 3) [v_x, v_y, v_yaw], c (T,), t_s (T,) from `<clip>.commands.npz`, and,
+    when the file has them, foot_floor_contact (T, 2) and effector_object_contact (T, 4)."""
+    extra: dict[str, np.ndarray] = {}
     try:
         with np.load(path, allow_pickle=False) as z:
+            for key, width in (("foot_floor_contact", 2), ("effector_object_contact", 4)):
+                if key in z.files:
+                    extra[key] = np.asarray(z[key], dtype=bool).reshape(-1, width)
             fps = float(z["fps"])
             v = np.asarray(z["v"], dtype=np.float64).reshape(-1, 3)
             c = np.asarray(z["c"], dtype=np.float64).reshape(-1)
@@ -189,7 +205,9 @@ def read_commands(path: str | Path) -> dict[str, np.ndarray]:
         raise InputError(
             "commands v, c and t_s differ in length, or fps is not positive", path=path
         )
-    return {"fps": np.array(fps), "v": v, "c": c, "t_s": t_s}
+    if any(len(a) != len(v) for a in extra.values()):
+        raise InputError("commands contact labels differ in length from v", path=path)
+    return {"fps": np.array(fps), "v": v, "c": c, "t_s": t_s, **extra}
 
 
 def _time_schema() -> dict[str, Any]:

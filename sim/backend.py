@@ -1,14 +1,23 @@
 """What every simulation backend shares: the scene's sizes and names.
 
 `CpuBackend` (`sim.cpu_backend`) and `WarpBackend` (`sim.warp_backend`) derive from
-`BackendBase`; the task (`sim.task`) uses only this and `reset`, `step`, `step_targets`,
-`state()` (a `sim.state.SimState`) and `apply_push`.
+`BackendBase` and implement the `Backend` protocol, the whole of what the task
+(`sim.task`) uses: no optional members, nothing private read from outside.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+from torch import Tensor
+
 from hoidata.errors import ConfigError
 from sim.scene import SimScene
+from sim.state import SimState
+
+if TYPE_CHECKING:
+    from sim.depth import DepthCameraConfig
+    from sim.randomization import DynamicsParams, ModelInfo
 
 
 class BackendBase:
@@ -46,3 +55,56 @@ class BackendBase:
         if name not in self.body_names:
             raise ConfigError(f"no body '{name}'; bodies: {', '.join(self.body_names)}")
         return self.body_names.index(name)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """What `sim.task.TrackingEnv` uses of a simulation backend, and nothing more
+    (`CpuBackend`, `WarpBackend`). N envs; arrays are numpy on the host unless
+    `accepts_torch` (then torch tensors on the backend's device)."""
+
+    name: str
+    """'cpu' or 'warp'."""
+    num_envs: int
+    scene: SimScene
+    body_names: tuple[str, ...]
+    accepts_torch: bool
+    params: DynamicsParams | None
+    """The randomized dynamics of every env (None: the nominal model everywhere)."""
+
+    @property
+    def num_actions(self) -> int: ...
+
+    @property
+    def joint_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def step_dt_s(self) -> float: ...
+
+    @property
+    def model_info(self) -> ModelInfo: ...
+
+    def reset(self, env_ids, qpos=None, qvel=None) -> None: ...
+
+    def step(self, actions) -> None: ...
+
+    def state(self) -> SimState: ...
+
+    def apply_push(self, env_ids, delta_lin_vel_w) -> None: ...
+
+    def set_dynamics(self, params: DynamicsParams, env_ids=None) -> None: ...
+
+    def depth_camera(self, cfg: DepthCameraConfig, seed: int) -> DepthCamera: ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class DepthCamera(Protocol):
+    """A batched depth camera of a backend (`Backend.depth_camera`)."""
+
+    def reset(self, env_ids) -> None:
+        """New episodes for envs `env_ids` (torch long): new noise draws, empty buffers."""
+
+    def observe(self) -> Tensor:
+        """(N, 1, H, W) float32 normalized depth at the backend's current time."""

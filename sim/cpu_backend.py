@@ -42,7 +42,9 @@ if TYPE_CHECKING:
 
 
 class CpuBackend(BackendBase):
-    """`num_envs` copies of one scene, stepped on the CPU."""
+    """`num_envs` copies of one scene, stepped on the CPU (`sim.backend.Backend`)."""
+
+    name = "cpu"
 
     def __init__(
         self,
@@ -369,6 +371,11 @@ class CpuBackend(BackendBase):
         """(N, J) actuator torques of the last physics substep, N m."""
         return np.stack([d.actuator_force for d in self.datas])
 
+    def depth_camera(self, cfg, seed: int = 0) -> CpuDepthCamera:
+        """The depth camera of every env (`sim.backend.DepthCamera`): one `DepthSensor` per
+        env, rendered in the env's own model."""
+        return CpuDepthCamera(self, cfg, seed)
+
     def state(self, dtype: torch.dtype = torch.float32) -> SimState:
         """The batched state as torch tensors on the CPU (`sim.state.SimState`)."""
 
@@ -389,3 +396,32 @@ class CpuBackend(BackendBase):
             contact_force_w=t(self.contact_force_w),
             time_s=t(self.time_s),
         )
+
+
+class CpuDepthCamera:
+    """`sim.backend.DepthCamera` of a `CpuBackend`: a `sim.depth.DepthSensor` per env."""
+
+    def __init__(self, backend: CpuBackend, cfg, seed: int = 0) -> None:
+        from sim.depth import DepthSensor
+
+        self.backend = backend
+        self.cfg = cfg
+        self._rng = np.random.default_rng(seed)
+        self.sensors = [
+            DepthSensor(cfg, seed=int(self._rng.integers(2**31))) for _ in range(backend.num_envs)
+        ]
+
+    def reset(self, env_ids) -> None:
+        """New episodes (new noise draws and delay) for `env_ids`."""
+        for i in np.asarray(torch.as_tensor(env_ids).cpu()).reshape(-1).tolist():
+            self.sensors[i].reset(int(self._rng.integers(2**31)))
+
+    def observe(self) -> torch.Tensor:
+        """(N, 1, H, W) float32: each env's frame at its current time (rendered if due)."""
+        b = self.backend
+        frames = []
+        for i, sensor in enumerate(self.sensors):
+            d = b.datas[i]
+            sensor.update(b.models[i], d, float(d.time))
+            frames.append(sensor.observe(float(d.time)))
+        return torch.from_numpy(np.stack(frames)[:, None])

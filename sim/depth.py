@@ -10,9 +10,9 @@ Camera frame: OpenCV / RealSense convention, **x right, y down, z forward** (opt
 axis). Pixel (row v, column u), row 0 at the top, pixel centres at (u + 0.5, v + 0.5).
 
 Noise (`DepthNoise`, numpy, one seeded `np.random.Generator`): per episode (at `reset`)
-camera pose, intrinsics and a depth bias; per frame Gaussian noise, clamping to
-[near, far], quantization to 100 levels and pixel dropout; per observation a random delay
-of 0-4 camera frames, read from a ring buffer of past frames.
+camera pose, intrinsics, a depth bias and a delay of 0-4 camera frames (read from a ring
+buffer of past frames); per frame Gaussian noise, clamping to [near, far], normalizing to
+[0, 1], quantization to 100 levels and pixel dropout.
 
 `DepthSensor` ties them: `reset(seed)`, `update(model, data, time_s)` (renders at most one
 frame per call, at 60 Hz), `observe(policy_time_s)` (the latest frame rendered at or before
@@ -52,8 +52,9 @@ class DepthNoiseConfig:
     """Principal point (cx, cy), per episode, shifted by U(-f, f) times the image width /
     height (the 'aperture' centre)."""
     max_delay_steps: int = 4
-    """Per observation, the frame delivered is U{0..max} camera frames older than the
-    latest one rendered at or before the policy's time (clamped to the oldest kept)."""
+    """Per episode (drawn at reset, then fixed: frames never go back in time), the frame
+    delivered is U{0..max} camera frames older than the latest one rendered at or before
+    the policy's time (clamped to the oldest kept)."""
     gaussian_sigma_m: float = 0.05
     """Per frame and pixel, additive Gaussian noise of this standard deviation (m)."""
     bias_range_m: float = 0.15
@@ -61,11 +62,15 @@ class DepthNoiseConfig:
     dropout_prob: float = 0.1
     """Per frame and pixel, the probability that the pixel is invalid."""
     dropout_value_m: float = 0.0
-    """The value of an invalid pixel (a RealSense reports 0 for 'no depth'); applied after
-    clamping and quantization, so it may lie outside [near, far]."""
+    """The value of an invalid pixel (a RealSense reports 0 for 'no depth'), in the output's
+    unit (normalized: 0, i.e. the near end); applied after clamping, normalizing and
+    quantization."""
     quant_bins: int = 100
     """Quantize to this many levels, evenly spaced from near to far inclusive
     (0 or 1: no quantization)."""
+    normalize: bool = True
+    """Deliver (d - near) / (far - near) in [0, 1] (the paper: quantized "after clamping to
+    [0.1, 3.0] m and normalizing"); False: metres."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -90,7 +95,7 @@ class DepthNoiseConfig:
     @classmethod
     def off(cls, quant_bins: int = 0) -> DepthNoiseConfig:
         """No noise, no delay, no dropout (clamping always applies)."""
-        return cls(0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, 0.0, quant_bins)
+        return cls(0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, 0.0, quant_bins, normalize=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -345,8 +350,7 @@ class DepthNoise:
     `corrupt(depth)` applies, per frame: + N(0, sigma) + bias, clamp to [near, far]
     (no-hit `inf` -> far), quantize to `quant_bins` levels, dropout -> `dropout_value_m`.
     `push(time_s, frame)` / `read(time_s)` keep a ring buffer of past frames and deliver
-    the latest one rendered at or before `time_s`, delayed by U{0..max_delay_steps}
-    frames (drawn per read)."""
+    the latest one rendered at or before `time_s`, delayed by the episode's U{0..max} frames."""
 
     def __init__(self, cfg: DepthCameraConfig, seed: int | None = None) -> None:
         self.cfg = cfg
@@ -372,6 +376,8 @@ class DepthNoise:
         self.frames: collections.deque[tuple[float, np.ndarray]] = collections.deque(
             maxlen=nz.max_delay_steps + 4
         )
+        self.delay = int(r.integers(0, nz.max_delay_steps + 1)) if nz.max_delay_steps else 0
+        """The episode's frame delay."""
         self.last_delay = 0
 
     def corrupt(self, depth: np.ndarray) -> np.ndarray:
@@ -385,6 +391,8 @@ class DepthNoise:
             step = (cfg.far_m - cfg.near_m) / (nz.quant_bins - 1)
             d = cfg.near_m + np.round((d - cfg.near_m) / step) * step
             d = np.clip(d, cfg.near_m, cfg.far_m)
+        if nz.normalize:
+            d = (d - cfg.near_m) / (cfg.far_m - cfg.near_m)
         if nz.dropout_prob > 0:
             d = np.where(r.random(d.shape) < nz.dropout_prob, nz.dropout_value_m, d)
         return d.astype(np.float32)
@@ -394,17 +402,13 @@ class DepthNoise:
         self.frames.append((float(time_s), frame))
 
     def read(self, time_s: float) -> np.ndarray | None:
-        """The latest frame rendered at or before `time_s`, delayed by a random 0..max
-        frames; None if there is none yet."""
+        """The latest frame rendered at or before `time_s`, delayed by the episode's
+        `delay` frames (monotonic in time); None if there is none yet."""
         times = [t for t, _ in self.frames]
         latest = int(np.searchsorted(times, time_s + 1e-9, side="right")) - 1
         if latest < 0:
             return None
-        self.last_delay = (
-            int(self.rng.integers(0, self.noise.max_delay_steps + 1))
-            if self.noise.max_delay_steps
-            else 0
-        )
+        self.last_delay = self.delay
         return self.frames[max(latest - self.last_delay, 0)][1]
 
 

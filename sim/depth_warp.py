@@ -101,6 +101,8 @@ class WarpDepthCamera:
         """(N,) frames rendered since each env's reset."""
         self.last_delay = torch.zeros(n, dtype=torch.int64, device=dev)
         """(N,) the delay (frames) of the last observation."""
+        self.delay = torch.zeros(n, dtype=torch.int64, device=dev)
+        """(N,) each env's episode delay (frames), drawn at reset: monotonic in time."""
         # episode draws (filled by reset)
         self.pose_pos_m = torch.zeros((n, 3), device=dev)
         self.pose_rotvec_rad = torch.zeros((n, 3), device=dev)
@@ -271,6 +273,10 @@ class WarpDepthCamera:
         self._next_s[ids] = -math.inf
         self.num_rendered[ids] = 0
         self.last_delay[ids] = 0
+        m = self.noise.max_delay_steps
+        self.delay[ids] = torch.randint(
+            0, m + 1, (len(ids),), generator=self.generator, device=self.device
+        )
 
     # -- frames -------------------------------------------------------------------------
 
@@ -289,6 +295,8 @@ class WarpDepthCamera:
             step = (cfg.far_m - cfg.near_m) / (nz.quant_bins - 1)
             d = cfg.near_m + torch.round((d - cfg.near_m) / step) * step
             d = d.clamp(cfg.near_m, cfg.far_m)
+        if nz.normalize:
+            d = (d - cfg.near_m) / (cfg.far_m - cfg.near_m)
         if nz.dropout_prob > 0:
             drop = torch.rand(d.shape, generator=g, device=self.device) < nz.dropout_prob
             d = torch.where(drop, nz.dropout_value_m, d)
@@ -318,7 +326,7 @@ class WarpDepthCamera:
 
     def observe(self, time_s: torch.Tensor) -> torch.Tensor:
         """(N, 1, H, W) float32 on the device: each env's latest frame rendered at or before
-        `time_s` ((N,)), delayed by U{0..max_delay_steps} frames (clamped to the oldest
+        `time_s` ((N,)), delayed by the episode's U{0..max_delay_steps} frames (clamped to the oldest
         kept), as `DepthSensor.observe`; zeros with `zero_fill` or before the first frame."""
         cfg, n, kbuf = self.cfg, self.num_envs, self.buffer_len
         if cfg.zero_fill:
@@ -331,16 +339,26 @@ class WarpDepthCamera:
         times = torch.gather(self._times, 1, slots)
         valid = j[None, :] < kept[:, None]
         latest = ((times <= t[:, None] + 1e-9) & valid).sum(1) - 1
-        nz = self.noise
-        if nz.max_delay_steps:
-            delay = torch.randint(
-                0, nz.max_delay_steps + 1, (n,), generator=self.generator, device=self.device
-            )
-        else:
-            delay = torch.zeros(n, dtype=torch.int64, device=self.device)
-        self.last_delay = torch.where(latest >= 0, delay, 0)
+        self.last_delay = torch.where(latest >= 0, self.delay, 0)
         pos = torch.clamp(latest - self.last_delay, min=0)
         slot = torch.gather(slots, 1, pos[:, None])[:, 0]
         out = self._frames[self._arange_n, slot]
         out = torch.where((latest >= 0)[:, None, None], out, 0.0)
         return out[:, None].clone()
+
+
+class WarpTaskCamera:
+    """`sim.backend.DepthCamera` of a `WarpBackend`: a `WarpDepthCamera` read at the
+    backend's time."""
+
+    def __init__(self, backend: WarpBackend, cfg: DepthCameraConfig, seed: int = 0) -> None:
+        self.backend = backend
+        self.camera = WarpDepthCamera(backend, cfg, seed=seed)
+
+    def reset(self, env_ids) -> None:
+        self.camera.reset(env_ids)
+
+    def observe(self) -> torch.Tensor:
+        t = self.backend.time_s
+        self.camera.update(t)
+        return self.camera.observe(t)

@@ -1,21 +1,29 @@
-"""Domain randomization: robot and object dynamics per env, action delay, pushes.
+"""Domain randomization (the paper's `tab:domain_rand`): robot and object dynamics per env,
+action delay, pushes.
 
-Three pieces (docs/randomization.md has the table of every randomized row):
+- `RandomizationConfig`: one field per row of the table, named as `vaic sim config` prints
+  it, each a `(low, high)` range (uniform) or None (off: the nominal value). Object rows
+  are absolute and per object kind: `RandomizationConfig.paper(kind)` gives the table's
+  ranges for a box, a cart or a skateboard (a mesh object takes the box's rows).
+- `sample_params(cfg, info, rng, num_envs) -> DynamicsParams` (per-env numpy arrays) and
+  `resample_envs(params, cfg, rng, env_ids)` (new draws for some envs: per episode);
+  `apply_params(model, params, env_index)` writes one env's values into a per-env `MjModel`
+  copy, always from the nominal values in `ModelInfo` (applying twice never compounds).
+  `privileged_vector(params)` flattens them for the teacher's observation.
+- Torch helpers for the task: `ActionDelay` (a per-env delay of 2..6 policy steps, 40-120
+  ms at 50 Hz) and `PushSchedule` (pushes of 0.2-0.5 body weight, at least 2 s apart).
 
-- `RandomizationConfig`: a frozen dataclass with one field per randomized quantity, each a
-  `(low, high)` range (uniform) or `None` (disabled: the nominal value is used).
-- `sample_params(cfg, info, rng, num_envs) -> DynamicsParams`: per-env numpy arrays, and
-  `apply_params(model, params, env_index)`, which writes env `env_index`'s values into a
-  per-env `MjModel` copy (`CpuBackend.set_dynamics` does this for every env). Values are
-  written from the nominal values stored in `ModelInfo`, so applying twice never compounds.
-  `privileged_vector(params)` flattens the parameters for the teacher's observation.
-- Pure torch helpers for a task: `ActionDelay` (a per-env delay of 2..6 policy steps, i.e.
-  40-120 ms at 50 Hz) and `PushSchedule` (pushes of 0.2-0.5 body weight, at least 2 s apart,
-  as a root velocity change; `CpuBackend.apply_push` applies it).
+Friction: MuJoCo has one friction coefficient per contact, the bound of the friction cone
+in both sticking and sliding; it has no separate static and dynamic coefficients. The
+table's static friction is the one MuJoCo uses (`geom_friction[:, 0]`: the breakaway limit
+that holds a planted foot or a carried box, as mjlab's BeyondMimic maps its static friction
+range); the drawn dynamic friction has no MuJoCo counterpart and is kept in the teacher's
+privileged vector only. For objects, static = ratio x dynamic (the table's dynamic friction
+and static-to-dynamic ratio) is the coefficient written.
 
 Joint (encoder) offsets are not written into the model: `DynamicsParams.joint_offset_rad`
-is for the task to add to the *observed* joint positions (the policy sees q + offset while
-the PD law acts on the true q), as BeyondMimic's "default joint position" randomization does.
+is for the task to add to the *observed* joint positions (BeyondMimic's default joint
+position randomization).
 """
 
 from __future__ import annotations
@@ -42,100 +50,138 @@ _PRIMITIVES = {
 }
 _MESH = int(mujoco.mjtGeom.mjGEOM_MESH)
 
+#: The table's object rows per kind (mass of the body without its wheels, kg; scale; the
+#: wheel rows). A mesh object (OMOMO's boxes) takes the box's rows.
+PAPER_OBJECT_ROWS: dict[str, dict[str, Range]] = {
+    "box": {"object_mass_kg": (1.0, 2.0), "object_scale": (0.5, 1.2)},
+    "cart": {
+        "object_mass_kg": (11.0, 13.0),
+        "wheel_mass_kg": (0.2, 0.4),
+        "wheel_joint_friction_nm": (0.01, 0.1),
+        "wheel_joint_damping": (0.01, 0.1),
+        "object_scale": (0.9, 1.1),
+    },
+    "skateboard": {
+        "object_mass_kg": (2.0, 5.0),
+        "wheel_mass_kg": (0.1, 0.2),
+        "wheel_armature_kg_m2": (0.0, 1e-4),
+        "wheel_joint_damping": (0.0, 1e-3),
+        "object_scale": (0.8, 1.1),
+    },
+}
+PAPER_OBJECT_ROWS["mesh"] = PAPER_OBJECT_ROWS["box"]
+OBJECT_KINDS = ("box", "cart", "skateboard", "mesh")
+_OBJECT_ROW_FIELDS = (
+    "object_mass_kg",
+    "object_scale",
+    "wheel_mass_kg",
+    "wheel_joint_friction_nm",
+    "wheel_joint_damping",
+    "wheel_armature_kg_m2",
+)
+
 
 @dataclasses.dataclass(frozen=True)
 class RandomizationConfig:
-    """Ranges of the domain randomization; every field is `(low, high)` (uniform) or None
-    (disabled: the nominal value). Sources: "BeyondMimic" is the range of BeyondMimic's
-    (mjlab's) G1 tracking task, "issue" the range the issue (#6) names; "our choice" means
-    no published value was available to us (the paper's table was not)."""
+    """The ranges of `tab:domain_rand` (docs/randomization.md); every range is `(low, high)`
+    (uniform) or None (off: the nominal value). Defaults are the table's robot rows and its
+    box rows; `paper(kind)` sets the object rows of a kind. Rows marked "ours" are not in
+    the table."""
 
-    # -- robot ------------------------------------------------------------------------
-    robot_friction: Range = (0.3, 1.6)
-    """Sliding friction coefficient (unitless) of every robot collision geom, one value
-    per env; robot geoms get priority 1 over the floor / terrain (priority 0) so this is the
-    foot-ground friction. Source: BeyondMimic (static friction 0.3-1.6)."""
-    robot_mass_scale: Range = (0.9, 1.1)
-    """Factor (unitless) on each robot body's mass, drawn per body; its inertia is scaled
-    by the same factor (uniform density change). Source: our choice (common 0.9-1.1)."""
-    torso_com_offset_m: Range = (-0.025, 0.025)
-    """Offset (m) added to each axis of the torso_link's centre of mass (`body_ipos`).
-    Source: BeyondMimic (x +-0.025 m; we use the same on y and z)."""
-    joint_offset_rad: Range = (-0.01, 0.01)
-    """Encoder offset (rad) per joint, not applied to the model: the task adds it to the
-    observed joint positions. Source: BeyondMimic (default joint position +-0.01 rad)."""
+    # -- robot dynamics -----------------------------------------------------------------
+    link_mass_scale: Range = (0.9, 1.1)
+    """Factor on each robot body's mass (and inertia), drawn per body. Table: U(0.9, 1.1)."""
+    com_offset_m: Range = (-0.02, 0.02)
+    """Offset (m) of the torso_link's centre of mass, per axis. Table: U(-0.02, 0.02) m (the
+    table does not name the link; the torso carries the most mass above the hips, as in
+    BeyondMimic)."""
+    static_friction: Range = (0.3, 1.6)
+    """Robot geoms' friction coefficient (MuJoCo's one coefficient, see the module doc),
+    per env. Table: U(0.3, 1.6)."""
+    dynamic_friction: Range = (0.3, 1.2)
+    """Robot dynamic friction, per env: drawn and observed by the teacher, not simulated
+    (MuJoCo has none). Table: U(0.3, 1.2)."""
+    joint_armature_scale: Range = (0.9, 1.1)
+    """Factor on each robot joint's armature (reflected rotor inertia), per joint. Ours
+    (the teacher observes joint armature per `tab:obs_space`; no range in the table)."""
+    # -- actuation ---------------------------------------------------------------------
+    joint_pos_offset_rad: Range = (-0.01, 0.01)
+    """Encoder offset (rad) per joint, added to the observed joint positions. Table."""
     kp_scale: Range = (0.9, 1.1)
-    """Factor (unitless) on each joint's k_p (actuator gainprm[0], biasprm[1]), per joint.
-    Source: our choice."""
+    """Factor on each joint's k_p, per joint. Table (motor stiffness scale)."""
     kd_scale: Range = (0.9, 1.1)
-    """Factor (unitless) on each joint's k_d (actuator biasprm[2]), per joint.
-    Source: our choice."""
+    """Factor on each joint's k_d, per joint. Table (motor damping scale)."""
     action_delay_ms: Range = (40.0, 120.0)
-    """Action delay (ms), drawn per env as a whole number of policy steps in
-    [ceil(low / dt), floor(high / dt)] (2..6 at 50 Hz); applied by `ActionDelay`.
-    Source: issue."""
-
-    # -- object -----------------------------------------------------------------------
-    object_friction: Range = (0.3, 1.2)
-    """Sliding friction coefficient (unitless) of every object collision geom, one value
-    per env; object geoms get priority 2, so this is the friction of every object contact
-    (object-floor and object-robot). Source: our choice."""
-    object_restitution: Range = (0.0, 0.3)
-    """Coefficient of restitution (unitless) of object contacts, written as the damping
-    ratio of the object geoms' solref: zeta = -ln(e) / sqrt(pi^2 + ln(e)^2) (a damped
-    oscillator that keeps a fraction e of the normal velocity; e = 0 -> zeta = 1, MuJoCo's
-    default). MuJoCo has no restitution parameter; the bounce this gives is approximate.
-    Source: our choice."""
-    object_mass_scale: Range = (0.8, 1.2)
-    """Factor (unitless) on the mass and inertia of every object body, one value per env.
-    Source: our choice."""
-    object_scale: Range = (0.8, 1.2)
-    """Geometric scale (unitless) of the object about its root frame, one value per env:
-    primitive geom sizes and positions, child body and joint positions, centres of mass;
-    mass x s^3 and inertia x s^5 (constant density); mesh objects also their mesh data
-    (vertices, bounding volumes) in each env's model copy. The GPU backend cannot scale a
-    mesh object (use None there). Source: our choice."""
-    wheel_frictionloss_scale: Range = (0.5, 2.0)
-    """Factor (unitless) on the dry friction (`dof_frictionloss`) of the object's hinge
-    joints (cart wheels, skateboard trucks and wheels); a zero nominal stays zero.
-    Source: our choice."""
-    wheel_damping_scale: Range = (0.5, 2.0)
-    """Factor (unitless) on the viscous damping (`dof_damping`) of the object's hinge
-    joints. Source: our choice."""
-    wheel_armature_kg_m2: Range = (0.0, 1e-4)
-    """Armature (kg m^2) added to the object's hinge joints (`dof_armature`).
-    Source: our choice."""
-
-    # -- pushes -----------------------------------------------------------------------
-    push_interval_s: Range = (2.0, 4.0)
-    """Time (s) between two pushes of an env, drawn after each push (and at reset).
-    Source: issue (at least 2 s apart)."""
-    push_body_weight: Range = (0.2, 0.5)
-    """Push force as a fraction (unitless) of the robot's weight m g, horizontal, uniform
-    direction. Source: issue."""
+    """Action delay (ms), per episode, as whole policy steps in [ceil(lo/dt), floor(hi/dt)]
+    (2..6 at 50 Hz). Table: U[40, 120] ms."""
+    # -- object surface ----------------------------------------------------------------
+    object_dynamic_friction: Range = (0.3, 0.8)
+    """Object dynamic friction, per env. Table: U(0.3, 0.8)."""
+    object_static_to_dynamic_ratio: Range = (1.0, 2.0)
+    """Object static / dynamic friction; static = ratio x dynamic is MuJoCo's coefficient of
+    every object contact (object geoms get priority 2). Table: U(1.0, 2.0)."""
+    object_restitution: Range = (0.0, 0.2)
+    """Restitution of object contacts, as the damping ratio of their solref:
+    zeta = -ln(e) / sqrt(pi^2 + ln(e)^2) (MuJoCo has no restitution; approximate).
+    Table: U(0.0, 0.2)."""
+    # -- object kind rows (absolute) -----------------------------------------------------
+    object_mass_kg: Range = (1.0, 2.0)
+    """Mass (kg) of the object's root body (box; cart body; skateboard deck), its inertia
+    scaled with it. Table: box U(1, 2), cart U(11, 13), skateboard U(2, 5)."""
+    object_scale: Range = (0.5, 1.2)
+    """Geometric scale about the object's frame (sizes, positions, meshes; inertia x s^2 at
+    the drawn mass; other bodies' masses x s^3). The GPU backend cannot scale a mesh
+    object. Table: box U(0.5, 1.2), cart U(0.9, 1.1), skateboard U(0.8, 1.1)."""
+    wheel_mass_kg: Range = None
+    """Mass (kg) of each wheel body (`*_wheel_*`). Table: cart U(0.2, 0.4), skateboard
+    U(0.1, 0.2)."""
+    wheel_joint_friction_nm: Range = None
+    """Dry friction (N m, `dof_frictionloss`) of each wheel's hinge. Table: cart U(0.01, 0.1)."""
+    wheel_joint_damping: Range = None
+    """Viscous damping (N m s/rad) of each wheel's hinge. Table: cart U(0.01, 0.1),
+    skateboard U(0, 1e-3)."""
+    wheel_armature_kg_m2: Range = None
+    """Armature (kg m^2) of each wheel's hinge. Table: skateboard U(0, 1e-4)."""
+    # -- terrain and pushes ---------------------------------------------------------------
+    terrain_scale: Range = (0.8, 1.2)
+    """Slope / stair scale (slope angle, step height), per task (one scene per task).
+    Table: U(0.8, 1.2)."""
+    push_force_weight_frac: Range = (0.2, 0.5)
+    """Push force as a fraction of the robot's weight m g, horizontal, uniform direction.
+    Table: U(0.2, 0.5) x weight."""
+    push_min_interval_s: float | None = 2.0
+    """Shortest time (s) between two pushes of an env. Table: 2 s. None: no pushes."""
+    push_extra_interval_s: Range = (0.0, 2.0)
+    """Time (s) drawn on top of the minimum after each push (and at reset). Ours."""
     push_duration_s: float = 0.1
-    """Duration (s) of the push force; it is applied at once as the velocity change it
-    would cause, dv = fraction * g * duration (0.2-0.5 body weight over 0.1 s: 0.20-0.49
-    m/s, close to BeyondMimic's +-0.5 m/s velocity pushes). Source: our choice."""
+    """The push force acts for this long (s); applied at once as the velocity change it
+    gives, dv = fraction g duration (0.20-0.49 m/s). Ours."""
+    redraw_per_episode: bool = True
+    """Draw new dynamics for an env at each of its resets (False: once, at start-up)."""
 
     def __post_init__(self) -> None:
         bounds = {
-            "robot_friction": (1e-6, math.inf),
-            "robot_mass_scale": (1e-6, math.inf),
-            "torso_com_offset_m": (-0.2, 0.2),
-            "joint_offset_rad": (-0.5, 0.5),
+            "link_mass_scale": (1e-6, math.inf),
+            "com_offset_m": (-0.2, 0.2),
+            "static_friction": (1e-6, math.inf),
+            "dynamic_friction": (1e-6, math.inf),
+            "joint_armature_scale": (0.0, math.inf),
+            "joint_pos_offset_rad": (-0.5, 0.5),
             "kp_scale": (0.0, math.inf),
             "kd_scale": (0.0, math.inf),
             "action_delay_ms": (0.0, 1000.0),
-            "object_friction": (1e-6, math.inf),
+            "object_dynamic_friction": (1e-6, math.inf),
+            "object_static_to_dynamic_ratio": (1.0, math.inf),
             "object_restitution": (0.0, 0.99),
-            "object_mass_scale": (1e-6, math.inf),
+            "object_mass_kg": (1e-6, math.inf),
             "object_scale": (1e-3, math.inf),
-            "wheel_frictionloss_scale": (0.0, math.inf),
-            "wheel_damping_scale": (0.0, math.inf),
+            "wheel_mass_kg": (1e-6, math.inf),
+            "wheel_joint_friction_nm": (0.0, math.inf),
+            "wheel_joint_damping": (0.0, math.inf),
             "wheel_armature_kg_m2": (0.0, math.inf),
-            "push_interval_s": (1e-3, math.inf),
-            "push_body_weight": (0.0, math.inf),
+            "terrain_scale": (1e-3, math.inf),
+            "push_force_weight_frac": (0.0, math.inf),
+            "push_extra_interval_s": (0.0, math.inf),
         }
         for name, (lo_ok, hi_ok) in bounds.items():
             value = getattr(self, name)
@@ -152,13 +198,40 @@ class RandomizationConfig:
                     f"{name} must be a (low, high) range with {lo_ok:g} <= low <= high "
                     f"<= {hi_ok:g}, got {value!r}"
                 )
+        p = self.push_min_interval_s
+        if p is not None and not (math.isfinite(p) and p > 0):
+            raise ConfigError(f"push_min_interval_s must be > 0 s or None, got {p!r}")
         if not (math.isfinite(self.push_duration_s) and self.push_duration_s > 0):
             raise ConfigError(f"push_duration_s must be > 0 s, got {self.push_duration_s!r}")
 
     @classmethod
+    def paper(cls, kind: str = "box", **overrides) -> RandomizationConfig:
+        """The table's ranges for an object of `kind` ('box', 'cart', 'skateboard', 'mesh')."""
+        if kind not in PAPER_OBJECT_ROWS:
+            raise ConfigError(
+                f"unknown object kind '{kind}'; kinds: {', '.join(PAPER_OBJECT_ROWS)}"
+            )
+        rows = {f: None for f in _OBJECT_ROW_FIELDS} | PAPER_OBJECT_ROWS[kind]
+        return cls(**(rows | overrides))
+
+    @classmethod
     def disabled(cls) -> RandomizationConfig:
-        """Every range off (nominal dynamics, no delay, no pushes)."""
-        return cls(**{f.name: None for f in dataclasses.fields(cls) if f.name != "push_duration_s"})
+        """Every range off (nominal dynamics, no delay, no pushes, no redraws)."""
+        keep = {"push_duration_s", "redraw_per_episode"}
+        off = {f.name: None for f in dataclasses.fields(cls) if f.name not in keep}
+        return cls(**off, redraw_per_episode=False)
+
+    @property
+    def pushes(self) -> bool:
+        return self.push_min_interval_s is not None and self.push_force_weight_frac is not None
+
+    def table(self) -> dict:
+        """{row: [low, high] | number | None} in the table's units (`vaic sim config`)."""
+        out: dict = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = [float(v[0]), float(v[1])] if isinstance(v, tuple) else v
+        return out
 
 
 # -- model info and parameters --------------------------------------------------------
@@ -187,6 +260,12 @@ class ModelInfo:
     object_hinge_dof_ids: np.ndarray
     """(Do,) dofs of the object's hinge joints (wheels, trucks)."""
     object_hinge_jnt_ids: np.ndarray
+    wheel_body_ids: np.ndarray
+    """(Bw,) the object's wheel bodies (names containing '_wheel_')."""
+    wheel_dof_ids: np.ndarray
+    """(Dw,) the dofs of the wheels' hinge joints."""
+    robot_dof_ids: np.ndarray
+    """(J,) the robot joints' dofs (model order)."""
     object_qpos_adr: int | None
     object_scalable: bool
     """False when the object has a geom that is neither a primitive nor a mesh used by the
@@ -269,6 +348,16 @@ def model_info(scene) -> ModelInfo:
     ob = set(obj_bodies.tolist())
     obj_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in ob], np.int64)
     obj_col = np.array([g for g in obj_geoms if _is_collision(m, g)], np.int64)
+    wheels = np.array([b for b in obj_bodies if "_wheel_" in m.body(int(b)).name], np.int64)
+    wheel_dofs = np.array(
+        [
+            int(m.jnt_dofadr[j])
+            for j in range(m.njnt)
+            if m.jnt_bodyid[j] in set(wheels.tolist())
+            and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+        ],
+        np.int64,
+    )
     hinge_j = np.array(
         [
             j
@@ -334,6 +423,9 @@ def model_info(scene) -> ModelInfo:
         object_collision_geom_ids=obj_col,
         object_hinge_dof_ids=m.jnt_dofadr[hinge_j].astype(np.int64),
         object_hinge_jnt_ids=hinge_j,
+        wheel_body_ids=wheels,
+        wheel_dof_ids=wheel_dofs,
+        robot_dof_ids=np.asarray(scene.joint_dof_adr, np.int64),
         object_qpos_adr=scene.object_qpos_adr,
         object_scalable=scalable,
         object_mesh_ids=meshes,
@@ -347,18 +439,22 @@ def model_info(scene) -> ModelInfo:
 
 @dataclasses.dataclass(frozen=True)
 class DynamicsParams:
-    """Per-env randomized dynamics; N envs, Br robot bodies, J = 29 joints. A disabled
-    range gives its nominal value (1 for scales, 0 for offsets, the model's friction)."""
+    """Per-env randomized dynamics; N envs, Br robot bodies, J = 29 joints. An off range
+    gives the nominal value (1 for scales, 0 for offsets, NaN for "the model's own")."""
 
     info: ModelInfo
     randomize_friction: bool
     """Whether any friction range is on (then geom priorities robot 1, object 2 are set)."""
-    robot_friction: np.ndarray
-    """(N,) sliding friction of the robot's collision geoms; NaN: the model's own."""
-    robot_mass_scale: np.ndarray
+    static_friction: np.ndarray
+    """(N,) the robot geoms' friction coefficient; NaN: the model's own."""
+    dynamic_friction: np.ndarray
+    """(N,) the robot's dynamic friction (observed only); NaN: not drawn."""
+    link_mass_scale: np.ndarray
     """(N, Br) factor on each robot body's mass and inertia."""
-    torso_com_offset_m: np.ndarray
+    com_offset_m: np.ndarray
     """(N, 3) torso CoM offset, body frame, m."""
+    joint_armature_scale: np.ndarray
+    """(N, J)."""
     joint_offset_rad: np.ndarray
     """(N, J) encoder offsets, rad: the task adds them to observed joint positions."""
     kp_scale: np.ndarray
@@ -367,24 +463,33 @@ class DynamicsParams:
     """(N, J)."""
     action_delay_steps: np.ndarray
     """(N,) int64 action delay in policy steps (`ActionDelay`)."""
-    object_friction: np.ndarray
-    """(N,) sliding friction of the object's collision geoms; NaN: the model's own."""
+    object_dynamic_friction: np.ndarray
+    """(N,) NaN: the model's own friction."""
+    object_static_to_dynamic_ratio: np.ndarray
+    """(N,)."""
     object_restitution: np.ndarray
     """(N,) coefficient of restitution of object contacts (0: MuJoCo's default solref)."""
-    object_mass_scale: np.ndarray
-    """(N,)."""
+    object_mass_kg: np.ndarray
+    """(N,) mass of the object's root body; NaN: the model's own."""
     object_scale: np.ndarray
     """(N,) geometric scale (1 for an object that cannot be scaled, `object_scalable`)."""
-    wheel_frictionloss_scale: np.ndarray
-    """(N,)."""
-    wheel_damping_scale: np.ndarray
-    """(N,)."""
+    wheel_mass_kg: np.ndarray
+    """(N,) NaN: the model's own."""
+    wheel_joint_friction_nm: np.ndarray
+    """(N,) NaN: the model's own."""
+    wheel_joint_damping: np.ndarray
+    """(N,) NaN: the model's own."""
     wheel_armature_kg_m2: np.ndarray
-    """(N,) armature added to the object's hinge joints."""
+    """(N,) NaN: the model's own."""
 
     @property
     def num_envs(self) -> int:
-        return len(self.robot_friction)
+        return len(self.static_friction)
+
+    @property
+    def object_static_friction(self) -> np.ndarray:
+        """(N,) ratio x dynamic friction: the object's MuJoCo friction (NaN: the model's)."""
+        return self.object_dynamic_friction * self.object_static_to_dynamic_ratio
 
 
 def _uniform(rng: np.random.Generator, rng_range: Range, shape, nominal: float) -> np.ndarray:
@@ -418,24 +523,50 @@ def sample_params(
     scale = _uniform(rng, cfg.object_scale, n, 1.0)
     if not info.object_scalable:
         scale[:] = 1.0
+    nan = math.nan
     return DynamicsParams(
         info=info,
-        randomize_friction=cfg.robot_friction is not None or cfg.object_friction is not None,
-        robot_friction=_uniform(rng, cfg.robot_friction, n, math.nan),
-        robot_mass_scale=_uniform(rng, cfg.robot_mass_scale, (n, nb), 1.0),
-        torso_com_offset_m=_uniform(rng, cfg.torso_com_offset_m, (n, 3), 0.0),
-        joint_offset_rad=_uniform(rng, cfg.joint_offset_rad, (n, nj), 0.0),
+        randomize_friction=cfg.static_friction is not None
+        or cfg.object_dynamic_friction is not None,
+        static_friction=_uniform(rng, cfg.static_friction, n, nan),
+        dynamic_friction=_uniform(rng, cfg.dynamic_friction, n, nan),
+        link_mass_scale=_uniform(rng, cfg.link_mass_scale, (n, nb), 1.0),
+        com_offset_m=_uniform(rng, cfg.com_offset_m, (n, 3), 0.0),
+        joint_armature_scale=_uniform(rng, cfg.joint_armature_scale, (n, nj), 1.0),
+        joint_offset_rad=_uniform(rng, cfg.joint_pos_offset_rad, (n, nj), 0.0),
         kp_scale=_uniform(rng, cfg.kp_scale, (n, nj), 1.0),
         kd_scale=_uniform(rng, cfg.kd_scale, (n, nj), 1.0),
         action_delay_steps=rng.integers(lo, hi + 1, size=n).astype(np.int64),
-        object_friction=_uniform(rng, cfg.object_friction, n, math.nan),
+        object_dynamic_friction=_uniform(rng, cfg.object_dynamic_friction, n, nan),
+        object_static_to_dynamic_ratio=_uniform(rng, cfg.object_static_to_dynamic_ratio, n, 1.0),
         object_restitution=_uniform(rng, cfg.object_restitution, n, 0.0),
-        object_mass_scale=_uniform(rng, cfg.object_mass_scale, n, 1.0),
+        object_mass_kg=_uniform(rng, cfg.object_mass_kg, n, nan),
         object_scale=scale,
-        wheel_frictionloss_scale=_uniform(rng, cfg.wheel_frictionloss_scale, n, 1.0),
-        wheel_damping_scale=_uniform(rng, cfg.wheel_damping_scale, n, 1.0),
-        wheel_armature_kg_m2=_uniform(rng, cfg.wheel_armature_kg_m2, n, 0.0),
+        wheel_mass_kg=_uniform(rng, cfg.wheel_mass_kg, n, nan),
+        wheel_joint_friction_nm=_uniform(rng, cfg.wheel_joint_friction_nm, n, nan),
+        wheel_joint_damping=_uniform(rng, cfg.wheel_joint_damping, n, nan),
+        wheel_armature_kg_m2=_uniform(rng, cfg.wheel_armature_kg_m2, n, nan),
     )
+
+
+def resample_envs(
+    params: DynamicsParams,
+    cfg: RandomizationConfig,
+    rng: np.random.Generator,
+    env_ids: np.ndarray,
+) -> DynamicsParams:
+    """`params` with new draws for envs `env_ids` (the others unchanged): a per-episode
+    redraw. The returned object is new; `params` is not modified."""
+    ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+    fresh = sample_params(cfg, params.info, rng, max(len(ids), 1))
+    changes = {}
+    for f in dataclasses.fields(DynamicsParams):
+        old = getattr(params, f.name)
+        if isinstance(old, np.ndarray):
+            new = old.copy()
+            new[ids] = getattr(fresh, f.name)[: len(ids)]
+            changes[f.name] = new
+    return dataclasses.replace(params, **changes)
 
 
 def restitution_to_dampratio(e: np.ndarray | float) -> np.ndarray:
@@ -468,12 +599,14 @@ def apply_params(model: mujoco.MjModel, params: DynamicsParams, env_index: int) 
     if params.randomize_friction:
         model.geom_priority[rg] = 1
         model.geom_priority[og] = 2
-    if not math.isnan(params.robot_friction[i]):
-        model.geom_friction[rg, 0] = params.robot_friction[i]
+    if not math.isnan(params.static_friction[i]):
+        model.geom_friction[rg, 0] = params.static_friction[i]
     rb = info.robot_body_ids
-    model.body_mass[rb] = nom["body_mass"][rb] * params.robot_mass_scale[i]
-    model.body_inertia[rb] = nom["body_inertia"][rb] * params.robot_mass_scale[i][:, None]
-    model.body_ipos[info.torso_body_id] += params.torso_com_offset_m[i]
+    model.body_mass[rb] = nom["body_mass"][rb] * params.link_mass_scale[i]
+    model.body_inertia[rb] = nom["body_inertia"][rb] * params.link_mass_scale[i][:, None]
+    model.body_ipos[info.torso_body_id] += params.com_offset_m[i]
+    rd = info.robot_dof_ids
+    model.dof_armature[rd] = nom["dof_armature"][rd] * params.joint_armature_scale[i]
     a = info.actuator_ids
     kp = nom["actuator_gainprm"][a, 0] * params.kp_scale[i]
     model.actuator_gainprm[a, 0] = kp
@@ -482,12 +615,23 @@ def apply_params(model: mujoco.MjModel, params: DynamicsParams, env_index: int) 
     # Object.
     if info.has_object:
         ob, s = info.object_body_ids, float(params.object_scale[i])
-        if not math.isnan(params.object_friction[i]):
-            model.geom_friction[og, 0] = params.object_friction[i]
+        mu = params.object_static_friction[i]
+        if not math.isnan(mu):
+            model.geom_friction[og, 0] = mu
         model.geom_solref[og, 1] = restitution_to_dampratio(params.object_restitution[i])
-        ms = float(params.object_mass_scale[i])
-        model.body_mass[ob] = nom["body_mass"][ob] * ms * s**3
-        model.body_inertia[ob] = nom["body_inertia"][ob] * ms * s**5
+        # constant density under scale: mass x s^3, inertia x s^5 ...
+        model.body_mass[ob] = nom["body_mass"][ob] * s**3
+        model.body_inertia[ob] = nom["body_inertia"][ob] * s**5
+        # ... then the absolute masses drawn (root body, wheels), inertia with the mass
+        root = ob[:1]
+        for bodies, value in (
+            (root, params.object_mass_kg[i]),
+            (info.wheel_body_ids, params.wheel_mass_kg[i]),
+        ):
+            if len(bodies) and not math.isnan(value):
+                ratio = value / np.maximum(model.body_mass[bodies], 1e-12)
+                model.body_mass[bodies] = value
+                model.body_inertia[bodies] *= ratio[:, None]
         if s != 1.0:
             g = info.object_geom_ids
             model.geom_size[g] *= s
@@ -508,52 +652,68 @@ def apply_params(model: mujoco.MjModel, params: DynamicsParams, env_index: int) 
             if info.object_qpos_adr is not None:
                 # Keep the object's lowest point where it was (it rests on the floor).
                 model.qpos0[info.object_qpos_adr + 2] += (s - 1.0) * info.object_rest_drop_m
-        d = info.object_hinge_dof_ids
-        model.dof_frictionloss[d] = nom["dof_frictionloss"][d] * params.wheel_frictionloss_scale[i]
-        model.dof_damping[d] = nom["dof_damping"][d] * params.wheel_damping_scale[i]
-        model.dof_armature[d] = nom["dof_armature"][d] + params.wheel_armature_kg_m2[i]
+        wd = info.wheel_dof_ids
+        for field, value in (
+            ("dof_frictionloss", params.wheel_joint_friction_nm[i]),
+            ("dof_damping", params.wheel_joint_damping[i]),
+            ("dof_armature", params.wheel_armature_kg_m2[i]),
+        ):
+            if len(wd) and not math.isnan(value):
+                getattr(model, field)[wd] = value
     mujoco.mj_setConst(model, mujoco.MjData(model))
 
 
 def privileged_vector(params: DynamicsParams) -> tuple[np.ndarray, tuple[str, ...]]:
-    """(N, K) float32 flattening of the randomized dynamics for the teacher's observation,
-    and the K names. Frictions that were not randomized are the model's values (NaN is
-    replaced by the nominal friction of the first robot / object geom, 0 without one)."""
+    """(N, K) float32 flattening of the dynamics for the teacher's observation (mass,
+    friction, restitution, scale, joint armature, damping: `tab:obs_space`), and the K
+    names. Values not drawn (NaN) are the model's nominal ones."""
     info, n = params.info, params.num_envs
-    nj, nb = info.num_joints, len(info.robot_body_ids)
-    nom_f = info.nominal["geom_friction"]
+    nom = info.nominal
+    nom_f = nom["geom_friction"]
 
-    def fill(x: np.ndarray, geoms: np.ndarray) -> np.ndarray:
-        default = float(nom_f[geoms[0], 0]) if len(geoms) else 0.0
-        return np.where(np.isnan(x), default, x)
+    def fill(x: np.ndarray, default: float) -> np.ndarray:
+        return np.where(np.isnan(x), default, x)[:, None]
 
+    def first(arr: np.ndarray, ids: np.ndarray) -> float:
+        return float(arr[ids[0]]) if len(ids) else 0.0
+
+    rg, og = info.robot_geom_ids, info.object_collision_geom_ids
+    f_robot = first(nom_f[:, 0], rg)
+    f_obj = first(nom_f[:, 0], og)
+    wd, wb = info.wheel_dof_ids, info.wheel_body_ids
     cols: list[tuple[str, np.ndarray]] = [
-        ("robot_friction", fill(params.robot_friction, info.robot_geom_ids)[:, None]),
+        ("static_friction", fill(params.static_friction, f_robot)),
+        ("dynamic_friction", fill(params.dynamic_friction, f_robot)),
         *(
-            (f"robot_mass_scale/{b}", params.robot_mass_scale[:, k : k + 1])
+            (f"link_mass_scale/{b}", params.link_mass_scale[:, k : k + 1])
             for k, b in enumerate(info.robot_body_names)
         ),
-        *(
-            (f"torso_com_offset_m/{ax}", params.torso_com_offset_m[:, k : k + 1])
-            for k, ax in enumerate("xyz")
-        ),
+        *((f"com_offset_m/{ax}", params.com_offset_m[:, k : k + 1]) for k, ax in enumerate("xyz")),
         *(
             (f"{field}/{name}", getattr(params, field)[:, j : j + 1])
-            for field in ("joint_offset_rad", "kp_scale", "kd_scale")
+            for field in ("joint_armature_scale", "joint_offset_rad", "kp_scale", "kd_scale")
             for j, name in enumerate(info.joint_names)
         ),
         ("action_delay_steps", params.action_delay_steps[:, None].astype(np.float64)),
-        ("object_friction", fill(params.object_friction, info.object_collision_geom_ids)[:, None]),
+        ("object_static_friction", fill(params.object_static_friction, f_obj)),
+        ("object_dynamic_friction", fill(params.object_dynamic_friction, f_obj)),
         ("object_restitution", params.object_restitution[:, None]),
-        ("object_mass_scale", params.object_mass_scale[:, None]),
+        (
+            "object_mass_kg",
+            fill(params.object_mass_kg, first(nom["body_mass"], info.object_body_ids)),
+        ),
         ("object_scale", params.object_scale[:, None]),
-        ("wheel_frictionloss_scale", params.wheel_frictionloss_scale[:, None]),
-        ("wheel_damping_scale", params.wheel_damping_scale[:, None]),
-        ("wheel_armature_kg_m2", params.wheel_armature_kg_m2[:, None]),
+        ("wheel_mass_kg", fill(params.wheel_mass_kg, first(nom["body_mass"], wb))),
+        (
+            "wheel_joint_friction_nm",
+            fill(params.wheel_joint_friction_nm, first(nom["dof_frictionloss"], wd)),
+        ),
+        ("wheel_joint_damping", fill(params.wheel_joint_damping, first(nom["dof_damping"], wd))),
+        ("wheel_armature_kg_m2", fill(params.wheel_armature_kg_m2, first(nom["dof_armature"], wd))),
     ]
     names = tuple(c[0] for c in cols)
     vec = np.concatenate([c[1] for c in cols], axis=1).astype(np.float32)
-    assert vec.shape == (n, len(names)) and len(names) == 1 + nb + 3 + 3 * nj + 8
+    assert vec.shape == (n, len(names))
     return vec, names
 
 
@@ -642,9 +802,9 @@ class ActionDelay:
 
 
 class PushSchedule:
-    """Random pushes: per env, a push every `push_interval_s` (drawn anew after each push),
-    as a horizontal root velocity change dv = f g T in a uniform direction, f drawn from
-    `push_body_weight`, T = `push_duration_s` (the velocity a force of f m g would give the
+    """Random pushes: per env, a push every `push_min_interval_s` + U(`push_extra_interval_s`)
+    (drawn anew after each push), as a horizontal root velocity change dv = f g T in a
+    uniform direction, f drawn from `push_force_weight_frac`, T = `push_duration_s` (the velocity a force of f m g would give the
     whole robot of mass m in T; the mass cancels). `CpuBackend.apply_push` applies it."""
 
     def __init__(
@@ -659,7 +819,7 @@ class PushSchedule:
         self.num_envs, self.cfg, self.step_dt_s = num_envs, cfg, float(step_dt_s)
         self.device = torch.device(device)
         self.generator = generator
-        self.enabled = cfg.push_interval_s is not None and cfg.push_body_weight is not None
+        self.enabled = cfg.pushes
         self.time_to_push_s = torch.full(
             (num_envs,), math.inf, dtype=torch.float64, device=self.device
         )
@@ -669,6 +829,10 @@ class PushSchedule:
         u = torch.rand(n, generator=self.generator, dtype=torch.float64).to(self.device)
         return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * u
 
+    def _interval(self, n: int) -> torch.Tensor:
+        extra = self.cfg.push_extra_interval_s or (0.0, 0.0)
+        return self.cfg.push_min_interval_s + self._rand(n, extra)
+
     def reset(self, env_ids: torch.Tensor | None = None) -> None:
         """Draw the time to the first push of `env_ids` (default all)."""
         ids = (
@@ -677,7 +841,7 @@ class PushSchedule:
             else torch.as_tensor(env_ids, device=self.device, dtype=torch.long).reshape(-1)
         )
         if self.enabled:
-            self.time_to_push_s[ids] = self._rand(len(ids), self.cfg.push_interval_s)
+            self.time_to_push_s[ids] = self._interval(len(ids))
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Advance one policy step: (N,) bool the envs pushed now, (N, 3) their world
@@ -689,11 +853,11 @@ class PushSchedule:
         pushed = self.time_to_push_s <= 1e-9
         k = int(pushed.sum())
         if k:
-            frac = self._rand(k, self.cfg.push_body_weight)
+            frac = self._rand(k, self.cfg.push_force_weight_frac)
             angle = self._rand(k, (0.0, 2 * math.pi))
             speed = frac * GRAVITY_M_S2 * self.cfg.push_duration_s
             dv[pushed, 0] = (speed * torch.cos(angle)).float().to(self.device)
             dv[pushed, 1] = (speed * torch.sin(angle)).float().to(self.device)
             # Restart the countdown from the push: pushes are >= the interval apart.
-            self.time_to_push_s[pushed] = self._rand(k, self.cfg.push_interval_s)
+            self.time_to_push_s[pushed] = self._interval(k)
         return pushed, dv

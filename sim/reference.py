@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from commands.contacts import foot_floor_contact
 from commands.stream import NPZ_SUFFIX, POLICY_FPS, commands_from_motion, read_commands
 from hoidata.errors import MotionError
 from hoidata.motion import RobotMotion
@@ -55,6 +56,12 @@ class ReferenceMotion:
     """(T, 3) quantized heading-frame [v_x m/s, v_y m/s, v_yaw rad/s]."""
     contact_phase: Tensor
     """(T,) c_t in {0, 1}."""
+    foot_contact: Tensor
+    """(T, 2) {0, 1}: the left / right foot touches the floor in the retargeted motion
+    (`commands.contacts`: the foot-floor labels of the MuJoCo replay)."""
+    effector_contact: Tensor
+    """(T, 4) {0, 1}: left hand, right hand, left foot, right foot touch the object in the
+    retargeted motion (`commands.contacts.EFFECTORS`; zeros without an object)."""
     object_name: str | None = None
     object_pos_w: Tensor | None = None
     """(T, 3) m, or None for a motion without an object."""
@@ -125,6 +132,7 @@ def load_reference(
         raise MotionError(f"expected at least 2 frames at {fps} fps", path=path, field="qpos")
     clip = path.name.split(".")[0]
     cpath = Path(commands_path) if commands_path is not None else commands_path_for(path)
+    feet = effectors = None
     if commands_path is not None or cpath.is_file():
         cmd = read_commands(cpath)
         v, c = cmd["v"], cmd["c"]
@@ -135,9 +143,18 @@ def load_reference(
                 path=cpath,
                 field="v",
             )
-    else:
-        stream = commands_from_motion(motion, clip=clip, fps=fps, path=path)
-        v, c = stream.v, stream.c.astype(np.float64)
+        feet, effectors = cmd.get("foot_floor_contact"), cmd.get("effector_object_contact")
+    if feet is None or (effectors is None and motion.has_object):
+        if motion.has_object:
+            stream = commands_from_motion(motion, clip=clip, fps=fps, path=path)
+            if feet is None:  # an older commands file: v and c from it, labels recomputed
+                v, c = stream.v, stream.c.astype(np.float64)
+            feet = stream.labels.foot_floor_contact
+            effectors = stream.labels.effector_object_contact
+        else:
+            feet = foot_floor_contact(m)
+    if effectors is None:
+        effectors = np.zeros((m.num_frames, 4), dtype=bool)
 
     def t(a: np.ndarray) -> Tensor:
         return torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)
@@ -165,6 +182,8 @@ def load_reference(
         body_ang_vel_w=t(angular_velocity_w(m.body_quat_w, fps)),
         command_v=t(v),
         contact_phase=t(np.asarray(c, dtype=np.float64)),
+        foot_contact=t(np.asarray(feet, dtype=np.float64)),
+        effector_contact=t(np.asarray(effectors, dtype=np.float64)),
         motion=m,
         **obj,
     )

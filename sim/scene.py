@@ -24,6 +24,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from commands.stream import POLICY_FPS  # the one 50 Hz policy rate
 from hoidata.errors import ConfigError
 from hoidata.robot import RobotSource, robot_spec
 from hoidata.scene import FLOOR_GEOM, add_floor
@@ -31,8 +32,9 @@ from sim.actuation import ActuationTable
 from sim.terrain import TerrainConfig, add_terrain
 
 TIMESTEP_S = 0.005
-DECIMATION = 4
-POLICY_DT_S = TIMESTEP_S * DECIMATION
+#: Physics substeps per policy step: 200 Hz PD under the 50 Hz policy.
+DECIMATION = int(round(1.0 / (POLICY_FPS * TIMESTEP_S)))
+POLICY_DT_S = 1.0 / POLICY_FPS
 WRIST_TOKEN = "_wrist_"
 #: The G1's hand bodies (the wrist-yaw links) and feet (the ankle-roll links, sole below).
 HAND_BODIES = ("left_wrist_yaw_link", "right_wrist_yaw_link")

@@ -1,10 +1,11 @@
 """The HOI tracking task: the G1 follows retargeted reference motions with their object.
 
-`TrackingEnv(cfg, num_envs, seed)` is a vectorized environment with a narrow rsl_rl-style
-interface (see docs/task.md for every observation term and its width):
+`TrackingEnv(cfg, num_envs, seed)` is an rsl-rl-lib 5.5.1 `VecEnv` (docs/task.md lists every
+observation term and its width, docs/rewards.md every reward term):
 
-    obs = env.reset()                       # dict of observation groups, (N, D) each
+    obs = env.get_observations()            # TensorDict of groups, batch_size [N]
     obs, reward, done, extras = env.step(actions)   # actions (N, 23) joint-target residuals
+    env.observation_layout["teacher"]["object_state"]  # -> slice into obs["teacher"]
 
 Observations, rewards, terminations and resets are written once, in torch, on the
 backend's batched state (`sim.state.SimState`): the CPU backend (`sim.cpu_backend`) or
@@ -14,7 +15,8 @@ motion library on the task's device; each env holds a motion index and a frame i
 - Reset: a random reference (uniform over clips) at a random frame (uniform over all but the
   last), robot and object put in the reference's state (positions and velocities).
 - Step: the action goes to the backend (after the action delay, with domain
-  randomization), the frame index advances by one (policy and references at 50 Hz).
+  randomization), the frame index advances by one (policy and references at the one
+  50 Hz rate, `commands.stream.POLICY_FPS`; a reference at another rate is refused).
 - Terminations (`sim.terminations`): a fall, the object lost during contact, and the
   clip's end (a time-out, reported in `extras["time_outs"]`). Done envs are reset inside
   `step`; the observations returned are those after the reset.
@@ -30,33 +32,33 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 from torch import Tensor
 
+from commands.stream import POLICY_FPS
 from hoidata.errors import ConfigError
 from hoidata.objects.library import ObjectAsset, build_object, load_object
-from hoidata.rotations_torch import quat_apply, quat_apply_inverse, quat_conj, quat_mul
+from hoidata.rotations_torch import quat_apply, quat_apply_inverse
 from sim import observations as obs_terms
 from sim import rewards as rw
 from sim import terminations as term
-from sim.depth import DepthCameraConfig, DepthSensor
+from sim.backend import Backend
+from sim.depth import DepthCameraConfig
 from sim.randomization import (
+    GRAVITY_M_S2,
     ActionDelay,
     PushSchedule,
     RandomizationConfig,
-    model_info,
     privileged_vector,
+    resample_envs,
     sample_params,
 )
 from sim.reference import ReferenceMotion, load_reference
 from sim.scene import FOOT_BODIES, HAND_BODIES, SceneConfig
-from sim.terrain import TerrainConfig
+from sim.terrain import TerrainConfig, terrain_height_torch
 
-#: Vertical contact force on a foot above which it is in contact, N.
-FOOT_CONTACT_FORCE_N = 5.0
-#: Contact force on a hand above which it touches something, N.
-HAND_CONTACT_FORCE_N = 1.0
-#: A touching hand within this distance of the object's template counts as touching it, m.
-HAND_OBJECT_DISTANCE_M = 0.1
+#: The effector bodies of contact observations and rewards (`commands.contacts.EFFECTORS`).
+EFFECTOR_BODIES = (*HAND_BODIES, *FOOT_BODIES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,9 +77,9 @@ class TaskConfig:
     terrain: TerrainConfig | None = None
     """None: flat floor only."""
     randomize_terrain_scale: bool = False
-    """Draw the terrain's scale (slope angle, step height) in 0.8-1.2 from the seed: one
-    scale per task (all its envs share one scene); several tasks with different seeds
-    cover the range."""
+    """Draw the terrain's scale (slope angle, step height) in `randomization.terrain_scale`
+    (0.8-1.2 without randomization) from the seed: one scale per task (all its envs share
+    one scene); several tasks with different seeds cover the range."""
     future_steps: tuple[int, ...] = (1, 2, 5, 10)
     """Future reference frames in the teacher's observation, in policy steps."""
     history_steps: int = 5
@@ -88,11 +90,16 @@ class TaskConfig:
     """Points of the object's template in the observations (the first points of its FPS
     order, itself an even spread)."""
     student_proprio_noise: float = 0.015
-    """U(-n, n) on the student's proprioception (joint positions and velocities, gravity)."""
+    """Gaussian sigma on the student's proprioception (`tab:obs_space`: 0.015)."""
     student_ang_vel_noise: float = 0.05
-    """U(-n, n) on the student's base angular velocity, rad/s."""
+    """Gaussian sigma on the student's base angular velocity, rad/s (`tab:obs_space`: 0.05)."""
     teacher_object_noise: float = 0.01
-    """U(-n, n) on the teacher's relative object pose and velocity."""
+    """Gaussian sigma on the teacher's relative object state (`tab:obs_space`: 0.01)."""
+    teacher_contact_noise: float = 0.01
+    """Gaussian sigma on the teacher's future reference contact positions, m (0.01)."""
+    height_scan_m: tuple[float, float, float] = (1.0, 0.6, 0.1)
+    """The teacher's terrain height scan: length (x), width (y) and spacing of the grid in
+    the heading frame, m (11 x 7 = 77 points; legged_gym's measured points at 0.1 m)."""
     depth: DepthCameraConfig = DepthCameraConfig(zero_fill=True)
     """The student's depth camera; `zero_fill=True` (stage 1) gives all-zero images and
     casts no rays."""
@@ -105,11 +112,13 @@ class TaskConfig:
     random_start: bool = True
     """Reset to a random frame (False: the first frame)."""
     rewards: rw.RewardWeights = rw.RewardWeights()
-    """Reward weights."""
+    """Reward weights (`rw.stage_weights(stage)`; default: the table's, stage 2)."""
+    reward_params: rw.RewardParams = rw.RewardParams()
+    """The sigmas and thresholds of the reward terms (docs/rewards.md)."""
     randomization: RandomizationConfig | None = None
-    """Domain randomization (docs/randomization.md): dynamics drawn per env at start-up,
-    the action delay, pushes, encoder offsets. None: nominal dynamics, no delay, no pushes
-    (the teacher's dynamics entries are then the nominal values)."""
+    """Domain randomization (docs/randomization.md): dynamics per env (redrawn at each
+    reset), the action delay, pushes, encoder offsets. None: nominal dynamics, no delay, no
+    pushes. The training configs (`training_config`) turn it on."""
     device: str = "cpu"
     """torch device of observations, rewards and the motion library."""
 
@@ -123,6 +132,33 @@ class TaskConfig:
             raise ConfigError(f"future_steps must be positive integers, got {self.future_steps}")
         if self.template_points < 1:
             raise ConfigError(f"template_points must be >= 1, got {self.template_points}")
+        length, width, spacing = self.height_scan_m
+        if not (length >= 0 and width >= 0 and spacing > 0):
+            raise ConfigError(
+                f"height_scan_m must be (length >= 0, width >= 0, spacing > 0), got {self.height_scan_m}"
+            )
+
+
+def training_config(
+    stage: int,
+    motions: Sequence[Path] = (),
+    *,
+    object_kind: str = "box",
+    **overrides,
+) -> TaskConfig:
+    """The task of a training stage, as the paper trains it: stage 1 (teacher) with the
+    stage-1 reward weights and zero-filled depth, stage 2 (student) with the table's weights
+    and the depth camera rendered; both with the domain randomization of `tab:domain_rand`
+    for the object's kind ('box', 'cart', 'skateboard', 'mesh') and random start frames."""
+    weights = rw.stage_weights(stage)
+    return TaskConfig(
+        motions=tuple(Path(p) for p in motions),
+        rewards=weights,
+        randomization=RandomizationConfig.paper(object_kind),
+        depth=DepthCameraConfig(zero_fill=stage == 1),
+        random_start=True,
+        **overrides,
+    )
 
 
 def _cache_dir(cfg: TaskConfig) -> Path:
@@ -177,6 +213,8 @@ class MotionLibrary:
     body_ang_vel_w: Tensor
     command_v: Tensor
     contact_phase: Tensor
+    foot_contact: Tensor
+    effector_contact: Tensor
     object_pos_w: Tensor | None
     object_quat_w: Tensor | None
     object_lin_vel_w: Tensor | None
@@ -207,12 +245,20 @@ class MotionLibrary:
 
 
 class TrackingEnv:
-    """N envs tracking references (see the module doc). Observation groups (`obs_shapes`):
+    """N envs tracking references (see the module doc); an rsl-rl-lib 5.5.1 `VecEnv`.
 
-    - `teacher` (N, D_t): privileged, for the teacher policy and the critic;
-    - `student` (N, D_s): what the robot can sense, for the student;
-    - `depth` (N, 1, H, W): the student's depth image, m (zeros with `zero_fill`).
+    Observation groups (a `TensorDict`, batch size [N]; terms in `observation_layout`):
+
+    - `teacher` (N, D_t): privileged (`tab:obs_space`'s Teacher rows); `critic` is the
+      same tensor;
+    - `student` (N, D_s): what the robot can sense (the Student rows);
+    - `depth` (N, 1, 36, 64): the student's normalized depth (zeros with `zero_fill`);
+    - `object_state` (N, 15): s_obj without noise, in the root (pelvis) frame: the Object
+      Adapter's target (`object_state_frame`).
     """
+
+    object_state_frame = "root"
+    """The frame of the `object_state` group: the robot's root (pelvis) frame."""
 
     def __init__(
         self,
@@ -234,6 +280,12 @@ class TrackingEnv:
         self.references = list(references)
         if not self.references:
             raise ConfigError("at least one reference motion is needed")
+        for r in self.references:
+            if abs(r.fps - POLICY_FPS) > 1e-6:
+                raise ConfigError(
+                    f"{r.source}: the reference is at {r.fps:g} fps, the policy at "
+                    f"{POLICY_FPS:g} Hz: load it with sim.reference.load_reference (resamples)"
+                )
         objects = {r.object_name for r in self.references}
         if len(objects) > 1:
             raise ConfigError(
@@ -242,19 +294,29 @@ class TrackingEnv:
             )
         asset = object_asset_for(self.references[0], cfg)
         self.object_asset = asset
+        self.object_kind = "none" if asset is None else asset.kind
         terrain = cfg.terrain
+        dr = cfg.randomization
         if terrain is not None and cfg.randomize_terrain_scale:
-            terrain = terrain.randomize_scale(np.random.default_rng(seed))
+            rng_t = np.random.default_rng(seed)
+            if dr is not None and dr.terrain_scale is not None:
+                terrain = dataclasses.replace(
+                    terrain, scale=float(rng_t.uniform(*dr.terrain_scale))
+                )
+            else:
+                terrain = terrain.randomize_scale(rng_t)
         self.terrain = terrain
         scene_cfg = SceneConfig(
             terrain=terrain,
             object_folder=None if asset is None else asset.folder,
             object_pos=None if asset is None else (0.0, 0.0, -10.0),
         )
-        self.backend = _make_backend(
-            backend, num_envs, scene_cfg, seed, num_threads, cfg.randomization
-        )
+        self.backend: Backend = _make_backend(backend, num_envs, scene_cfg, seed, num_threads, dr)
         b = self.backend
+        if abs(b.step_dt_s * POLICY_FPS - 1.0) > 1e-9:
+            raise ConfigError(
+                f"the scene steps {b.step_dt_s:g} s per policy step, not 1/{POLICY_FPS:g} s"
+            )
         for r in self.references:
             if tuple(r.joint_names) != tuple(b.joint_names):
                 raise ConfigError(f"{r.source}: joints differ from the simulated robot's")
@@ -267,95 +329,131 @@ class TrackingEnv:
         self._gen = torch.Generator(device="cpu").manual_seed(seed)
         self._rng = np.random.default_rng(seed)
         names = list(b.body_names)
-        self._hands = torch.tensor([names.index(n) for n in HAND_BODIES], device=dev)
-        self._feet = torch.tensor([names.index(n) for n in FOOT_BODIES], device=dev)
-        self._ref_hands = torch.tensor(
-            [self.references[0].body_names.index(n) for n in HAND_BODIES], device=dev
+        ref_names = list(self.references[0].body_names)
+        self._effectors = torch.tensor([names.index(n) for n in EFFECTOR_BODIES], device=dev)
+        self._feet = self._effectors[2:]
+        self._ref_effectors = torch.tensor(
+            [ref_names.index(n) for n in EFFECTOR_BODIES], device=dev
         )
         self._robot_bodies = torch.tensor(
             [int(i) - 1 for i in scene.robot_body_ids], dtype=torch.long, device=dev
         )
+        robot_names = [names[i] for i in self._robot_bodies.tolist()]
+        lower = [
+            k for k, n in enumerate(robot_names) if any(t in n for t in ("hip", "knee", "ankle"))
+        ]
+        upper = [
+            k
+            for k, n in enumerate(robot_names)
+            if any(t in n for t in ("torso", "waist", "shoulder", "elbow", "wrist"))
+        ]
+        self._lower_sim = self._robot_bodies[lower]
+        self._upper_sim = self._robot_bodies[upper]
+        self._lower_ref = torch.tensor([ref_names.index(robot_names[k]) for k in lower], device=dev)
+        self._upper_ref = torch.tensor([ref_names.index(robot_names[k]) for k in upper], device=dev)
         self._object_body = None if scene.object_body_id is None else scene.object_body_id - 1
         self._object_dof = None
         if scene.object_body_id is not None:
             self._object_dof = int(m.jnt_dofadr[m.body_jntadr[scene.object_body_id]])
+        rp = cfg.reward_params
         jr = m.jnt_range[[m.joint(n).id for n in b.joint_names]]
-        self._joint_lower = torch.tensor(jr[:, 0], dtype=torch.float32, device=dev)
-        self._joint_upper = torch.tensor(jr[:, 1], dtype=torch.float32, device=dev)
+        lo_t = torch.tensor(jr[:, 0], dtype=torch.float32, device=dev)
+        hi_t = torch.tensor(jr[:, 1], dtype=torch.float32, device=dev)
+        self._soft_lower, self._soft_upper = rw.soft_limits(lo_t, hi_t, rp.soft_joint_limit)
+        act = scene.actuation
+        self._kp0 = torch.as_tensor(act.stiffness, dtype=torch.float32, device=dev)
+        self._kd0 = torch.as_tensor(act.damping, dtype=torch.float32, device=dev)
+        self._effort = torch.as_tensor(act.effort_limit, dtype=torch.float32, device=dev)
+        robot_mass = float(m.body_mass[scene.robot_body_ids].sum())
+        self._weight_n = robot_mass * GRAVITY_M_S2
         self._default_joint_pos = torch.zeros(len(b.joint_names), device=dev)
         self._qpos0 = torch.as_tensor(m.qpos0, dtype=torch.float64, device=dev)
         self._nv = int(m.nv)
         self._jq = torch.as_tensor(scene.joint_qpos_adr, dtype=torch.long, device=dev)
         self._jd = torch.as_tensor(scene.joint_dof_adr, dtype=torch.long, device=dev)
+        self._scan_b = obs_terms.height_scan_points_b(*cfg.height_scan_m).to(dev)
+        self._future = torch.tensor(cfg.future_steps, device=dev)
         self._last_terminations: dict[str, Tensor] = {}
         if asset is not None:
             tpl = asset.template()[: cfg.template_points]
             self._template_o = torch.tensor(tpl, dtype=torch.float32, device=dev)
         else:
             self._template_o = torch.zeros((cfg.template_points, 3), device=dev)
-        # the depth camera: per env on the CPU backend, one batched camera on the GPU one
-        self._warp_depth = None
-        self._depth: list[DepthSensor] = []
-        if getattr(b, "datas", None) is not None:
-            self._depth = [
-                DepthSensor(cfg.depth, seed=int(self._rng.integers(2**31))) for _ in range(num_envs)
-            ]
-        elif not cfg.depth.zero_fill:
-            from sim.depth_warp import WarpDepthCamera
-
-            self._warp_depth = WarpDepthCamera(b, cfg.depth, seed=int(self._rng.integers(2**31)))
+        self._depth_cam = None
+        if not cfg.depth.zero_fill:
+            self._depth_cam = b.depth_camera(cfg.depth, seed=int(self._rng.integers(2**31)))
         n, a, j = num_envs, self.num_actions, len(b.joint_names)
-        dr = cfg.randomization
-        params = getattr(b, "params", None)
+        params = b.params
         if params is None:
-            info = getattr(b, "model_info", None) or model_info(b.scene)
-            params = sample_params(RandomizationConfig.disabled(), info, self._rng, n)
-        self.params = params
-        vec, self.dynamics_names = privileged_vector(params)
-        self._dynamics = torch.as_tensor(vec, device=dev)
-        self._joint_offset = torch.as_tensor(
-            params.joint_offset_rad, dtype=torch.float32, device=dev
-        )
-        # the object as each env simulates it: the template scaled by the env's object scale
-        # (the teacher's template points and the hand-object test; the student sees the
-        # canonical template)
-        scale = torch.as_tensor(params.object_scale, dtype=torch.float32, device=dev)
-        self._template_env = self._template_o[None] * scale[:, None, None]
-        self._delay = None
+            params = sample_params(RandomizationConfig.disabled(), b.model_info, self._rng, n)
+        self._set_params(params)
         self._push = PushSchedule(
             n, dr or RandomizationConfig.disabled(), self.step_dt_s, device=dev, generator=self._gen
         )
         self._push_dv = torch.zeros((n, 3), device=dev)
+        self._delay = None
         if dr is not None and dr.action_delay_ms is not None:
             self._delay = ActionDelay.from_config(
                 dr, n, a, self.step_dt_s, device=dev, generator=self._gen
             )
-            self._delays = torch.as_tensor(params.action_delay_steps, dtype=torch.long, device=dev)
         self.motion = torch.zeros(n, dtype=torch.long, device=dev)
         self.frame = torch.zeros(n, dtype=torch.long, device=dev)
-        self.episode_length = torch.zeros(n, dtype=torch.long, device=dev)
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
+        """(N,) policy steps since each env's reset (rsl_rl's `episode_length_buf`)."""
         self.last_actions = torch.zeros((n, max(cfg.action_history, 1), a), device=dev)
+        self._applied = torch.zeros((n, a), device=dev)
         self._proprio_dim = 2 * j + 3
         self._hist = torch.zeros((n, cfg.history_steps, self._proprio_dim), device=dev)
         self._student_hist = torch.zeros_like(self._hist)
-        self._prev_joint_vel = torch.zeros((n, j), device=dev)
         self._air_time = torch.zeros((n, 2), device=dev)
         self._episode_sums: dict[str, Tensor] = {}
+        dims = obs_terms.ObsDims(
+            num_joints=j,
+            num_actions=a,
+            num_bodies=len(self._robot_bodies),
+            num_future=len(cfg.future_steps),
+            num_points=self._template_o.shape[0],
+            history_steps=cfg.history_steps,
+            action_history=cfg.action_history,
+            num_effectors=len(EFFECTOR_BODIES),
+            num_dynamics=self._dynamics.shape[1],
+            num_scan=self._scan_b.shape[0],
+        )
+        self.observation_terms = obs_terms.observation_terms(
+            dims,
+            student_proprio_sigma=cfg.student_proprio_noise,
+            student_ang_vel_sigma=cfg.student_ang_vel_noise,
+            teacher_object_sigma=cfg.teacher_object_noise,
+            teacher_contact_sigma=cfg.teacher_contact_noise,
+        )
+        layout = obs_terms.layout_of(self.observation_terms)
+        d = cfg.depth
+        layout["depth"] = {"depth": slice(0, d.height * d.width)}
+        layout["critic"] = layout["teacher"]
+        self.observation_layout: dict[str, dict[str, slice]] = layout
+        """{group: {term: slice}}: obs[group][..., layout[group][term]] is the term (the
+        depth group's one term indexes the flattened image)."""
+        self._widths = {g: max(s.stop for s in t.values()) for g, t in layout.items()}
         self.state = None
         """The current `SimState` (after resets)."""
         self.step_state = None
         """The `SimState` at the end of the last step, before done envs were reset."""
-        self.obs: dict[str, Tensor] = {}
+        self.obs: TensorDict = TensorDict({}, batch_size=[n])
         self.reset()
 
     # -- interface ---------------------------------------------------------------------
+
+    @property
+    def episode_length(self) -> Tensor:
+        """Alias of `episode_length_buf`."""
+        return self.episode_length_buf
 
     @property
     def obs_shapes(self) -> dict[str, tuple[int, ...]]:
         """Shape of each observation group, env axis first."""
         return {k: tuple(v.shape) for k, v in self.obs.items()}
 
-    def get_observations(self) -> dict[str, Tensor]:
+    def get_observations(self) -> TensorDict:
         """The current observation groups (rsl_rl's `VecEnv.get_observations`)."""
         return self.obs
 
@@ -364,7 +462,7 @@ class TrackingEnv:
         """The most policy steps an episode can last: the longest clip's frames - 1."""
         return int(self.lib.lengths.max()) - 1
 
-    def reset(self, env_ids: Tensor | Sequence[int] | None = None) -> dict[str, Tensor]:
+    def reset(self, env_ids: Tensor | Sequence[int] | None = None) -> TensorDict:
         """Reset `env_ids` (default all) to reference states; returns the observations."""
         ids = (
             torch.arange(self.num_envs, device=self.device)
@@ -380,13 +478,14 @@ class TrackingEnv:
         self.obs = self._observe(self.state, reset_ids=ids, advance=False)
         return self.obs
 
-    def step(self, actions: Tensor) -> tuple[dict[str, Tensor], Tensor, Tensor, dict]:
+    def step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict]:
         """One policy step. actions (N, 23). Returns (observations, reward (N,), done (N,)
-        bool, extras) with extras["time_outs"] (N,) bool (clip ends, not failures),
-        extras["terminated"] (N,) bool, extras["terminations"] {"fell", "object_lost": (N,)
-        bool}, extras["reward_terms"] {name: (N,)} (weighted) and, when envs finished,
-        extras["episode"] {name: 0-dim tensor, mean of the finished episodes' sums} and
-        extras["episode_length"] (0-dim tensor)."""
+        bool, extras): extras["time_outs"] (N,) bool (clip ends, not failures),
+        extras["log"] {"/reward/<term>": mean weighted term, "/termination/<reason>":
+        fraction} (rsl_rl), extras["terminated"] (N,) bool, extras["terminations"]
+        {"fell", "object_lost": (N,) bool}, extras["reward_terms"] {name: (N,)} (weighted)
+        and, when envs finished, extras["episode"] {"/episode_reward/<term>": mean of the
+        finished episodes' sums, "/episode_length": mean} (0-dim tensors)."""
         actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
         if actions.shape != (self.num_envs, self.num_actions):
             raise ConfigError(
@@ -396,6 +495,7 @@ class TrackingEnv:
         if self.device.type == "cpu" and not torch.isfinite(actions).all():
             raise ConfigError("actions must be finite")  # (on a GPU: the backend's check)
         applied = actions if self._delay is None else self._delay.delay(actions)
+        self._applied = applied
         if self._push.enabled:
             # every env gets its dv (zero unless pushed now): no host sync to find the pushed
             _, dv = self._push.step()
@@ -403,8 +503,7 @@ class TrackingEnv:
             self.backend.apply_push(None, self._to_backend(dv))
         self.backend.step(self._to_backend(applied))
         self.frame += 1
-        self.episode_length += 1
-        prev = self.state
+        self.episode_length_buf += 1
         state = self._state()
         self.state = state
         self.step_state = state
@@ -412,31 +511,54 @@ class TrackingEnv:
         terminated = self._terminated(state, ref)
         # a fall on the clip's last frame is a failure, not a truncation to bootstrap from
         time_outs = term.clip_end(self.frame, self.lib.lengths[self.motion]) & ~terminated
-        reward, weighted = self._rewards(state, prev, ref, actions, terminated)
+        reward, weighted = self._rewards(state, ref, actions, terminated)
         self.last_actions = torch.roll(self.last_actions, 1, dims=1)
         self.last_actions[:, 0] = actions
         for k, v in weighted.items():
             self._episode_sums[k] = self._episode_sums.get(k, torch.zeros_like(v)) + v
         done = terminated | time_outs
+        log = {f"/reward/{k}": v.mean() for k, v in weighted.items()}
+        for k, v in self._last_terminations.items():
+            log[f"/termination/{k}"] = v.float().mean()
         extras: dict = {
             "time_outs": time_outs,
+            "log": log,
             "terminated": terminated,
             "terminations": self._last_terminations,
             "reward_terms": weighted,
         }
         done_ids = torch.nonzero(done).reshape(-1)
         if done_ids.numel():
-            extras["episode"] = {k: v[done_ids].mean() for k, v in self._episode_sums.items()}
-            extras["episode_length"] = self.episode_length[done_ids].float().mean()
+            ep = {f"/episode_reward/{k}": v[done_ids].mean() for k, v in self._episode_sums.items()}
+            ep["/episode_length"] = self.episode_length_buf[done_ids].float().mean()
+            extras["episode"] = ep | log
+            extras["episode_length"] = ep["/episode_length"]
             self._reset_envs(done_ids)
             self.state = self._state()
         self.obs = self._observe(self.state, reset_ids=done_ids)
         return self.obs, reward, done, extras
 
     def close(self) -> None:
-        close = getattr(self.backend, "close", None)
-        if close is not None:
-            close()
+        self.backend.close()
+
+    # -- dynamics ----------------------------------------------------------------------
+
+    def _set_params(self, params) -> None:
+        """Take `params` (all envs): the teacher's dynamics vector, encoder offsets, PD
+        gains of the torque-limit term, action delays, the scaled template."""
+        dev = self.device
+        self.params = params
+        vec, self.dynamics_names = privileged_vector(params)
+        self._dynamics = torch.as_tensor(vec, device=dev)
+        self._joint_offset = torch.as_tensor(
+            params.joint_offset_rad, dtype=torch.float32, device=dev
+        )
+        self._kp = self._kp0 * torch.as_tensor(params.kp_scale, dtype=torch.float32, device=dev)
+        self._kd = self._kd0 * torch.as_tensor(params.kd_scale, dtype=torch.float32, device=dev)
+        self._delays = torch.as_tensor(params.action_delay_steps, dtype=torch.long, device=dev)
+        # the object as each env simulates it: the template scaled by the env's object scale
+        scale = torch.as_tensor(params.object_scale, dtype=torch.float32, device=dev)
+        self._template_env = self._template_o[None] * scale[:, None, None]
 
     # -- reference lookups -------------------------------------------------------------
 
@@ -451,13 +573,16 @@ class TrackingEnv:
         out = {
             "joint_pos": lib.joint_pos[g],
             "joint_vel": lib.joint_vel[g],
+            "body_pos_w": lib.body_pos_w[g],
             "root_pos_w": lib.body_pos_w[g, 0],
             "root_quat_w": lib.body_quat_w[g, 0],
             "root_lin_vel_w": lib.body_lin_vel_w[g, 0],
             "root_ang_vel_w": lib.body_ang_vel_w[g, 0],
-            "hand_pos_w": lib.body_pos_w[g][..., self._ref_hands, :],
+            "effector_pos_w": lib.body_pos_w[g][..., self._ref_effectors, :],
             "command_v": lib.command_v[g],
             "contact_phase": lib.contact_phase[g],
+            "foot_contact": lib.foot_contact[g],
+            "effector_contact": lib.effector_contact[g],
         }
         if lib.object_pos_w is not None:
             out["object_pos_w"] = lib.object_pos_w[g]
@@ -496,6 +621,15 @@ class TrackingEnv:
 
     def _reset_envs(self, ids: Tensor) -> None:
         k = ids.numel()
+        dr = self.cfg.randomization
+        if dr is not None and dr.redraw_per_episode and self.state is not None:
+            # new dynamics for the new episodes (not at construction: drawn there already)
+            ids_np = ids.cpu().numpy()
+            params = resample_envs(self.params, dr, self._rng, ids_np)
+            self.backend.set_dynamics(
+                params, self._to_backend(ids) if self._backend_takes_torch else ids_np
+            )
+            self._set_params(params)
         num_motions = len(self.references)
         motion = torch.randint(num_motions, (k,), generator=self._gen).to(self.device)
         if self.cfg.random_start:
@@ -506,7 +640,7 @@ class TrackingEnv:
             frame = torch.zeros(k, dtype=torch.long, device=self.device)
         self.motion[ids] = motion
         self.frame[ids] = frame
-        self.episode_length[ids] = 0
+        self.episode_length_buf[ids] = 0
         for v in self._episode_sums.values():
             v[ids] = 0.0
         ref = self._ref(frame, motion)
@@ -515,22 +649,20 @@ class TrackingEnv:
             self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel)
         )
         self.last_actions[ids] = 0.0
+        self._applied[ids] = 0.0
         if self._delay is not None:
             self._delay.reset(ids, delays=self._delays[ids])
         self._push.reset(ids)
         self._push_dv[ids] = 0.0
         self._air_time[ids] = 0.0
-        self._prev_joint_vel[ids] = ref["joint_vel"]
-        if self._warp_depth is not None:
-            self._warp_depth.reset(ids)
-        for i in ids.tolist() if self._depth else ():
-            self._depth[i].reset(int(self._rng.integers(2**31)))
+        if self._depth_cam is not None:
+            self._depth_cam.reset(ids)
 
     # -- state -------------------------------------------------------------------------
 
     @property
     def _backend_takes_torch(self) -> bool:
-        return getattr(self.backend, "accepts_torch", False)
+        return self.backend.accepts_torch
 
     def _to_backend(self, x: Tensor):
         """x as the backend takes it: the tensor itself, or a numpy array on the host."""
@@ -549,6 +681,9 @@ class TrackingEnv:
             s.body_ang_vel_w[:, o].to(dev),
         )
 
+    def _has_object(self, ref: dict[str, Tensor]) -> bool:
+        return self._object_body is not None and "object_pos_w" in ref
+
     # -- terminations ------------------------------------------------------------------
 
     def _terminated(self, s, ref: dict[str, Tensor]) -> Tensor:
@@ -563,7 +698,8 @@ class TrackingEnv:
             self.cfg.fall_tilt_rad,
         )
         terms = {"fell": out, "object_lost": torch.zeros_like(out)}
-        if self._object_body is not None and "object_pos_w" in ref:
+        if self._has_object(ref):
+            # c_t = 1 while any effector of the object's kind holds it (hands or feet)
             op, _, _, _ = self._object_pose(s)
             obj_b = quat_apply_inverse(root_quat, op - root_pos)
             ref_b = quat_apply_inverse(ref["root_quat_w"], ref["object_pos_w"] - ref["root_pos_w"])
@@ -575,53 +711,86 @@ class TrackingEnv:
 
     # -- rewards -----------------------------------------------------------------------
 
-    def _rewards(self, s, prev, ref, actions: Tensor, terminated: Tensor):
-        dev = self.device
+    def _contact_targets_w(self, op: Tensor, oq: Tensor, ref: dict[str, Tensor]) -> Tensor:
+        """(N, E, 3) the reference effector positions carried onto the actual object."""
+        return obs_terms.object_fixed_points_w(
+            op, oq, ref["object_pos_w"], ref["object_quat_w"], ref["effector_pos_w"]
+        )
+
+    def _rewards(self, s, ref, actions: Tensor, terminated: Tensor):
+        dev, p = self.device, self.cfg.reward_params
         root_pos, root_quat = s.body_pos_w[:, 0].to(dev), s.body_quat_w[:, 0].to(dev)
         root_lin = s.body_lin_vel_w[:, 0].to(dev)
         root_ang = s.body_ang_vel_w[:, 0].to(dev)
-        joint_pos, joint_vel = s.joint_pos.to(dev), s.joint_vel.to(dev)
+        q, qd = s.joint_pos.to(dev), s.joint_vel.to(dev)
+        body_pos = s.body_pos_w.to(dev)
         forces = s.contact_force_w.to(dev)
-        foot_contact = forces[:, self._feet, 2] > FOOT_CONTACT_FORCE_N
-        air_time = self._air_time
+        foot_force = forces[:, self._feet]
+        foot_contact = foot_force[..., 2] > p.foot_contact_force_n
+        foot_pos = body_pos[:, self._feet]
+        foot_height = foot_pos[..., 2] - terrain_height_torch(self.terrain, foot_pos[..., :2])
+        cmd = ref["command_v"]
+
+        def rel(pos_w: Tensor, rp: Tensor, rq: Tensor) -> Tensor:
+            return obs_terms.points_b(rp, rq, pos_w).reshape(pos_w.shape)
+
+        ref_body = ref["body_pos_w"]
+        rp, rq = ref["root_pos_w"], ref["root_quat_w"]
+        tau_pd = self._kp * (s.joint_targets.to(dev) - q) - self._kd * qd
         terms = {
-            "track_lin_vel_xy": rw.track_lin_vel_xy(root_lin, root_quat, ref["command_v"][:, :2]),
-            "track_yaw_rate": rw.track_yaw_rate(root_ang, ref["command_v"][:, 2]),
-            "joint_pos_prior": rw.joint_pos_prior(joint_pos, ref["joint_pos"]),
-            "root_height_prior": rw.root_height_prior(root_pos, ref["root_pos_w"][:, 2]),
-            "root_roll_pitch_prior": rw.root_roll_pitch_prior(root_quat, ref["root_quat_w"]),
-            "feet_air_time": rw.feet_air_time(
-                foot_contact, air_time, self.step_dt_s, ref["command_v"][:, :2]
-            ),
-            "foot_slip": rw.foot_slip(s.body_lin_vel_w[:, self._feet].to(dev), foot_contact),
-            "foot_orientation": rw.foot_orientation(s.body_quat_w[:, self._feet].to(dev)),
-            "action_rate": rw.action_rate(actions, self.last_actions[:, 0]),
-            "joint_torques": rw.joint_torques(s.joint_torque.to(dev)),
-            "joint_acc": rw.joint_acc((joint_vel - self._prev_joint_vel) / self.step_dt_s),
-            "joint_limits": rw.joint_limits(joint_pos, self._joint_lower, self._joint_upper),
-            "alive": rw.alive(terminated),
+            "lin_vel": rw.lin_vel(root_lin, root_quat, cmd[:, :2], p.sigma_lin_vel),
+            "yaw_vel": rw.yaw_vel(root_ang, cmd[:, 2], p.sigma_yaw_vel),
         }
-        self._air_time = rw.update_air_time(air_time, foot_contact, self.step_dt_s)
-        self._prev_joint_vel = joint_vel
-        if self._object_body is not None and "object_pos_w" in ref:
+        if self._has_object(ref):
             op, oq, _, _ = self._object_pose(s)
-            ref_obj_b = quat_apply_inverse(
-                ref["root_quat_w"], ref["object_pos_w"] - ref["root_pos_w"]
+            terms["object_pos"] = rw.object_pos(op, ref["object_pos_w"], p.sigma_pos)
+            terms["object_ori"] = rw.object_ori(oq, ref["object_quat_w"], p.sigma_ori)
+            terms["phase_contact"] = rw.phase_contact(
+                ref["contact_phase"],
+                ref["effector_contact"],
+                body_pos[:, self._effectors],
+                self._contact_targets_w(op, oq, ref),
+                forces[:, self._effectors],
+                p.sigma_contact_pos,
+                p.contact_force_n,
             )
-            rel_q = quat_mul(quat_conj(root_quat), oq)
-            ref_rel_q = quat_mul(quat_conj(ref["root_quat_w"]), ref["object_quat_w"])
-            hands = s.body_pos_w[:, self._hands].to(dev)
-            targets = obs_terms.object_fixed_points_w(
-                op, oq, ref["object_pos_w"], ref["object_quat_w"], ref["hand_pos_w"]
-            )
-            terms["object_pos_tracking"] = rw.object_pos_tracking(
-                root_pos, root_quat, op, ref_obj_b
-            )
-            terms["object_ori_tracking"] = rw.object_ori_tracking(rel_q, ref_rel_q)
-            terms["contact_proximity"] = rw.contact_proximity(hands, targets, ref["contact_phase"])
-            terms["contact_outside_phase"] = rw.contact_outside_phase(
-                self._hand_object_contact(s, op, oq), ref["contact_phase"]
-            )
+        terms |= {
+            "joint_pos": rw.joint_pos(q, ref["joint_pos"], p.sigma_joint_pos),
+            "joint_vel": rw.joint_vel(qd, ref["joint_vel"], p.sigma_joint_vel),
+            "upper_body_pos": rw.upper_body_pos(
+                rel(body_pos[:, self._upper_sim], root_pos, root_quat),
+                rel(ref_body[:, self._upper_ref], rp, rq),
+                p.sigma_pos,
+            ),
+            "lower_body_pos": rw.lower_body_pos(
+                rel(body_pos[:, self._lower_sim], root_pos, root_quat),
+                rel(ref_body[:, self._lower_ref], rp, rq),
+                p.sigma_pos,
+            ),
+            "root_pos": rw.root_pos(root_pos, rp, p.sigma_pos),
+            "root_ori": rw.root_ori(root_quat, rq, p.sigma_ori),
+            "feet_air_time": rw.feet_air_time(
+                foot_contact,
+                self._air_time,
+                self.step_dt_s,
+                cmd[:, :2],
+                p.air_time_threshold_s,
+                p.sigma_air_time,
+                p.air_time_command_mps,
+            ),
+            "feet_slip": rw.feet_slip(s.body_lin_vel_w[:, self._feet].to(dev), foot_contact),
+            "feet_contact": rw.feet_contact(
+                foot_contact, ref["foot_contact"], p.sigma_feet_contact
+            ),
+            "feet_air_lift": rw.feet_air_lift(foot_height, ref["foot_contact"], p.foot_lift_min_m),
+            "impact_force": rw.impact_force(foot_force, self._weight_n, p.impact_force_bw),
+            "action_rate": rw.action_rate(actions, self.last_actions[:, 0]),
+            "joint_vel_l2": rw.joint_vel_l2(qd),
+            "joint_limits": rw.joint_limits(q, self._soft_lower, self._soft_upper),
+            "torque_limits": rw.torque_limits(tau_pd, self._effort),
+            "survival": rw.survival(terminated),
+        }
+        self._air_time = rw.update_air_time(self._air_time, foot_contact, self.step_dt_s)
         return rw.compute_rewards(terms, self.cfg.rewards)
 
     def _object_points_w(self, object_pos_w: Tensor, object_quat_w: Tensor) -> Tensor:
@@ -629,20 +798,9 @@ class TrackingEnv:
         q = object_quat_w[:, None, :].expand(-1, self._template_o.shape[0], -1)
         return quat_apply(q, self._template_env) + object_pos_w[:, None, :]
 
-    def _hand_object_contact(self, s, object_pos_w: Tensor, object_quat_w: Tensor) -> Tensor:
-        """(N, 2) bool: a hand feels a contact force and is within `HAND_OBJECT_DISTANCE_M`
-        of the object's template points."""
-        dev = self.device
-        forces = s.contact_force_w[:, self._hands].to(dev)
-        touching = torch.linalg.vector_norm(forces, dim=-1) > HAND_CONTACT_FORCE_N
-        pts = self._object_points_w(object_pos_w, object_quat_w)
-        hands = s.body_pos_w[:, self._hands].to(dev)
-        dist = torch.cdist(hands, pts).amin(-1)
-        return touching & (dist < HAND_OBJECT_DISTANCE_M)
-
     # -- observations ------------------------------------------------------------------
 
-    def _observe(self, s, reset_ids: Tensor, advance: bool = True) -> dict[str, Tensor]:
+    def _observe(self, s, reset_ids: Tensor, advance: bool = True) -> TensorDict:
         """The observations of state `s`. `advance`: a policy step passed (the histories
         shift by one); the histories of `reset_ids` restart from `s` either way."""
         cfg, dev = self.cfg, self.device
@@ -652,8 +810,9 @@ class TrackingEnv:
         root_ang = s.body_ang_vel_w[:, 0].to(dev)
         joint_pos, joint_vel = s.joint_pos.to(dev), s.joint_vel.to(dev)
         joint_pos = joint_pos + self._joint_offset
+        noise = {(t.group, t.name): t.noise_sigma for t in self.observation_terms}
         proprio = obs_terms.proprioception(joint_pos, joint_vel, root_quat, self._default_joint_pos)
-        noisy = obs_terms.uniform_noise(proprio, cfg.student_proprio_noise, self._gen)
+        noisy = obs_terms.gaussian_noise(proprio, noise["student", "proprio_history"], self._gen)
         if advance:
             self._hist = torch.roll(self._hist, 1, dims=1)
             self._hist[:, 0] = proprio
@@ -663,83 +822,103 @@ class TrackingEnv:
             self._hist[reset_ids] = proprio[reset_ids, None]
             self._student_hist[reset_ids] = noisy[reset_ids, None]
         ref = self._ref(self.frame)
-        fut_frames = self.frame[:, None] + torch.tensor(cfg.future_steps, device=dev)[None]
-        fut = self._ref(fut_frames)
+        fut = self._ref(self.frame[:, None] + self._future[None])
         phase = self.frame.float() / (self.lib.lengths[self.motion] - 1).clamp(min=1).float()
         root_vel_b = obs_terms.root_velocity_b(root_quat, root_lin, root_ang)
         robot = self._robot_bodies
-        teacher = [
-            self._hist.reshape(n, -1),
-            root_vel_b,
-            obs_terms.body_velocities_b(
-                root_quat, s.body_lin_vel_w[:, robot].to(dev), s.body_ang_vel_w[:, robot].to(dev)
-            ),
-            obs_terms.future_reference(
-                root_pos,
-                root_quat,
-                fut["root_pos_w"],
-                fut["root_quat_w"],
-                fut["root_lin_vel_w"],
-                fut["joint_pos"],
-            ),
-            phase[:, None],
-        ]
-        forces = s.contact_force_w[:, self._hands].to(dev)
-        if self._object_body is not None and "object_pos_w" in ref:
+        k, e = len(cfg.future_steps), len(EFFECTOR_BODIES)
+        if self._has_object(ref):
             op, oq, ov, ow = self._object_pose(s)
             obj = obs_terms.object_state_b(root_pos, root_quat, op, oq, ov, ow)
-            teacher.append(obs_terms.uniform_noise(obj, cfg.teacher_object_noise, self._gen))
-            pts_w = self._object_points_w(op, oq)
-            teacher.append(obs_terms.points_b(root_pos, root_quat, pts_w))
-            contacts_w = obs_terms.object_fixed_points_w(
-                op, oq, ref["object_pos_w"], ref["object_quat_w"], ref["hand_pos_w"]
-            )
+            points = obs_terms.points_b(root_pos, root_quat, self._object_points_w(op, oq))
+            # future reference contacts carried onto the object as it is now
+            q_now = oq[:, None, :].expand(-1, k, -1).reshape(n * k, 4)
+            p_now = op[:, None, :].expand(-1, k, -1).reshape(n * k, 3)
+            targets = obs_terms.object_fixed_points_w(
+                p_now,
+                q_now,
+                fut["object_pos_w"].reshape(n * k, 3),
+                fut["object_quat_w"].reshape(n * k, 4),
+                fut["effector_pos_w"].reshape(n * k, e, 3),
+            ).reshape(n, k * e, 3)
         else:
-            teacher.append(torch.zeros((n, 15 + 3 * self._template_o.shape[0]), device=dev))
-            contacts_w = ref["hand_pos_w"]
-        teacher += [
-            obs_terms.points_b(root_pos, root_quat, contacts_w),
-            ref["contact_phase"][:, None],
-            obs_terms.forces_b(root_quat, forces),
-            quat_apply_inverse(root_quat, self._push_dv),
-            self._dynamics,
-        ]
-        student = [
-            self._student_hist.reshape(n, -1),
-            obs_terms.uniform_noise(
-                obs_terms.root_velocity_b(root_quat, root_lin, root_ang)[:, 3:],
-                cfg.student_ang_vel_noise,
-                self._gen,
-            ),
-            self.last_actions[:, : cfg.action_history].reshape(n, -1),
-            ref["command_v"],
-            ref["contact_phase"][:, None],
-            self._template_o.reshape(1, -1).expand(n, -1),
-        ]
-        return {
-            "teacher": torch.cat(teacher, -1),
-            "student": torch.cat(student, -1),
-            "depth": self._depth_images(),
+            obj = torch.zeros((n, 15), device=dev)
+            points = torch.zeros((n, 3 * self._template_o.shape[0]), device=dev)
+            targets = fut["effector_pos_w"].reshape(n, k * e, 3)
+        scan_xy = obs_terms.heading_points_w(root_pos, root_quat, self._scan_b)
+        scan = root_pos[:, 2:3] - terrain_height_torch(self.terrain, scan_xy)
+        forces = s.contact_force_w[:, self._effectors].to(dev)
+        values = {
+            "teacher": {
+                "proprio_history": self._hist.reshape(n, -1),
+                "root_velocity": root_vel_b,
+                "body_velocity": obs_terms.body_velocities_b(
+                    root_quat,
+                    s.body_lin_vel_w[:, robot].to(dev),
+                    s.body_ang_vel_w[:, robot].to(dev),
+                ),
+                "reference": obs_terms.future_reference(
+                    root_pos,
+                    root_quat,
+                    fut["root_pos_w"],
+                    fut["root_quat_w"],
+                    fut["root_lin_vel_w"],
+                    fut["joint_pos"],
+                ),
+                "motion_phase": phase[:, None],
+                "object_state": obs_terms.gaussian_noise(
+                    obj, noise["teacher", "object_state"], self._gen
+                ),
+                "object_points": points,
+                "contact_positions": obs_terms.gaussian_noise(
+                    obs_terms.points_b(root_pos, root_quat, targets),
+                    noise["teacher", "contact_positions"],
+                    self._gen,
+                ),
+                "contact_indicators": fut["effector_contact"].reshape(n, -1),
+                "contact_phase": ref["contact_phase"][:, None],
+                "applied_actions": self._applied,
+                "joint_torques": s.joint_torque.to(dev),
+                "effector_forces": obs_terms.forces_b(root_quat, forces),
+                "push_velocity": quat_apply_inverse(root_quat, self._push_dv),
+                "height_scan": scan,
+                "dynamics": self._dynamics,
+            },
+            "student": {
+                "proprio_history": self._student_hist.reshape(n, -1),
+                "base_ang_vel": obs_terms.gaussian_noise(
+                    root_vel_b[:, 3:], noise["student", "base_ang_vel"], self._gen
+                ),
+                "previous_actions": self.last_actions[:, : cfg.action_history].reshape(n, -1),
+                "velocity_command": ref["command_v"],
+                "contact_phase": ref["contact_phase"][:, None],
+                "object_template": self._template_o.reshape(1, -1).expand(n, -1),
+            },
+            "object_state": {"object_state": obj},
         }
+        groups = {g: self._assemble(g, v) for g, v in values.items()}
+        groups["critic"] = groups["teacher"]
+        groups["depth"] = self._depth_images()
+        return TensorDict(groups, batch_size=[n], device=dev)
+
+    def _assemble(self, group: str, values: dict[str, Tensor]) -> Tensor:
+        """The group's terms concatenated in their declared order (widths checked)."""
+        layout = self.observation_layout[group]
+        parts = []
+        for name, sl in layout.items():
+            v = values[name]
+            if v.shape[-1] != sl.stop - sl.start:
+                raise AssertionError(
+                    f"observation term {group}/{name}: width {v.shape[-1]}, declared {sl.stop - sl.start}"
+                )
+            parts.append(v)
+        return torch.cat(parts, -1)
 
     def _depth_images(self) -> Tensor:
         cfg = self.cfg.depth
-        n = self.num_envs
-        if cfg.zero_fill:
-            return torch.zeros((n, 1, cfg.height, cfg.width), device=self.device)
-        b = self.backend
-        if self._warp_depth is not None:
-            t = b.time_s
-            self._warp_depth.update(t)
-            return self._warp_depth.observe(t).to(self.device)
-        datas = b.datas
-        models = getattr(b, "models", None) or [b.model] * n
-        frames = []
-        for i in range(n):
-            d = datas[i]
-            self._depth[i].update(models[i], d, float(d.time))
-            frames.append(self._depth[i].observe(float(d.time)))
-        return torch.from_numpy(np.stack(frames)[:, None]).to(self.device)
+        if self._depth_cam is None:
+            return torch.zeros((self.num_envs, 1, cfg.height, cfg.width), device=self.device)
+        return self._depth_cam.observe().to(self.device)
 
 
 def _make_backend(

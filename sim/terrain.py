@@ -15,6 +15,7 @@ import math
 
 import mujoco
 import numpy as np
+import torch
 
 from hoidata.errors import ConfigError
 
@@ -207,3 +208,18 @@ def _add_heightfield(spec: mujoco.MjSpec, cfg: TerrainConfig) -> list[str]:
         conaffinity=1,
     )
     return [name]
+
+
+def terrain_height_torch(cfg: TerrainConfig | None, xy_w: torch.Tensor) -> torch.Tensor:
+    """The terrain's surface height (m) at world points xy_w (..., 2), torch: the floor (0)
+    outside the terrain's width, `terrain_height` across it."""
+    x, y = xy_w[..., 0], xy_w[..., 1]
+    if cfg is None or cfg.kind == "flat":
+        return torch.zeros_like(x)
+    rel = x - cfg.start_x_m
+    if cfg.kind == "slope":
+        h = rel.clamp(0.0, cfg.slope_length_m) * math.tan(cfg.slope_rad)
+    else:
+        k = torch.floor(rel / cfg.step_width_m)
+        h = torch.where(rel < 0, 0.0, torch.clamp(k + 1, max=cfg.num_steps) * cfg.step_height)
+    return torch.where(y.abs() <= cfg.width_m / 2, h, torch.zeros_like(h))

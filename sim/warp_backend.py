@@ -102,6 +102,7 @@ class WarpBackend(BackendBase):
     """`num_envs` copies of one scene, stepped by MuJoCo Warp on one device."""
 
     accepts_torch = True
+    name = "warp"
 
     def __init__(
         self,
@@ -566,6 +567,12 @@ class WarpBackend(BackendBase):
         `njmax`, NEFC) or contacts (the pool of `nconmax * N` contacts shared by all worlds
         ran out, NARROWPHASE / BROADPHASE, flagged in every world)."""
         return self._overflow.clone()
+
+    def depth_camera(self, cfg, seed: int = 0):
+        """The batched depth camera of every env (`sim.backend.DepthCamera`)."""
+        from sim.depth_warp import WarpTaskCamera
+
+        return WarpTaskCamera(self, cfg, seed)
 
     def state(self, dtype: torch.dtype = torch.float32, *, copy: bool = True) -> SimState:
         """The batched state as torch tensors on the device (`sim.state.SimState`).

@@ -45,6 +45,9 @@ class CommandsCommand:
     """Savitzky-Golay window of the root trajectory before differentiation, seconds."""
     hands: Literal["either", "both"] = "either"
     """Contact phase from 'either' hand or 'both' hands touching the object."""
+    effectors: Literal["auto", "hands", "feet", "any"] = "auto"
+    """Which effectors' contact with the object is c = 1: 'auto' by the object's kind
+    (hands for a box, a cart or a mesh object; feet for a skateboard)."""
     contact_threshold_m: float = BODY_OBJECT_THRESHOLD_M
     """A robot body touches the object within this distance, metres."""
     foot_threshold_m: float = FOOT_FLOOR_THRESHOLD_M
@@ -163,6 +166,7 @@ def run_commands(cmd: CommandsCommand) -> int:
                     min_phase_s=cmd.min_phase_s,
                     smooth_s=cmd.smooth_s,
                     hands=cmd.hands,
+                    effectors=cmd.effectors,
                     body_object_threshold_m=cmd.contact_threshold_m,
                     foot_floor_threshold_m=cmd.foot_threshold_m,
                     robot=robot,
