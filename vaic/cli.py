@@ -247,6 +247,7 @@ COMMANDS = {
     "commands": _commands_entry(),
     "view": _view_entry(),
     "sim": _sim_entry(),
+    "train": (lambda m: (m.TrainCommand, m.run_train))(__import__("vaic.train_cli").train_cli),
     "info": (InfoCommand, run_info),
 }
 
