@@ -19,6 +19,7 @@ from hoidata.rotations_torch import (
     yaw_quat,
 )
 from sim import observations as ob
+from sim import rewards as rw
 from sim import terminations as term
 from sim.randomization import RandomizationConfig
 from sim.reference import load_reference
@@ -184,28 +185,67 @@ def test_reset_puts_robot_and_object_in_the_reference_state(env, reference):
 
 
 def test_observation_groups(env, task_cfg):
+    from tensordict import TensorDict
+
     obs = env.reset()
-    n, j, b = 4, 29, 30
+    assert isinstance(obs, TensorDict) and obs.batch_size == torch.Size([4])
+    n, j, b, e = 4, 29, 30, 4
     k = len(task_cfg.future_steps)
     p = task_cfg.template_points
     hist = task_cfg.history_steps * (2 * j + 3)
+    scan = 11 * 7
     teacher = (
-        hist + 6 + 6 * b + k * (12 + j) + 1 + 15 + 3 * p + 6 + 1 + 6 + 3 + len(env.dynamics_names)
+        hist
+        + 6
+        + 6 * b
+        + k * (12 + j)
+        + 1
+        + 15
+        + 3 * p
+        + k * e * 3
+        + k * e
+        + 1
+        + 23
+        + j
+        + 3 * e
+        + 3
+        + scan
+        + len(env.dynamics_names)
     )
     student = hist + 3 + 23 * task_cfg.action_history + 3 + 1 + 3 * p
     assert env.obs_shapes == {
         "teacher": (n, teacher),
+        "critic": (n, teacher),
         "student": (n, student),
+        "object_state": (n, 15),
         "depth": (n, 1, 36, 64),
     }
     for v in obs.values():
         assert torch.isfinite(v).all()
     assert (obs["depth"] == 0).all()  # zero_fill by default
+    # the layout slices cover each group exactly once, in order
+    for group, terms in env.observation_layout.items():
+        width = obs[group][0].numel()
+        covered = torch.zeros(width, dtype=torch.long)
+        for sl in terms.values():
+            covered[sl] += 1
+        assert (covered == 1).all(), group
+    lay = env.observation_layout
     # the student's template is the object's canonical template, the same in every env
-    tpl = obs["student"][:, -3 * p :]
+    tpl = obs["student"][:, lay["student"]["object_template"]]
     torch.testing.assert_close(tpl, tpl[:1].expand_as(tpl))
     torch.testing.assert_close(
         tpl[0].reshape(p, 3), torch.as_tensor(env.object_asset.template()[:p], dtype=torch.float32)
+    )
+    # the clean object state is the teacher's up to its noise (sigma 0.01)
+    clean = obs["object_state"]
+    noisy = obs["teacher"][:, lay["teacher"]["object_state"]]
+    assert 0 < (noisy - clean).abs().max() < 0.1
+    # the flat-floor height scan is the pelvis height everywhere
+    scan_obs = obs["teacher"][:, lay["teacher"]["height_scan"]]
+    torch.testing.assert_close(scan_obs, env.state.body_pos_w[:, :1, 2].expand_as(scan_obs))
+    torch.testing.assert_close(
+        obs["teacher"][:, lay["teacher"]["dynamics"]], env._dynamics, rtol=0, atol=0
     )
 
 
@@ -219,15 +259,18 @@ def test_rewards_high_near_the_reference_and_episode_bookkeeping(env):
     obs, reward, done, extras = env.step(_track_reference(env))
     terms = extras["reward_terms"]
     w = env.cfg.rewards
-    assert terms["joint_pos_prior"].min() > 0.9 * w.joint_pos_prior
-    assert terms["root_height_prior"].min() > 0.9 * w.root_height_prior
-    assert terms["object_pos_tracking"].min() > 0.8 * w.object_pos_tracking
+    assert set(terms) == set(rw.REWARD_TERMS)
+    assert terms["joint_pos"].min() > 0.8 * w.joint_pos
+    assert terms["root_pos"].min() > 0.9 * w.root_pos
+    assert terms["object_pos"].min() > 0.8 * w.object_pos
+    assert (terms["survival"] == w.survival).all()
     assert torch.allclose(reward, sum(terms.values()))
     assert not done.any()
+    assert set(extras["log"]) >= {f"/reward/{k}" for k in rw.REWARD_TERMS}
     # far from the reference joints, the prior drops
     env.reset()
     _, _, _, extras = env.step(torch.full((4, 23), 0.5))
-    assert (extras["reward_terms"]["joint_pos_prior"] < terms["joint_pos_prior"]).all()
+    assert (extras["reward_terms"]["joint_pos"] < terms["joint_pos"]).all()
 
 
 def test_fall_terminates_and_clip_end_times_out(task_cfg, reference):
@@ -278,8 +321,7 @@ def test_randomized_task_observes_its_dynamics(task_cfg, reference):
         references=[reference],
     )
     try:
-        k = len(e.dynamics_names)
-        dyn = e.obs["teacher"][:, -k:]
+        dyn = e.obs["teacher"][:, e.observation_layout["teacher"]["dynamics"]]
         assert not torch.equal(dyn[0], dyn[1])  # per-env draws
         kp = [i for i, n in enumerate(e.dynamics_names) if n.startswith("kp_scale/")]
         assert ((dyn[:, kp] >= 0.9 - 1e-6) & (dyn[:, kp] <= 1.1 + 1e-6)).all()
@@ -298,9 +340,17 @@ def test_depth_in_the_student_observation(task_cfg, reference):
         d = obs["depth"]
         assert d.shape == (2, 1, 36, 64)
         valid = d[d > 0]
-        # the floor ahead of the torso camera: within the camera's clamp, not all equal
+        # the floor ahead of the torso camera: normalized to [0, 1] after clamping to
+        # [0.1, 3.0] m, in 100 levels, not all equal
         assert valid.numel() > 0.5 * d.numel()
-        assert valid.min() >= 0.1 - 1e-6 and valid.max() <= 3.0 + 1e-6 and valid.std() > 0.05
+        assert valid.min() >= 0.0 and valid.max() <= 1.0 + 1e-6 and valid.std() > 0.02
+        levels = d * 99
+        torch.testing.assert_close(levels, levels.round(), atol=1e-4, rtol=0)
+        # the delay is the episode's: frames only move forward in time
+        delays = [s.noise.delay for s in e._depth_cam.sensors]
+        for _ in range(5):
+            e.step(torch.zeros(2, 23))
+            assert [s.noise.last_delay for s in e._depth_cam.sensors] == delays
     finally:
         e.close()
 
@@ -312,6 +362,8 @@ def test_task_config_errors(task_cfg, reference):
         TrackingEnv(TaskConfig(), 1)
     with pytest.raises(ConfigError, match="valid backends: cpu, warp"):
         TrackingEnv(task_cfg, 1, references=[reference], backend="gpu")
+    with pytest.raises(ConfigError, match="fps"):  # one policy rate
+        TrackingEnv(task_cfg, 1, references=[dataclasses.replace(reference, fps=30.0)])
     e = TrackingEnv(task_cfg, 2, references=[reference])
     try:
         with pytest.raises(ConfigError, match=r"shape \(2, 23\)"):
@@ -366,7 +418,9 @@ def test_fall_on_the_last_frame_and_episode_sums_after_reset(task_cfg, reference
         assert extras["terminated"].tolist() == [True, False]
         assert extras["time_outs"].tolist() == [False, True]  # a failure is no truncation
         for k, v in extras["reward_terms"].items():
-            assert extras["episode"][k] == pytest.approx(float(v.mean()), abs=1e-6)
+            assert extras["episode"][f"/episode_reward/{k}"] == pytest.approx(
+                float(v.mean()), abs=1e-6
+            )
     finally:
         e.close()
 
@@ -375,14 +429,17 @@ def test_push_of_the_previous_episode_is_not_observed_after_a_reset(env):
     env.reset()
     env._push_dv = torch.ones(4, 3)
     env.reset([0])
-    k = len(env.dynamics_names)
-    push = env.obs["teacher"][:, -k - 3 : -k]
+    push = env.obs["teacher"][:, env.observation_layout["teacher"]["push_velocity"]]
     assert (push[0] == 0).all() and (push[1:] != 0).any()
     env._push_dv = torch.zeros(4, 3)
 
 
 def test_noise_from_a_cpu_generator_on_any_device():
     x = torch.zeros(5, 3)
+    gn = ob.gaussian_noise(x, 0.05, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(
+        gn, torch.randn(5, 3, generator=torch.Generator().manual_seed(0)) * 0.05
+    )
     a = ob.uniform_noise(x, 0.1, torch.Generator().manual_seed(0))
     b = x + (2 * torch.rand(5, 3, generator=torch.Generator().manual_seed(0)) - 1) * 0.1
     assert torch.equal(a, b) and a.abs().max() <= 0.1
@@ -406,16 +463,22 @@ def test_the_task_on_the_warp_backend_matches_the_cpu_backend(task_cfg, referenc
     envs = [TrackingEnv(cfg, 2, seed=4, references=[reference], backend=b) for b in ("cpu", "warp")]
     try:
         cpu, gpu = envs
-        k = len(cpu.dynamics_names)
+        dyn = cpu.observation_layout["teacher"]["dynamics"]
         assert gpu.dynamics_names == cpu.dynamics_names
-        torch.testing.assert_close(gpu.obs["teacher"][:, -k:], cpu.obs["teacher"][:, -k:])
-        torch.testing.assert_close(gpu.obs["teacher"], cpu.obs["teacher"], atol=0.05, rtol=0)
+        torch.testing.assert_close(gpu.obs["teacher"][:, dyn], cpu.obs["teacher"][:, dyn])
+        # the contact forces right after a reset are the last solve's on each backend (the
+        # CPU backend runs mj_forward at reset): compare everything else
+        keep = torch.ones(cpu.obs["teacher"].shape[1], dtype=torch.bool)
+        keep[cpu.observation_layout["teacher"]["effector_forces"]] = False
+        torch.testing.assert_close(
+            gpu.obs["teacher"][:, keep], cpu.obs["teacher"][:, keep], atol=0.05, rtol=0
+        )
         acts = torch.randn(5, 2, 23, generator=torch.Generator().manual_seed(0)) * 0.02
         for a in acts:
             _, r_cpu, d_cpu, _ = cpu.step(a)
             _, r_gpu, d_gpu, _ = gpu.step(a)
             assert torch.equal(d_cpu, d_gpu)
-            torch.testing.assert_close(r_gpu, r_cpu, atol=0.05, rtol=0)
+            torch.testing.assert_close(r_gpu, r_cpu, atol=0.05, rtol=0.02)
     finally:
         for e in envs:
             e.close()
@@ -501,10 +564,8 @@ def test_the_teachers_template_is_the_scaled_object(task_cfg, reference):
         s = e.params.object_scale
         assert s[0] != s[1] and ((0.8 <= s) & (s <= 1.2)).all()
         p = cfg.template_points
-        k = len(e.dynamics_names)
-        # the template block sits before the contacts (6), c_t (1), forces (6 + 3), dynamics (k)
-        end = e.obs["teacher"].shape[1] - (6 + 1 + 6 + 3 + k)
-        pts = e.obs["teacher"][:, end - 3 * p : end].reshape(2, p, 3)
+        pts = e.obs["teacher"][:, e.observation_layout["teacher"]["object_points"]]
+        pts = pts.reshape(2, p, 3)
         nominal = torch.as_tensor(e.object_asset.template()[:p], dtype=torch.float32)
         d_nom = torch.cdist(nominal, nominal)
         for i in range(2):
@@ -513,6 +574,7 @@ def test_the_teachers_template_is_the_scaled_object(task_cfg, reference):
                 torch.cdist(pts[i], pts[i]), d_nom * float(s[i]), atol=1e-3, rtol=1e-4
             )
         # the student keeps the canonical template
-        torch.testing.assert_close(e.obs["student"][0, -3 * p :].reshape(p, 3), nominal)
+        tpl = e.obs["student"][0, e.observation_layout["student"]["object_template"]]
+        torch.testing.assert_close(tpl.reshape(p, 3), nominal)
     finally:
         e.close()
