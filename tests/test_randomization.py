@@ -20,6 +20,7 @@ from sim.randomization import (
     delay_step_range,
     model_info,
     privileged_vector,
+    resample_envs,
     restitution_to_dampratio,
     sample_params,
 )
@@ -50,11 +51,63 @@ def _fresh(scene):
     return copy.copy(scene.model)
 
 
+#: tab:domain_rand, in the table's units.
+PAPER_ROBOT = {
+    "link_mass_scale": (0.9, 1.1),
+    "com_offset_m": (-0.02, 0.02),
+    "static_friction": (0.3, 1.6),
+    "dynamic_friction": (0.3, 1.2),
+    "joint_pos_offset_rad": (-0.01, 0.01),
+    "kp_scale": (0.9, 1.1),
+    "kd_scale": (0.9, 1.1),
+    "action_delay_ms": (40.0, 120.0),
+    "object_dynamic_friction": (0.3, 0.8),
+    "object_static_to_dynamic_ratio": (1.0, 2.0),
+    "object_restitution": (0.0, 0.2),
+    "terrain_scale": (0.8, 1.2),
+    "push_force_weight_frac": (0.2, 0.5),
+}
+PAPER_OBJECTS = {
+    "box": {"object_mass_kg": (1.0, 2.0), "object_scale": (0.5, 1.2)},
+    "cart": {
+        "object_mass_kg": (11.0, 13.0),
+        "wheel_mass_kg": (0.2, 0.4),
+        "wheel_joint_friction_nm": (0.01, 0.1),
+        "wheel_joint_damping": (0.01, 0.1),
+        "object_scale": (0.9, 1.1),
+    },
+    "skateboard": {
+        "object_mass_kg": (2.0, 5.0),
+        "wheel_mass_kg": (0.1, 0.2),
+        "wheel_armature_kg_m2": (0.0, 1e-4),
+        "wheel_joint_damping": (0.0, 1e-3),
+        "object_scale": (0.8, 1.1),
+    },
+}
+
+
+def test_paper_ranges_per_object_kind():
+    for kind, rows in PAPER_OBJECTS.items():
+        cfg = RandomizationConfig.paper(kind)
+        for name, rng in {**PAPER_ROBOT, **rows}.items():
+            assert getattr(cfg, name) == rng, (kind, name)
+        assert cfg.push_min_interval_s == 2.0 and cfg.redraw_per_episode
+        wheel_rows = {"wheel_mass_kg", "wheel_joint_friction_nm", "wheel_joint_damping"}
+        for name in wheel_rows | {"wheel_armature_kg_m2"}:
+            if name not in rows:
+                assert getattr(cfg, name) is None, (kind, name)
+    assert RandomizationConfig.paper("mesh") == RandomizationConfig.paper("box")
+    with pytest.raises(ConfigError, match="unknown object kind"):
+        RandomizationConfig.paper("sofa")
+
+
 def test_config_validation_names_field_and_range():
-    with pytest.raises(ConfigError, match=r"robot_friction.*low <= high"):
-        RandomizationConfig(robot_friction=(1.6, 0.3))
+    with pytest.raises(ConfigError, match=r"static_friction.*low <= high"):
+        RandomizationConfig(static_friction=(1.6, 0.3))
     with pytest.raises(ConfigError, match="object_restitution"):
         RandomizationConfig(object_restitution=(0.0, 1.5))
+    with pytest.raises(ConfigError, match="object_static_to_dynamic_ratio"):
+        RandomizationConfig(object_static_to_dynamic_ratio=(0.5, 2.0))
     with pytest.raises(ConfigError, match="push_duration_s"):
         RandomizationConfig(push_duration_s=0.0)
     with pytest.raises(ConfigError, match="kp_scale"):
@@ -64,49 +117,63 @@ def test_config_validation_names_field_and_range():
     assert delay_step_range((40.0, 120.0), 0.02) == (2, 6)
     d = RandomizationConfig.disabled()
     assert all(
-        getattr(d, f.name) is None for f in dataclasses.fields(d) if f.name != "push_duration_s"
+        getattr(d, f.name) is None
+        for f in dataclasses.fields(d)
+        if f.name not in ("push_duration_s", "redraw_per_episode")
     )
 
 
-def test_ranges_respected_and_seeded(box_scene):
-    info = model_info(box_scene)
-    cfg = RandomizationConfig()
-    p = sample_params(cfg, info, np.random.default_rng(3), 200)
-    q = sample_params(cfg, info, np.random.default_rng(3), 200)
+@pytest.mark.parametrize("seed", range(5))
+def test_draws_within_the_table_over_seeds(cart_scene, seed):
+    info = model_info(cart_scene)
+    cfg = RandomizationConfig.paper("cart")
+    p = sample_params(cfg, info, np.random.default_rng(seed), 300)
+    q = sample_params(cfg, info, np.random.default_rng(seed), 300)
     for f in dataclasses.fields(p):
         if f.name not in ("info", "randomize_friction"):
             np.testing.assert_array_equal(getattr(p, f.name), getattr(q, f.name))
     nb, nj = len(info.robot_body_ids), 29
-    assert p.robot_mass_scale.shape == (200, nb) and p.kp_scale.shape == (200, nj)
-    assert p.torso_com_offset_m.shape == (200, 3) and p.joint_offset_rad.shape == (200, nj)
-    for name in (
-        "robot_friction",
-        "robot_mass_scale",
-        "torso_com_offset_m",
-        "joint_offset_rad",
-        "kp_scale",
-        "kd_scale",
-        "object_friction",
-        "object_restitution",
-        "object_mass_scale",
-        "object_scale",
-        "wheel_frictionloss_scale",
-        "wheel_damping_scale",
-        "wheel_armature_kg_m2",
-    ):
-        lo, hi = getattr(cfg, name)
-        x = getattr(p, name)
+    assert p.link_mass_scale.shape == (300, nb) and p.kp_scale.shape == (300, nj)
+    assert p.com_offset_m.shape == (300, 3) and p.joint_offset_rad.shape == (300, nj)
+    drawn = {
+        "link_mass_scale": p.link_mass_scale,
+        "com_offset_m": p.com_offset_m,
+        "static_friction": p.static_friction,
+        "dynamic_friction": p.dynamic_friction,
+        "joint_pos_offset_rad": p.joint_offset_rad,
+        "kp_scale": p.kp_scale,
+        "kd_scale": p.kd_scale,
+        "object_dynamic_friction": p.object_dynamic_friction,
+        "object_static_to_dynamic_ratio": p.object_static_to_dynamic_ratio,
+        "object_restitution": p.object_restitution,
+        **{k: getattr(p, k) for k in PAPER_OBJECTS["cart"]},
+    }
+    for name, x in drawn.items():
+        lo, hi = (PAPER_ROBOT | PAPER_OBJECTS["cart"])[name]
         assert x.min() >= lo and x.max() <= hi and x.std() > 0, name
-    assert set(p.action_delay_steps.tolist()) == {2, 3, 4, 5, 6}
+    assert set(p.action_delay_steps.tolist()) == {2, 3, 4, 5, 6}  # 40-120 ms at 50 Hz
+    mu = p.object_static_friction
+    assert (mu >= 0.3).all() and (mu <= 1.6).all()
     vec, names = privileged_vector(p)
-    assert vec.shape == (200, len(names)) and vec.dtype == np.float32
-    assert np.isfinite(vec).all() and names[0] == "robot_friction"
-    assert "robot_mass_scale/pelvis" in names and "kp_scale/left_knee_joint" in names
+    assert vec.shape == (300, len(names)) and vec.dtype == np.float32
+    assert np.isfinite(vec).all() and names[0] == "static_friction"
+    assert "link_mass_scale/pelvis" in names and "kp_scale/left_knee_joint" in names
+    assert "joint_armature_scale/left_knee_joint" in names and "object_mass_kg" in names
     k = names.index("kd_scale/waist_yaw_joint")
     np.testing.assert_array_equal(vec[:, k], p.kd_scale[:, 12].astype(np.float32))
     assert len(set(names)) == len(names)
-    r = sample_params(cfg, info, np.random.default_rng(4), 200)
-    assert not np.array_equal(p.kp_scale, r.kp_scale)
+
+
+def test_resample_envs_redraws_only_those(cart_scene):
+    info = model_info(cart_scene)
+    cfg = RandomizationConfig.paper("cart")
+    rng = np.random.default_rng(0)
+    p = sample_params(cfg, info, rng, 6)
+    r = resample_envs(p, cfg, rng, np.array([1, 4]))
+    for f in ("static_friction", "object_mass_kg", "object_scale", "wheel_mass_kg"):
+        a, b = getattr(p, f), getattr(r, f)
+        assert (a[[0, 2, 3, 5]] == b[[0, 2, 3, 5]]).all() and (a[[1, 4]] != b[[1, 4]]).all(), f
+    assert (r.kp_scale[[0, 2, 3, 5]] == p.kp_scale[[0, 2, 3, 5]]).all()
 
 
 def test_disabled_gives_nominal_model(box_scene):
@@ -127,21 +194,23 @@ def test_disabled_gives_nominal_model(box_scene):
         "actuator_gainprm",
         "actuator_biasprm",
         "dof_damping",
+        "dof_armature",
         "qpos0",
         "body_subtreemass",
     ):
         np.testing.assert_allclose(getattr(m, key), getattr(m0, key), err_msg=key)
     vec, names = privileged_vector(p)
-    assert vec[0, names.index("robot_friction")] == pytest.approx(1.0)
+    assert vec[0, names.index("static_friction")] == pytest.approx(1.0)
 
 
 def test_applied_robot_values(box_scene):
     info = model_info(box_scene)
     p = sample_params(RandomizationConfig(), info, np.random.default_rng(1), 2)
-    p.robot_mass_scale[0] = 1.1
-    p.robot_mass_scale[1] = 0.9
+    p.link_mass_scale[0] = 1.1
+    p.link_mass_scale[1] = 0.9
     p.kp_scale[0] = 1.1
     p.kp_scale[1] = 1.0
+    p.joint_armature_scale[0] = 1.05
     m0 = box_scene.model
     ma, mb = _fresh(box_scene), _fresh(box_scene)
     apply_params(ma, p, 0)
@@ -151,11 +220,13 @@ def test_applied_robot_values(box_scene):
     total = m0.body_subtreemass[root]
     assert ma.body_subtreemass[root] == pytest.approx(1.1 * total)
     assert mb.body_subtreemass[root] == pytest.approx(0.9 * total)
+    rd = info.robot_dof_ids
+    np.testing.assert_allclose(ma.dof_armature[rd], 1.05 * m0.dof_armature[rd])
     rg = info.robot_geom_ids
-    np.testing.assert_allclose(ma.geom_friction[rg, 0], p.robot_friction[0])
+    np.testing.assert_allclose(ma.geom_friction[rg, 0], p.static_friction[0])
     assert (ma.geom_priority[rg] == 1).all() and (ma.geom_priority[info.object_geom_ids[0]] == 2)
     torso = info.torso_body_id
-    np.testing.assert_allclose(ma.body_ipos[torso], m0.body_ipos[torso] + p.torso_com_offset_m[0])
+    np.testing.assert_allclose(ma.body_ipos[torso], m0.body_ipos[torso] + p.com_offset_m[0])
     # kp: MuJoCo's actuator force for one position error scales with it.
     forces = []
     for m in (m0, ma):
@@ -164,7 +235,7 @@ def test_applied_robot_values(box_scene):
         mujoco.mj_forward(m, d)
         forces.append(d.actuator_force.copy())
     np.testing.assert_allclose(forces[1], 1.1 * forces[0], rtol=1e-9)
-    # The foot-floor contact uses the robot's friction (priority over the floor).
+    # The foot-floor contact uses the robot's (static) friction (priority over the floor).
     d = mujoco.MjData(ma)
     d.ctrl[:] = ma.qpos0[box_scene.joint_qpos_adr]
     mujoco.mj_step(ma, d, 10)
@@ -172,22 +243,28 @@ def test_applied_robot_values(box_scene):
     robot_contacts = [c for c in feet if c.geom1 in rg or c.geom2 in rg]
     assert robot_contacts
     for c in robot_contacts:
-        assert c.friction[0] == pytest.approx(p.robot_friction[0])
+        assert c.friction[0] == pytest.approx(p.static_friction[0])
 
 
 def test_applied_object_values_box(box_scene):
     info = model_info(box_scene)
     assert info.object_scalable and info.object_rest_drop_m > 0.1
     p = sample_params(RandomizationConfig(), info, np.random.default_rng(2), 1)
-    p.object_scale[0], p.object_mass_scale[0], p.object_restitution[0] = 1.2, 1.0, 0.3
+    p.object_scale[0], p.object_restitution[0] = 1.2, 0.3
+    p.object_mass_kg[0] = 1.7
     m0, m = box_scene.model, _fresh(box_scene)
     apply_params(m, p, 0)
     ob = info.object_body_ids[0]
     g = info.object_collision_geom_ids[0]
     np.testing.assert_allclose(m.geom_size[g], 1.2 * m0.geom_size[g])
-    assert m.body_mass[ob] == pytest.approx(1.2**3 * m0.body_mass[ob])
-    np.testing.assert_allclose(m.body_inertia[ob], 1.2**5 * m0.body_inertia[ob])
-    assert m.geom_friction[g, 0] == pytest.approx(p.object_friction[0])
+    # the table's absolute mass; inertia x s^2 at that mass (the shape scaled by s)
+    assert m.body_mass[ob] == pytest.approx(1.7)
+    np.testing.assert_allclose(
+        m.body_inertia[ob], 1.2**2 * m0.body_inertia[ob] * 1.7 / m0.body_mass[ob]
+    )
+    # static = ratio x dynamic is MuJoCo's one coefficient
+    mu = p.object_dynamic_friction[0] * p.object_static_to_dynamic_ratio[0]
+    assert m.geom_friction[g, 0] == pytest.approx(mu)
     assert m.geom_solref[g, 1] == pytest.approx(restitution_to_dampratio(0.3))
     assert 0.3 < restitution_to_dampratio(0.3) < 0.4 and restitution_to_dampratio(0.0) == 1
     # Still resting on the floor: the lowest point stays at the same height.
@@ -201,25 +278,40 @@ def test_applied_object_values_box(box_scene):
 
 def test_applied_object_values_cart_wheels(cart_scene):
     info = model_info(cart_scene)
-    assert len(info.object_hinge_dof_ids) == 4
-    p = sample_params(RandomizationConfig(), info, np.random.default_rng(5), 1)
+    assert len(info.object_hinge_dof_ids) == 4 and len(info.wheel_body_ids) == 4
+    p = sample_params(RandomizationConfig.paper("cart"), info, np.random.default_rng(5), 1)
     m0, m = cart_scene.model, _fresh(cart_scene)
     apply_params(m, p, 0)
-    dof = info.object_hinge_dof_ids
-    np.testing.assert_allclose(
-        m.dof_frictionloss[dof], m0.dof_frictionloss[dof] * p.wheel_frictionloss_scale[0]
-    )
-    np.testing.assert_allclose(m.dof_damping[dof], m0.dof_damping[dof] * p.wheel_damping_scale[0])
-    np.testing.assert_allclose(
-        m.dof_armature[dof], m0.dof_armature[dof] + p.wheel_armature_kg_m2[0]
-    )
+    dof = info.wheel_dof_ids
+    np.testing.assert_allclose(m.dof_frictionloss[dof], p.wheel_joint_friction_nm[0])
+    np.testing.assert_allclose(m.dof_damping[dof], p.wheel_joint_damping[0])
+    np.testing.assert_allclose(m.body_mass[info.wheel_body_ids], p.wheel_mass_kg[0])
     s = p.object_scale[0]
     wheel = info.object_body_ids[1]
     np.testing.assert_allclose(m.body_pos[wheel], s * m0.body_pos[wheel])
-    total = m0.body_subtreemass[info.object_body_ids[0]]
-    assert m.body_subtreemass[info.object_body_ids[0]] == pytest.approx(
-        total * p.object_mass_scale[0] * s**3
-    )
+    root = info.object_body_ids[0]
+    assert m.body_mass[root] == pytest.approx(p.object_mass_kg[0])
+    assert m.body_subtreemass[root] == pytest.approx(p.object_mass_kg[0] + 4 * p.wheel_mass_kg[0])
+
+
+def test_applied_object_values_skateboard(tmp_path):
+    from hoidata.objects.library import build_object
+
+    board = build_object("skateboard", tmp_path, seed=1, template_points=16)
+    scene = build_scene(SceneConfig(object_folder=board.folder))
+    info = model_info(scene)
+    assert len(info.wheel_body_ids) == 4 and len(info.wheel_dof_ids) == 4
+    # the trucks' pivots are hinges too, but not wheels: their joints keep their values
+    trucks = sorted(set(info.object_hinge_dof_ids.tolist()) - set(info.wheel_dof_ids.tolist()))
+    assert len(trucks) == 2
+    p = sample_params(RandomizationConfig.paper("skateboard"), info, np.random.default_rng(0), 1)
+    m0, m = scene.model, _fresh(scene)
+    apply_params(m, p, 0)
+    np.testing.assert_allclose(m.dof_armature[info.wheel_dof_ids], p.wheel_armature_kg_m2[0])
+    np.testing.assert_allclose(m.dof_damping[info.wheel_dof_ids], p.wheel_joint_damping[0])
+    np.testing.assert_allclose(m.dof_damping[trucks], m0.dof_damping[trucks])
+    assert m.body_mass[info.object_body_ids[0]] == pytest.approx(p.object_mass_kg[0])
+    assert 2.0 <= p.object_mass_kg[0] <= 5.0 and 0.8 <= p.object_scale[0] <= 1.1
 
 
 def test_action_delay_exact_k_steps():
@@ -259,16 +351,16 @@ def test_push_schedule_spacing_and_magnitude():
             gaps += (t - last[pushed])[torch.isfinite(last[pushed])].tolist()
             speeds += dv[pushed].norm(dim=1).tolist()
             last[pushed] = t
-    assert min(gaps) >= 2.0 - 1e-6 and max(gaps) <= 4.0 + dt + 1e-6
+    assert min(gaps) >= cfg.push_min_interval_s - 1e-6 and max(gaps) <= 4.0 + dt + 1e-6
     g_t = 9.81 * cfg.push_duration_s
     assert min(speeds) >= 0.2 * g_t - 1e-6 and max(speeds) <= 0.5 * g_t + 1e-6
     assert len(speeds) > 3 * n
-    off = PushSchedule(n, RandomizationConfig(push_body_weight=None), dt)
+    off = PushSchedule(n, RandomizationConfig(push_force_weight_frac=None), dt)
     assert not off.step()[0].any()
 
 
 def test_backend_per_env_models_and_push():
-    cfg = dataclasses.replace(RandomizationConfig(), robot_mass_scale=(1.05, 1.1))
+    cfg = dataclasses.replace(RandomizationConfig(), link_mass_scale=(1.05, 1.1))
     env = CpuBackend(2, randomization=cfg, seed=0)
     assert env.params is not None and env.models[0] is not env.models[1]
     assert env.models[0] is not env.model
@@ -323,7 +415,7 @@ def test_restitution_makes_the_object_bounce_higher(objects):
                 c = contacts[0]
                 # Object geoms have priority: the contact takes their solref and friction.
                 assert c.solref[1] == pytest.approx(restitution_to_dampratio(e))
-                assert c.friction[0] == pytest.approx(p.object_friction[0])
+                assert c.friction[0] == pytest.approx(p.object_static_friction[0])
             if v_in is not None:
                 v_out = max(v_out, d.qvel[dof])
             prev = d.qvel[dof]
@@ -507,15 +599,15 @@ def test_scaled_mesh_object_rests_and_rays_hit_its_scaled_top(flat_mesh_asset, s
     assert top == pytest.approx(0.002 + s * 0.2, abs=1e-6)  # the top face, at qpos0
 
 
-def test_mesh_object_mass_scale(mesh_asset):
+def test_mesh_object_mass(mesh_asset):
     scene = build_scene(SceneConfig(object_folder=mesh_asset.folder))
     info = model_info(scene)
     p = sample_params(RandomizationConfig(object_scale=None), info, np.random.default_rng(0), 8)
-    assert (p.object_scale == 1.0).all() and p.object_mass_scale.std() > 0
+    assert (p.object_scale == 1.0).all() and p.object_mass_kg.std() > 0
     m = _fresh(scene)
     apply_params(m, p, 3)
     ob = info.object_body_ids[0]
-    assert m.body_mass[ob] == pytest.approx(scene.model.body_mass[ob] * p.object_mass_scale[3])
+    assert m.body_mass[ob] == pytest.approx(p.object_mass_kg[3])
     np.testing.assert_array_equal(m.geom_size, scene.model.geom_size)
     np.testing.assert_array_equal(m.mesh_vert, scene.model.mesh_vert)
 

@@ -578,3 +578,62 @@ def test_the_teachers_template_is_the_scaled_object(task_cfg, reference):
         torch.testing.assert_close(tpl.reshape(p, 3), nominal)
     finally:
         e.close()
+
+
+def test_dynamics_are_redrawn_at_each_reset(task_cfg, reference):
+    from sim.task import training_config
+
+    cfg = training_config(1, task_cfg.motions, object_kind="mesh", cache_dir=task_cfg.cache_dir)
+    assert cfg.randomization is not None and cfg.randomization.redraw_per_episode
+    assert cfg.rewards == rw.stage_weights(1) and cfg.depth.zero_fill
+    e = TrackingEnv(cfg, 3, seed=2, references=[reference])
+    try:
+        lay = e.observation_layout["teacher"]["dynamics"]
+        before = e.obs["teacher"][:, lay].clone()
+        mass = [float(e.backend.models[i].body_mass[1]) for i in range(3)]
+        e.reset([1])
+        after = e.obs["teacher"][:, lay]
+        assert torch.equal(after[[0, 2]], before[[0, 2]])
+        assert not torch.equal(after[1], before[1])
+        # the simulated model of env 1 changed with its observed dynamics
+        assert float(e.backend.models[1].body_mass[1]) != mass[1]
+        assert float(e.backend.models[0].body_mass[1]) == mass[0]
+        ratio = e.params.link_mass_scale[1, 0]
+        nominal = e.backend.model.body_mass[1]
+        assert float(e.backend.models[1].body_mass[1]) == pytest.approx(nominal * ratio)
+        # the delays follow the new draws
+        assert int(e._delay.delays[1]) == int(e.params.action_delay_steps[1])
+    finally:
+        e.close()
+
+
+def test_rsl_rl_on_policy_runner_drives_the_env(task_cfg, reference):
+    """A few iterations of rsl-rl-lib 5.5.1's stock OnPolicyRunner with a tiny MLP (CPU)."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    from sim.task import training_config
+
+    cfg = training_config(1, task_cfg.motions, object_kind="mesh", cache_dir=task_cfg.cache_dir)
+    e = TrackingEnv(cfg, 4, seed=0, references=[reference])
+    train = {
+        "num_steps_per_env": 8,
+        "save_interval": 100,
+        "obs_groups": {"actor": ["teacher"], "critic": ["critic"]},
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 2},
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": [16],
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5},
+        },
+        "critic": {"class_name": "MLPModel", "hidden_dims": [16]},
+        "multi_gpu": None,
+    }
+    try:
+        runner = OnPolicyRunner(e, train, log_dir=None, device="cpu")
+        before = [p.detach().clone() for p in runner.alg.actor.parameters()]
+        runner.learn(3)
+        assert runner.current_learning_iteration == 2
+        after = list(runner.alg.actor.parameters())
+        assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+    finally:
+        e.close()
