@@ -21,9 +21,10 @@ class SimCommand:
     references (OUT/<clip>.npz and OUT/<clip>.rollout*.npz, which `vaic view OUT` compares)
     with OUT/<clip>.rollout.json, and prints a summary table."""
 
-    action: Annotated[Literal["play", "rollout"], tyro.conf.Positional]
-    """play: replay references in the viewer; rollout: run a policy and write the rollout."""
-    motions: Annotated[tuple[Path, ...], tyro.conf.Positional]
+    action: Annotated[Literal["play", "rollout", "config"], tyro.conf.Positional]
+    """play: replay references in the viewer; rollout: run a policy and write the rollout;
+    config: print the resolved training task configuration (no motions needed)."""
+    motions: Annotated[tuple[Path, ...], tyro.conf.Positional] = ()
     """Retargeted motion files (`vaic retarget` outputs; `<clip>.commands.npz` beside them
     is used when present). They must share one object."""
     out: Path = Path("out/sim")
@@ -57,6 +58,12 @@ class SimCommand:
     """play: viewer address."""
     port: int = 8080
     """play: viewer port."""
+    stage: Literal[1, 2] = 1
+    """config: the training stage (1: teacher, 2: student)."""
+    object: Literal["box", "cart", "skateboard"] = "box"
+    """config: the object kind whose randomization rows are printed."""
+    json: bool = False
+    """config: print JSON (rewards, randomization, observations) instead of tables."""
 
 
 def _task_cfg(cmd: SimCommand):
@@ -99,6 +106,8 @@ def _check(cmd: SimCommand) -> None:
 
 def run_sim(cmd: SimCommand) -> int:
     """Run `vaic sim`; returns the exit code."""
+    if cmd.action == "config":
+        return _config(cmd)
     _check(cmd)
     if cmd.action == "play":
         return _play(cmd)
@@ -171,3 +180,39 @@ def _play(cmd: SimCommand) -> int:
     from vaic.view_cli import ViewCommand, run_view
 
     return run_view(ViewCommand(paths=(str(cmd.out),), host=cmd.host, port=cmd.port))
+
+
+def _config(cmd: SimCommand) -> int:
+    import json
+
+    from sim.config_report import resolved_config
+
+    report = resolved_config(cmd.stage, cmd.object)
+    if cmd.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    t = Table(title=f"rewards, stage {cmd.stage} (tab:rewards)")
+    for col in ("term", "section", "weight", "paper", "params"):
+        t.add_column(col)
+    for name, r in report["rewards"].items():
+        params = ", ".join(f"{k}={v:g}" for k, v in r["params"].items())
+        t.add_row(name, r["section"], f"{r['weight']:g}", f"{r['paper_weight']:g}", params)
+    console.print(t)
+    t = Table(title=f"randomization, {cmd.object} (tab:domain_rand)")
+    t.add_column("parameter")
+    t.add_column("range")
+    for name, v in report["randomization"].items():
+        t.add_row(name, str(v))
+    console.print(t)
+    t = Table(title="observations (tab:obs_space)")
+    for col in ("group", "term", "slice", "noise sigma"):
+        t.add_column(col)
+    for g, o in report["observations"].items():
+        for name, (a, b) in o["terms"].items():
+            t.add_row(g, name, f"[{a}, {b})", f"{o['noise'].get(name, 0.0):g}")
+    console.print(t)
+    return 0
