@@ -97,7 +97,10 @@ class ContactLabels:
         """(T, 4) bool: left hand, right hand, left foot, right foot (`EFFECTORS`) touch the
         object (a hand: any of its bodies; a foot: its ankle-roll link)."""
         index = {n: k for k, n in enumerate(self.robot_body_names)}
-        feet = [self.body_object_contact[:, index[n]] for n in self.foot_bodies]
+        none = np.zeros(self.num_frames, dtype=bool)
+        feet = [
+            self.body_object_contact[:, index[n]] if n in index else none for n in self.foot_bodies
+        ]
         return np.stack([*self.hand_object_contact.T, *feet], axis=1).astype(bool)
 
     @property

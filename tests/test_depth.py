@@ -131,8 +131,19 @@ def _noise_cfg(**kw) -> DepthCameraConfig:
     return DepthCameraConfig(noise=DepthNoiseConfig(**kw))
 
 
+def test_normalized_output_in_100_levels():
+    """The paper: quantized into 100 bins after clamping to [0.1, 3.0] m and normalizing."""
+    noise = DepthNoise(_noise_cfg(dropout_prob=0.0, gaussian_sigma_m=0.0), seed=3)
+    clean = np.linspace(-1.0, 5.0, 36 * 64).reshape(36, 64).astype(np.float32)
+    d = noise.corrupt(clean)
+    assert d.min() == 0.0 and d.max() == pytest.approx(1.0)
+    np.testing.assert_allclose(d * 99, np.round(d * 99), atol=1e-4)
+    metres = DepthNoise(_noise_cfg(dropout_prob=0.0, gaussian_sigma_m=0.0, normalize=False), 3)
+    np.testing.assert_allclose(d, (metres.corrupt(clean) - 0.1) / 2.9, atol=1e-6)
+
+
 def test_clamp_quantize_dropout_bias():
-    cfg = _noise_cfg()
+    cfg = _noise_cfg(normalize=False)
     noise = DepthNoise(cfg, seed=3)
     assert -0.15 <= noise.bias_m <= 0.15
     clean = np.linspace(-1.0, 5.0, 36 * 64).reshape(36, 64).astype(np.float32)
@@ -168,16 +179,25 @@ def test_quantization_and_clamp_without_noise():
     )
 
 
-def test_delay_within_zero_to_four_frames():
+def test_delay_per_episode_within_zero_to_four_frames_and_monotonic():
     cfg = _noise_cfg()
     noise = DepthNoise(cfg, seed=1)
-    for k in range(10):  # frame k holds value k
-        noise.push(k / 60, np.full((36, 64), float(k), np.float32))
     delays = []
-    for _ in range(500):
-        frame = noise.read(9 / 60 + 0.001)  # latest at or before: frame 9
-        delays.append(9 - int(frame[0, 0]))
-        assert delays[-1] == noise.last_delay
+    for seed in range(60):
+        noise.reset(seed)
+        for k in range(10):  # frame k holds value k
+            noise.push(k / 60, np.full((36, 64), float(k), np.float32))
+        seen = []
+        for _ in range(5):
+            frame = noise.read(9 / 60 + 0.001)  # latest at or before: frame 9
+            seen.append(9 - int(frame[0, 0]))
+            assert seen[-1] == noise.last_delay == noise.delay
+        assert len(set(seen)) == 1  # one delay per episode
+        delays.append(seen[0])
+        # frames never go back in time as the policy's time advances
+        times = np.arange(2, 12) / 60 + 0.001  # the buffer keeps frames 2..9
+        values = [noise.read(t)[0, 0] for t in times]
+        assert all(b >= a for a, b in zip(values, values[1:], strict=False))
     assert set(delays) == {0, 1, 2, 3, 4}
     assert noise.read(-0.01) is None
     # Without delay: the latest frame at or before the time, never a later one.
