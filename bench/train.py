@@ -3,6 +3,12 @@ OMOMO clip for a fixed wall-clock budget, against the zero-action policy, in the
 
     python bench/train.py [--envs 32] [--budget-min 20] [--out DIR] [--clip PT]
                           [--motion NPZ] [--threads 1] [--baseline-steps 400] [--json PATH]
+                          [--backend cpu|warp] [--device cpu|cuda]
+
+On a GPU machine (the Warp backend at the paper's 4096 envs, about 8 minutes):
+
+    python bench/train.py --backend warp --device cuda --envs 4096 --budget-min 8 \
+        --baseline-steps 0 --motion MOTION.npz --out $OUT/bench --json $OUT/bench.json
 
 - The clip is retargeted once (the default pipeline) into DIR/motions unless --motion
   names a motion file.
@@ -83,6 +89,8 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="simulation threads")
     parser.add_argument("--baseline-steps", type=int, default=400)
     parser.add_argument("--no-randomize", action="store_true")
+    parser.add_argument("--backend", choices=["cpu", "warp"], default="cpu")
+    parser.add_argument("--device", default="cpu", help="torch device (cuda with --backend warp)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
 
@@ -117,10 +125,17 @@ def main(argv=None) -> int:
     )
     torch.set_num_threads(cfg.torch_threads)
     cache = out / "cache"
-    console.print(f"zero-action baseline: {args.baseline_steps} steps x {args.envs} envs")
-    env0 = build_env(cfg, [motion], cache_dir=cache)
-    baseline = zero_action_baseline(env0, args.baseline_steps)
-    env0.close()
+    baseline = {
+        "mean_reward": None,
+        "mean_episode_length": None,
+        "episodes": 0,
+        "env_steps_per_s": float("nan"),
+    }
+    if args.baseline_steps > 0:
+        console.print(f"zero-action baseline: {args.baseline_steps} steps x {args.envs} envs")
+        env0 = build_env(cfg, [motion], cache_dir=cache)
+        baseline = zero_action_baseline(env0, args.baseline_steps)
+        env0.close()
     run = out / "run"
     if (run / "stage1").exists():
         import shutil
