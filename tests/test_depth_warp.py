@@ -131,7 +131,7 @@ def test_box_in_view_matches_cpu(tmp_path):
 
 
 def test_noise_statistics(g1):
-    cfg = DepthCameraConfig()
+    cfg = DepthCameraConfig(noise=DepthNoiseConfig(normalize=False))  # metres
     cam = WarpDepthCamera(g1, cfg, seed=3)
     assert (cam.bias_m.abs() <= 0.15).all()
     clean = np.clip(cam.render().numpy(), 0.1, 3.0)
@@ -187,10 +187,16 @@ def test_delay_clock_determinism_zero_fill(g1):
             obs = cam.observe(t)
             latest = int(cam.num_rendered[0])
             got = np.rint((obs[:, 0, 0, 0].numpy() - 0.1) / 0.01).astype(int)  # frame index
-            delays.extend((latest - got).tolist())
+            delays.append((latest - got).tolist())
             assert (cam.last_delay.numpy() == latest - got).all()
     assert 55 <= int(cam.num_rendered[0]) <= 61  # 60 Hz on a 5 ms clock
-    assert set(delays) == {0, 1, 2, 3, 4}
+    # one delay per env and episode (frames never go back in time), drawn in 0..4
+    assert all(d == delays[0] for d in delays) and delays[0] == cam.delay.tolist()
+    drawn = set()
+    for _ in range(30):
+        cam.reset()
+        drawn |= set(cam.delay.tolist())
+    assert drawn == {0, 1, 2, 3, 4}
     # determinism: the same seed gives the same noisy observations, another seed others
     obs = []
     for seed in (7, 7, 8):

@@ -244,7 +244,7 @@ def randomized(cart_scene):
     from sim.randomization import RandomizationConfig
 
     wp.config.quiet = True
-    cfg = RandomizationConfig()
+    cfg = RandomizationConfig.paper("cart")
     g = WarpBackend(N, scene=cart_scene, seed=7, device=_device(), randomization=cfg)
     c = CpuBackend(N, scene=cart_scene, seed=7, randomization=cfg)
     return g, c
@@ -393,7 +393,7 @@ def test_mesh_object_scale_is_refused(tmp_path):
         WarpBackend(N, scene=mesh_scene, device=_device(), randomization=RandomizationConfig())
     cfg = RandomizationConfig(object_scale=None)
     g = WarpBackend(N, scene=mesh_scene, seed=3, device=_device(), randomization=cfg)
-    assert (g.params.object_scale == 1).all() and g.params.object_mass_scale.std() > 0
+    assert (g.params.object_scale == 1).all() and g.params.object_mass_kg.std() > 0
     c = CpuBackend(N, scene=mesh_scene, seed=3, randomization=cfg)
     np.testing.assert_array_equal(c.models[1].mesh_vert, mesh_scene.model.mesh_vert)
     with pytest.raises(ConfigError, match="object_scale"):
