@@ -276,3 +276,30 @@ def test_step_timer_counts_the_simulator(motion, cache):
     env = StepTimer(build_env(_cfg(1), [motion], cache_dir=cache))
     env.step(torch.zeros(ENVS, 23))
     assert env.pop() > 0 and env.pop() == 0
+
+
+def test_each_stage1_loss_decreases_on_a_fixed_rollout(motion, cache):
+    from policy.layout import layout_from_env
+    from policy.runner import VaicRunner
+    from policy.train import runner_config
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(_cfg(1), ppo=dataclasses.replace(_cfg(1).ppo, schedule="fixed"))
+    env = build_env(cfg, [motion], cache_dir=cache)
+    obs = env.get_observations()
+    layout = layout_from_env(obs, env.observation_layout)
+    alg = VaicRunner(env, runner_config(cfg, layout), log_dir=None, device="cpu").alg
+    with torch.inference_mode():
+        for _ in range(cfg.ppo.num_steps_per_env):
+            a = alg.act(obs)
+            obs, rew, done, extras = env.step(a)
+            alg.process_env_step(obs, rew, done, extras)
+        alg.compute_returns(obs)
+    alg.actor.update_normalization(alg.storage.observations.flatten(0, 1))
+    teacher = [alg._teacher_update() for _ in range(4)]
+    student = [alg._student_update() for _ in range(4)]
+    # the returns are O(100): the critic moves slowly at lr 3e-4, but it moves down
+    assert teacher[-1]["value"] < teacher[0]["value"]
+    assert teacher[-1]["surrogate"] < teacher[0]["surrogate"]
+    for key in ("object", "privileged", "distill"):
+        assert student[-1][key] < 0.8 * student[0][key], (key, [s[key] for s in student])
