@@ -38,7 +38,7 @@ from torch import Tensor
 from commands.stream import POLICY_FPS
 from hoidata.errors import ConfigError
 from hoidata.objects.library import ObjectAsset, build_object, load_object
-from hoidata.rotations_torch import quat_apply, quat_apply_inverse
+from hoidata.rotations_torch import quat_apply, quat_apply_inverse, quat_to_matrix
 from sim import observations as obs_terms
 from sim import rewards as rw
 from sim import terminations as term
@@ -351,6 +351,9 @@ class TrackingEnv:
         self._upper_sim = self._robot_bodies[upper]
         self._lower_ref = torch.tensor([ref_names.index(robot_names[k]) for k in lower], device=dev)
         self._upper_ref = torch.tensor([ref_names.index(robot_names[k]) for k in upper], device=dev)
+        self._body_sim = torch.cat([self._upper_sim, self._lower_sim])
+        self._body_ref = torch.cat([self._upper_ref, self._lower_ref])
+        self._n_upper = len(upper)
         self._object_body = None if scene.object_body_id is None else scene.object_body_id - 1
         self._object_dof = None
         if scene.object_body_id is not None:
@@ -426,6 +429,7 @@ class TrackingEnv:
             teacher_object_sigma=cfg.teacher_object_noise,
             teacher_contact_sigma=cfg.teacher_contact_noise,
         )
+        self._noise = {(t.group, t.name): t.noise_sigma for t in self.observation_terms}
         layout = obs_terms.layout_of(self.observation_terms)
         d = cfg.depth
         layout["depth"] = {"depth": slice(0, d.height * d.width)}
@@ -535,7 +539,10 @@ class TrackingEnv:
             extras["episode_length"] = ep["/episode_length"]
             self._reset_envs(done_ids)
             self.state = self._state()
-        self.obs = self._observe(self.state, reset_ids=done_ids)
+        # no env was reset: the reference at the new frame is the one the rewards used
+        self.obs = self._observe(
+            self.state, reset_ids=done_ids, ref=None if done_ids.numel() else ref
+        )
         return self.obs, reward, done, extras
 
     def close(self) -> None:
@@ -731,11 +738,13 @@ class TrackingEnv:
         foot_height = foot_pos[..., 2] - terrain_height_torch(self.terrain, foot_pos[..., :2])
         cmd = ref["command_v"]
 
-        def rel(pos_w: Tensor, rp: Tensor, rq: Tensor) -> Tensor:
-            return obs_terms.points_b(rp, rq, pos_w).reshape(pos_w.shape)
-
-        ref_body = ref["body_pos_w"]
         rp, rq = ref["root_pos_w"], ref["root_quat_w"]
+        # every tracked body in its own root frame, one rotation each (matrices: one matmul)
+        rot = quat_to_matrix(root_quat)
+        rot_ref = quat_to_matrix(rq)
+        body_b = (body_pos[:, self._body_sim] - root_pos[:, None]) @ rot
+        ref_b = (ref["body_pos_w"][:, self._body_ref] - rp[:, None]) @ rot_ref
+        nu = self._n_upper
         tau_pd = self._kp * (s.joint_targets.to(dev) - q) - self._kd * qd
         terms = {
             "lin_vel": rw.lin_vel(root_lin, root_quat, cmd[:, :2], p.sigma_lin_vel),
@@ -757,16 +766,8 @@ class TrackingEnv:
         terms |= {
             "joint_pos": rw.joint_pos(q, ref["joint_pos"], p.sigma_joint_pos),
             "joint_vel": rw.joint_vel(qd, ref["joint_vel"], p.sigma_joint_vel),
-            "upper_body_pos": rw.upper_body_pos(
-                rel(body_pos[:, self._upper_sim], root_pos, root_quat),
-                rel(ref_body[:, self._upper_ref], rp, rq),
-                p.sigma_pos,
-            ),
-            "lower_body_pos": rw.lower_body_pos(
-                rel(body_pos[:, self._lower_sim], root_pos, root_quat),
-                rel(ref_body[:, self._lower_ref], rp, rq),
-                p.sigma_pos,
-            ),
+            "upper_body_pos": rw.upper_body_pos(body_b[:, :nu], ref_b[:, :nu], p.sigma_pos),
+            "lower_body_pos": rw.lower_body_pos(body_b[:, nu:], ref_b[:, nu:], p.sigma_pos),
             "root_pos": rw.root_pos(root_pos, rp, p.sigma_pos),
             "root_ori": rw.root_ori(root_quat, rq, p.sigma_ori),
             "feet_air_time": rw.feet_air_time(
@@ -800,9 +801,12 @@ class TrackingEnv:
 
     # -- observations ------------------------------------------------------------------
 
-    def _observe(self, s, reset_ids: Tensor, advance: bool = True) -> TensorDict:
+    def _observe(
+        self, s, reset_ids: Tensor, advance: bool = True, ref: dict[str, Tensor] | None = None
+    ) -> TensorDict:
         """The observations of state `s`. `advance`: a policy step passed (the histories
-        shift by one); the histories of `reset_ids` restart from `s` either way."""
+        shift by one); the histories of `reset_ids` restart from `s` either way. `ref`: the
+        reference at the current frames, when the caller has it."""
         cfg, dev = self.cfg, self.device
         n = self.num_envs
         root_pos, root_quat = s.body_pos_w[:, 0].to(dev), s.body_quat_w[:, 0].to(dev)
@@ -810,7 +814,7 @@ class TrackingEnv:
         root_ang = s.body_ang_vel_w[:, 0].to(dev)
         joint_pos, joint_vel = s.joint_pos.to(dev), s.joint_vel.to(dev)
         joint_pos = joint_pos + self._joint_offset
-        noise = {(t.group, t.name): t.noise_sigma for t in self.observation_terms}
+        noise = self._noise
         proprio = obs_terms.proprioception(joint_pos, joint_vel, root_quat, self._default_joint_pos)
         noisy = obs_terms.gaussian_noise(proprio, noise["student", "proprio_history"], self._gen)
         if advance:
@@ -821,16 +825,24 @@ class TrackingEnv:
         if reset_ids.numel():
             self._hist[reset_ids] = proprio[reset_ids, None]
             self._student_hist[reset_ids] = noisy[reset_ids, None]
-        ref = self._ref(self.frame)
+        ref = self._ref(self.frame) if ref is None else ref
         fut = self._ref(self.frame[:, None] + self._future[None])
         phase = self.frame.float() / (self.lib.lengths[self.motion] - 1).clamp(min=1).float()
         root_vel_b = obs_terms.root_velocity_b(root_quat, root_lin, root_ang)
+        rot = quat_to_matrix(root_quat)  # root -> world; row vectors v_w @ rot are v_b
+
+        def to_root(points_w: Tensor) -> Tensor:  # (N, K, 3) world points -> (N, 3K) root
+            return ((points_w - root_pos[:, None]) @ rot).reshape(n, -1)
+
+        def axes_root(v_w: Tensor) -> Tensor:  # (N, K, 3) world vectors -> (N, 3K) root axes
+            return (v_w @ rot).reshape(n, -1)
+
         robot = self._robot_bodies
         k, e = len(cfg.future_steps), len(EFFECTOR_BODIES)
         if self._has_object(ref):
             op, oq, ov, ow = self._object_pose(s)
             obj = obs_terms.object_state_b(root_pos, root_quat, op, oq, ov, ow)
-            points = obs_terms.points_b(root_pos, root_quat, self._object_points_w(op, oq))
+            points = to_root(self._object_points_w(op, oq))
             # future reference contacts carried onto the object as it is now
             q_now = oq[:, None, :].expand(-1, k, -1).reshape(n * k, 4)
             p_now = op[:, None, :].expand(-1, k, -1).reshape(n * k, 3)
@@ -852,11 +864,13 @@ class TrackingEnv:
             "teacher": {
                 "proprio_history": self._hist.reshape(n, -1),
                 "root_velocity": root_vel_b,
-                "body_velocity": obs_terms.body_velocities_b(
-                    root_quat,
-                    s.body_lin_vel_w[:, robot].to(dev),
-                    s.body_ang_vel_w[:, robot].to(dev),
-                ),
+                "body_velocity": torch.cat(
+                    [
+                        s.body_lin_vel_w[:, robot].to(dev) @ rot,
+                        s.body_ang_vel_w[:, robot].to(dev) @ rot,
+                    ],
+                    -1,
+                ).reshape(n, -1),
                 "reference": obs_terms.future_reference(
                     root_pos,
                     root_quat,
@@ -871,7 +885,7 @@ class TrackingEnv:
                 ),
                 "object_points": points,
                 "contact_positions": obs_terms.gaussian_noise(
-                    obs_terms.points_b(root_pos, root_quat, targets),
+                    to_root(targets),
                     noise["teacher", "contact_positions"],
                     self._gen,
                 ),
@@ -879,8 +893,8 @@ class TrackingEnv:
                 "contact_phase": ref["contact_phase"][:, None],
                 "applied_actions": self._applied,
                 "joint_torques": s.joint_torque.to(dev),
-                "effector_forces": obs_terms.forces_b(root_quat, forces),
-                "push_velocity": quat_apply_inverse(root_quat, self._push_dv),
+                "effector_forces": axes_root(forces),
+                "push_velocity": axes_root(self._push_dv[:, None]),
                 "height_scan": scan,
                 "dynamics": self._dynamics,
             },
