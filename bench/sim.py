@@ -19,10 +19,12 @@ Rows, for each number of envs N (docs/sim.md, "Benchmark"):
 - `bare mj_step loop (task scene)`: the task's scene (the G1 and the object), replaying the
   ctrl of the timed `TrackingEnv.step, no depth` run from the same states (the task's
   resets are restored untimed), so the task rows compare like with like.
-- `TrackingEnv.step, no depth` / `TrackingEnv.step + depth`: the full task (observations,
-  rewards, terminations and resets in torch) on the sub3_largebox_003 motion, retargeted
-  once into a temporary folder, with `DepthCameraConfig(zero_fill=True)` / the real camera,
-  random actions N(0, 0.05).
+- `TrackingEnv.step, no depth` / `TrackingEnv.step + depth`: the full task (every
+  observation term of tab:obs_space, the 21 reward terms of tab:rewards, terminations and
+  resets in torch) on the sub3_largebox_003 motion, retargeted once into a temporary folder,
+  with `DepthCameraConfig(zero_fill=True)` / the real camera, random actions N(0, 0.05).
+  Their "task overhead ms/step" column is (task seconds - task-scene bare seconds) / steps:
+  the fixed per-step cost of the task around the physics (all envs together).
 
 The backend rows run `--steps` policy steps, best of `--repeat` (ours and the bare loop
 interleaved); the depth and task rows
@@ -342,7 +344,12 @@ def bench_task(
                 )
             )
             for what, _ in variants:
-                rows.append(_row(num_envs, what, n_steps, measured[what], limit))
+                # the fixed cost of the task around the physics: torch observations, rewards,
+                # terminations, resets, per policy step (all envs together)
+                over = 1000.0 * (measured[what] - measured[TASK_BARE]) / k
+                rows.append(
+                    _row(num_envs, what, n_steps, measured[what], limit, overhead_ms_per_step=over)
+                )
     return rows
 
 
@@ -363,6 +370,7 @@ def print_table(rows: list[dict]) -> None:
     table.add_column("what")
     table.add_column("steps/s", justify="right")
     table.add_column("% of bare", justify="right")
+    table.add_column("task overhead ms/step", justify="right")
     last = None
     for r in sorted(rows, key=lambda r: r["envs"]):  # stable: keeps each env count's order
         if last is not None and r["envs"] != last:
@@ -375,6 +383,7 @@ def print_table(rows: list[dict]) -> None:
             r["what"] + note,
             f"{r['steps_per_s']:.0f}",
             "-" if pct is None else f"{pct:.0f}%",
+            f"{r['overhead_ms_per_step']:.1f}" if "overhead_ms_per_step" in r else "",
         )
     Console().print(table)
 
