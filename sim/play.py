@@ -41,7 +41,7 @@ def replay_reference(env: TrackingEnv, index: int) -> tuple[RobotMotion, dict]:
     floor_pen = np.zeros(t)
     obj_pen = np.zeros(t)
     frames = torch.arange(t, device=env.device)
-    qpos_all, qvel_all = env.reference_state(env._ref(frames, torch.full_like(frames, index)))
+    qpos_all, qvel_all = env.reference_state(env.reference(frames, torch.full_like(frames, index)))
     qpos_all, qvel_all = qpos_all.cpu().numpy(), qvel_all.cpu().numpy()
     for k in range(t):
         d.qpos[:] = qpos_all[k]

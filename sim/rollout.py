@@ -62,7 +62,7 @@ def make_policy(
         act = torch.as_tensor(env.backend.scene.action_joint_ids, device=env.device)
 
         def track(obs):
-            ref = env._ref(env.frame + 1)
+            ref = env.reference(env.frame + 1)
             return (ref["joint_pos"] - env.state.joint_pos.to(env.device))[:, act]
 
         return track
@@ -192,8 +192,8 @@ def rollout_motion(env: TrackingEnv, rollout: Rollout, i: int, settings: dict) -
     nb = len(ref.body_names)
     nq_robot = 7 + len(ref.joint_names)
     obj = {}
-    if env._object_body is not None and m is not None and m.has_object:
-        o = env._object_body
+    if env.object_body_index is not None and m is not None and m.has_object:
+        o = env.object_body_index
         obj = {
             "object_name": m.object_name,
             "object_pos_w": rollout.body_pos_w[i][:, o].astype(np.float64),
@@ -232,8 +232,8 @@ def tracking_errors(env: TrackingEnv, rollout: Rollout, i: int) -> dict[str, flo
             ).mean()
         ),
     }
-    if env._object_body is not None and ref.has_object:
-        o = env._object_body
+    if env.object_body_index is not None and ref.has_object:
+        o = env.object_body_index
         err = rollout.body_pos_w[i][:, o] - ref.object_pos_w[frames].numpy()
         out["object_pos_error_m"] = float(np.linalg.norm(err, axis=1).mean())
     return out

@@ -569,6 +569,17 @@ class TrackingEnv:
 
     # -- reference lookups -------------------------------------------------------------
 
+    @property
+    def object_body_index(self) -> int | None:
+        """The object's index on the state's body axis (None without an object)."""
+        return self._object_body
+
+    def reference(self, frame: Tensor, motion: Tensor | None = None) -> dict[str, Tensor]:
+        """The reference at `frame` (N,) or (N, K) of each env's motion (or of `motion`):
+        joint_pos, joint_vel, body_pos_w, root_*, effector_pos_w, command_v, contact_phase,
+        foot_contact, effector_contact, object_* (frames clamped to each clip)."""
+        return self._ref(frame, motion)
+
     def _ref(self, frame: Tensor, motion: Tensor | None = None) -> dict[str, Tensor]:
         """The reference at `frame` (N,) or (N, K) of each env's motion."""
         motion = self.motion if motion is None else motion
