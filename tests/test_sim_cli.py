@@ -45,7 +45,7 @@ def test_rollout_writes_reference_and_ghost_tracks_for_the_viewer(motion_path, t
         np.testing.assert_allclose(ghost.body_pos_w[0], ref.body_pos_w[0], atol=2e-3)
         np.testing.assert_allclose(ghost.object_pos_w[0], ref.object_pos_w[0], atol=1e-4)
         assert e["ended_by"] in ("fell", "object lost", "clip end", "step limit")
-        assert "alive" in e["reward_sums"] and e["root_pos_error_m"] >= 0
+        assert "survival" in e["reward_sums"] and e["root_pos_error_m"] >= 0
     # the viewer groups them: the reference is the main track, the rollouts its ghosts
     from web.catalog import Catalog
 

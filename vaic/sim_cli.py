@@ -77,8 +77,18 @@ def _task_cfg(cmd: SimCommand):
         object_mass_kg=cmd.object_mass_kg,
         random_start=cmd.random_start,
         depth=DepthCameraConfig(zero_fill=not cmd.depth),
-        randomization=RandomizationConfig() if cmd.randomize else None,
+        randomization=RandomizationConfig.paper(_object_kind(cmd)) if cmd.randomize else None,
     )
+
+
+def _object_kind(cmd: SimCommand) -> str:
+    """The kind whose tab:domain_rand rows apply: the asset's, or 'mesh' (the motion's own)."""
+    if cmd.object_folder is None:
+        return "mesh"
+    from hoidata.objects.library import load_object
+
+    kind = load_object(cmd.object_folder).kind
+    return kind if kind in ("box", "cart", "skateboard") else "mesh"
 
 
 def _check(cmd: SimCommand) -> None:
