@@ -105,7 +105,7 @@ def test_a_policy_for_another_width_and_an_out_folder_over_the_input(motion_path
     # exported for the student's width, given the teacher's: a clear error naming the file
     code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--obs-group", "teacher", "--max-steps", "2"])  # fmt: skip
     err = capsys.readouterr().err
-    assert code == 2 and str(policy) in err and "'teacher' observations of shape (1, 1008)" in err
+    assert code == 2 and str(policy) in err and "'teacher' observations of shape (1, 1233)" in err
     # writing OUT/<clip>.npz over the input motion itself is refused, before anything is written
     before = motion_path.read_bytes()
     for action in ("rollout", "play"):
