@@ -208,7 +208,8 @@ class TrainResult:
 
     stage_dir: Path
     checkpoint: Path
-    iterations_done: int
+    last_iteration: int
+    """The last iteration completed (or cut short, when interrupted)."""
     interrupted: bool
     metrics: list[dict]
     curves_png: Path | None
@@ -251,6 +252,7 @@ def train(
     if resume and not existing:
         raise ConfigError(f"{stage_dir}: --resume, but there is no checkpoint to resume from")
     torch.manual_seed(cfg.seed)
+    threads_before = torch.get_num_threads()
     if cfg.torch_threads > 0 and torch.device(cfg.device).type == "cpu":
         torch.set_num_threads(cfg.torch_threads)
     if env is None:
@@ -262,6 +264,8 @@ def train(
     rcfg = runner_config(cfg, layout)
     runner = VaicRunner(timer, rcfg, log_dir=str(stage_dir), device=cfg.device)
     runner.logger = VaicLogger(runner.logger, stage_dir / "metrics.jsonl", console, timer)
+    # the code state stored beside the run (RUN/stage<k>/git/): this repository's
+    runner.logger.git_status_repos = [str(Path(__file__).resolve())]
     runner.infos = _plain(
         {
             "stage": cfg.stage,
@@ -308,6 +312,7 @@ def train(
         )
     finally:
         signal.signal(signal.SIGTERM, old)
+        torch.set_num_threads(threads_before)
         w = runner.logger.writer
         if w is not None and hasattr(w, "close"):
             w.close()

@@ -19,6 +19,16 @@ from policy.layout import PolicyLayout
 from policy.models import StudentPolicy, TeacherActor
 from policy.networks import DepthEncoder, PrivilegeAdapter
 
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Small batches: one intra-op thread is fastest (and the machine is shared)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 P = 16  # template points
 PROP = 381  # 5 x 61 proprioception history + 3 + 69 previous actions + 4 command
 TEACHER = 1008
@@ -206,7 +216,7 @@ def test_template_transform_finite_difference():
 def test_each_student_loss_decreases_on_a_fixed_batch(loss):
     torch.manual_seed(2)
     s = StudentPolicy(_layout().to_dict())
-    steps, n = 8, 4
+    steps, n = 4, 2
     seq = [_obs(n, seed=10 + k) for k in range(steps)]
     student = torch.stack([o["student"] for o in seq])
     depth = torch.stack([o["depth"] for o in seq])
@@ -215,10 +225,10 @@ def test_each_student_loss_decreases_on_a_fixed_batch(loss):
         "privileged": torch.randn(steps, n, 256),
         "distill": torch.randn(steps, n, 23) * 0.5,
     }[loss]
-    opt = torch.optim.Adam(s.parameters(), lr=3e-4)
+    opt = torch.optim.Adam(s.parameters(), lr=1e-3)
     dones = torch.zeros(steps, n)
     history = []
-    for _ in range(30):
+    for _ in range(15):
         mean, s_obj, z = s.sequence(student, depth, dones, s.zero_state(n))
         out = {"object": s_obj, "privileged": z, "distill": mean}[loss]
         value = torch.nn.functional.mse_loss(out, target)

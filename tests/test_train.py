@@ -78,7 +78,7 @@ def stage1_run(motion, cache, tmp_path_factory):
 def test_stage1_two_iterations(stage1_run):
     run, result, seen = stage1_run
     stage = run / "stage1"
-    assert not result.interrupted and result.iterations_done == 1
+    assert not result.interrupted and result.last_iteration == 1
     rows = [json.loads(line) for line in (stage / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [0, 1]
     for r in rows:

@@ -131,7 +131,7 @@ def run_train(cmd: TrainCommand) -> int:
     )
     last = result.metrics[-1] if result.metrics else {}
     console.print(
-        f"{'interrupted' if result.interrupted else 'done'}: iteration {result.iterations_done}, "
+        f"{'interrupted' if result.interrupted else 'done'}: iteration {result.last_iteration}, "
         f"{last.get('env_steps', 0)} env steps; checkpoint {result.checkpoint}; "
         f"curves {result.curves_png}"
     )
