@@ -204,7 +204,7 @@ def test_kernels_are_one_at_perfect_tracking_with_finite_gradients():
     q = torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=D, requires_grad=True)
     r = R.root_ori(q, q.detach(), 0.16)
     (g,) = torch.autograd.grad(r.sum(), q)
-    assert torch.isfinite(g).all() and float(r) == pytest.approx(1.0)
+    assert torch.isfinite(g).all() and float(r.detach()) == pytest.approx(1.0)
 
 
 @settings(max_examples=20, deadline=None)
