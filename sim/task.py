@@ -580,34 +580,50 @@ class TrackingEnv:
         foot_contact, effector_contact, object_* (frames clamped to each clip)."""
         return self._ref(frame, motion)
 
-    def _ref(self, frame: Tensor, motion: Tensor | None = None) -> dict[str, Tensor]:
-        """The reference at `frame` (N,) or (N, K) of each env's motion."""
+    #: The reference fields the teacher reads at its future frames.
+    _FUTURE_FIELDS = (
+        "root_pos_w",
+        "root_quat_w",
+        "root_lin_vel_w",
+        "joint_pos",
+        "effector_pos_w",
+        "effector_contact",
+        "object_pos_w",
+        "object_quat_w",
+    )
+
+    def _ref(
+        self, frame: Tensor, motion: Tensor | None = None, fields: tuple[str, ...] | None = None
+    ) -> dict[str, Tensor]:
+        """The reference at `frame` (N,) or (N, K) of each env's motion (`fields`: only
+        those)."""
         motion = self.motion if motion is None else motion
         if frame.ndim == 2:
             g = self.lib.index(motion[:, None].expand_as(frame), frame)
         else:
             g = self.lib.index(motion, frame)
         lib = self.lib
-        out = {
-            "joint_pos": lib.joint_pos[g],
-            "joint_vel": lib.joint_vel[g],
-            "body_pos_w": lib.body_pos_w[g],
-            "root_pos_w": lib.body_pos_w[g, 0],
-            "root_quat_w": lib.body_quat_w[g, 0],
-            "root_lin_vel_w": lib.body_lin_vel_w[g, 0],
-            "root_ang_vel_w": lib.body_ang_vel_w[g, 0],
-            "effector_pos_w": lib.body_pos_w[g][..., self._ref_effectors, :],
-            "command_v": lib.command_v[g],
-            "contact_phase": lib.contact_phase[g],
-            "foot_contact": lib.foot_contact[g],
-            "effector_contact": lib.effector_contact[g],
+        get = {
+            "joint_pos": lambda: lib.joint_pos[g],
+            "joint_vel": lambda: lib.joint_vel[g],
+            "body_pos_w": lambda: lib.body_pos_w[g],
+            "root_pos_w": lambda: lib.body_pos_w[g, 0],
+            "root_quat_w": lambda: lib.body_quat_w[g, 0],
+            "root_lin_vel_w": lambda: lib.body_lin_vel_w[g, 0],
+            "root_ang_vel_w": lambda: lib.body_ang_vel_w[g, 0],
+            "effector_pos_w": lambda: lib.body_pos_w[g][..., self._ref_effectors, :],
+            "command_v": lambda: lib.command_v[g],
+            "contact_phase": lambda: lib.contact_phase[g],
+            "foot_contact": lambda: lib.foot_contact[g],
+            "effector_contact": lambda: lib.effector_contact[g],
         }
         if lib.object_pos_w is not None:
-            out["object_pos_w"] = lib.object_pos_w[g]
-            out["object_quat_w"] = lib.object_quat_w[g]
-            out["object_lin_vel_w"] = lib.object_lin_vel_w[g]
-            out["object_ang_vel_w"] = lib.object_ang_vel_w[g]
-        return out
+            get["object_pos_w"] = lambda: lib.object_pos_w[g]
+            get["object_quat_w"] = lambda: lib.object_quat_w[g]
+            get["object_lin_vel_w"] = lambda: lib.object_lin_vel_w[g]
+            get["object_ang_vel_w"] = lambda: lib.object_ang_vel_w[g]
+        names = get if fields is None else [f for f in fields if f in get]
+        return {k: get[k]() for k in names}
 
     # -- reset -------------------------------------------------------------------------
 
@@ -837,7 +853,7 @@ class TrackingEnv:
             self._hist[reset_ids] = proprio[reset_ids, None]
             self._student_hist[reset_ids] = noisy[reset_ids, None]
         ref = self._ref(self.frame) if ref is None else ref
-        fut = self._ref(self.frame[:, None] + self._future[None])
+        fut = self._ref(self.frame[:, None] + self._future[None], fields=self._FUTURE_FIELDS)
         phase = self.frame.float() / (self.lib.lengths[self.motion] - 1).clamp(min=1).float()
         root_vel_b = obs_terms.root_velocity_b(root_quat, root_lin, root_ang)
         rot = quat_to_matrix(root_quat)  # root -> world; row vectors v_w @ rot are v_b
