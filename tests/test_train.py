@@ -284,6 +284,8 @@ def test_each_stage1_loss_decreases_on_a_fixed_rollout(motion, cache):
     from policy.train import runner_config
 
     torch.manual_seed(0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as train() runs it: small batches, a shared machine
     cfg = dataclasses.replace(_cfg(1), ppo=dataclasses.replace(_cfg(1).ppo, schedule="fixed"))
     env = build_env(cfg, [motion], cache_dir=cache)
     obs = env.get_observations()
@@ -298,6 +300,7 @@ def test_each_stage1_loss_decreases_on_a_fixed_rollout(motion, cache):
     alg.actor.update_normalization(alg.storage.observations.flatten(0, 1))
     teacher = [alg._teacher_update() for _ in range(4)]
     student = [alg._student_update() for _ in range(4)]
+    torch.set_num_threads(threads)
     # the returns are O(100): the critic moves slowly at lr 3e-4, but it moves down
     assert teacher[-1]["value"] < teacher[0]["value"]
     assert teacher[-1]["surrogate"] < teacher[0]["surrogate"]
