@@ -46,7 +46,7 @@ def test_rollout_writes_reference_and_ghost_tracks_for_the_viewer(motion_path, t
         np.testing.assert_allclose(ghost.body_pos_w[0], ref.body_pos_w[0], atol=2e-3)
         np.testing.assert_allclose(ghost.object_pos_w[0], ref.object_pos_w[0], atol=1e-4)
         assert e["ended_by"] in ("fell", "object lost", "clip end", "step limit")
-        assert "alive" in e["reward_sums"] and e["root_pos_error_m"] >= 0
+        assert "survival" in e["reward_sums"] and e["root_pos_error_m"] >= 0
     # the viewer groups them: the reference is the main track, the rollouts its ghosts
     from web.catalog import Catalog
 
@@ -158,7 +158,7 @@ def test_a_policy_for_another_width_and_an_out_folder_over_the_input(motion_path
     code = main(["sim", "rollout", str(motion_path), "--out", str(out), "--policy", str(policy), "--max-steps", "2"])  # fmt: skip
     err = capsys.readouterr().err
     assert code == 2 and str(policy) in err
-    assert "input 'teacher' takes [N, 573], the env's 'teacher' observations are [N, 1008]" in err
+    assert "input 'teacher' takes [N, 573], the env's 'teacher' observations are [N, 1233]" in err
     # writing OUT/<clip>.npz over the input motion itself is refused, before anything is written
     before = motion_path.read_bytes()
     for action in ("rollout", "play"):

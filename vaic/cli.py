@@ -296,6 +296,7 @@ COMMANDS = {
     "commands": Lazy("vaic.commands_cli:CommandsCommand", "vaic.commands_cli:run_commands", "motions -> command streams v_t, c_t at 50 fps"),
     "view": Lazy("vaic.view_cli:ViewCommand", "vaic.view_cli:run_view", "browser viewer of motion files (127.0.0.1)"),
     "sim": Lazy("vaic.sim_cli:SimCommand", "vaic.sim_cli:run_sim", "the MuJoCo tracking task: play references, roll policies out"),
+    "train": Lazy("vaic.train_cli:TrainCommand", "vaic.train_cli:run_train", "train the VAIC teacher and student; export policies"),
     "info": Lazy("vaic.cli:InfoCommand", "vaic.cli:run_info", "summarize a clip or motion file"),
 }  # fmt: skip
 """name -> `Lazy(...)` (or an eager `(CommandClass, run_function)` pair)."""
