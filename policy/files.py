@@ -324,6 +324,7 @@ class OnnxPolicy:
         """(N, k) the `object_state` output of the last call (None when the file has none)."""
         self.steps = 0
         self._state: dict[str, np.ndarray] | None = None
+        self._state_n = 0
 
     def reset(self, env_ids: torch.Tensor | Sequence[int] | None = None) -> None:
         """Zero the recurrent state of `env_ids` (default: all envs)."""
@@ -354,8 +355,9 @@ class OnnxPolicy:
                     f"observation groups of different batch sizes ({g}: {x.shape})", path=self.path
                 )
             feeds[g] = x
-        if self._state is None or next(iter(self._state.values())).shape[0] != n:
+        if self._state is None or self._state_n != n:
             self._state = {k: np.zeros((n, *s), np.float32) for k, s in self.state_shapes.items()}
+            self._state_n = n
         for k, s in self._state.items():
             feeds[STATE_IN + k] = s
         try:

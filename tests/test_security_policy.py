@@ -271,3 +271,19 @@ def test_nan_actions_name_the_file(tmp_path):
     with pytest.raises(InputError, match="non-finite actions") as info:
         policy({"student": torch.ones(2, 5), "depth": torch.zeros(2, 1, 4, 4)})
     assert str(path) in str(info.value)
+
+
+def test_a_stateless_policy_runs_step_after_step(tmp_path):
+    class Linear(torch.nn.Module):
+        def forward(self, student, depth):
+            return student[:, :A] * 2.0
+
+    path = save_onnx_policy(
+        Linear(), tmp_path / "plain.onnx", obs_shapes=OBS, num_actions=A, dynamo=False
+    )
+    policy = load_policy_file(path, OBS, A)
+    assert policy.state_shapes == {}
+    for n in (2, 2, 3):  # several steps, then another batch size
+        obs = {"student": torch.ones(n, 5), "depth": torch.zeros(n, 1, 4, 4)}
+        torch.testing.assert_close(policy(obs), torch.full((n, A), 2.0))
+    policy.reset(torch.tensor([0]))
