@@ -259,6 +259,7 @@ def results_doc(spec: EvalSpec, rows: list[dict], missing: list[dict] | None = N
         "spec": spec.to_dict(),
         "versions": versions(),
         "metric_units": dict(METRIC_UNITS),
+        "suite": None,
         "missing": missing or [],
         "episodes": rows,
         "aggregates": aggregate_by_category(rows) if rows else {},
@@ -320,4 +321,43 @@ def load_results(path: str | Path) -> dict:
     for key in ("method", "aggregates"):
         if key not in doc:
             raise InputError("missing", path=p, field=key)
+    return doc
+
+
+def run_suite(spec: EvalSpec, suite_name: str, out: str | Path, progress=None, say=print) -> dict:
+    """Run the named suite (eval.suites) with `spec`'s policy and settings on its motions:
+    one category per case; cases without fitting motions go to `missing` (and are said)."""
+    import dataclasses
+
+    from eval.suites import get_suite, matching, near_start_motion
+
+    suite = get_suite(suite_name)
+    out = ensure_writable_dir(out)
+    motions = expand_motions(spec.motions)
+    units, missing = [], []
+    for case in suite.cases:
+        found = matching(case, motions)
+        if not found:
+            reason = (
+                f"no motion with a {' or '.join(case.objects)} object among the "
+                f"{len(motions)} given: the data for this case is not here"
+            )
+            missing.append({"category": case.category, "reason": reason})
+            say(f"{suite.name}/{case.category}: missing data: {reason}")
+            continue
+        cs = dataclasses.replace(spec, category=case.category, terrain=case.terrain)
+        for m in found:
+            if case.start == "near":
+                m, f0 = near_start_motion(m, out / "inputs" / case.category)
+                say(f"{suite.name}/{case.category}: {m.name} starts at frame {f0} (near start)")
+            units.append((cs.to_dict(), str(m)))
+    rows = run_units(spec, units, out, progress) if units else []
+    doc = results_doc(spec, rows, missing)
+    doc["suite"] = {
+        "name": suite.name,
+        "table": suite.table,
+        "layout": suite.layout,
+        "categories": [c.category for c in suite.cases],
+    }
+    write_results(out, doc)
     return doc

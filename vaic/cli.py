@@ -234,6 +234,18 @@ def _sim_entry():
     return SimCommand, run_sim
 
 
+def _eval_entry():
+    from vaic.eval_cli import EvalCommand, run_eval_command
+
+    return EvalCommand, run_eval_command
+
+
+def _serve_entry():
+    from vaic.serve_cli import ServeCommand, run_serve
+
+    return ServeCommand, run_serve
+
+
 def _view_entry():
     from vaic.view_cli import ViewCommand, run_view
 
@@ -248,6 +260,8 @@ COMMANDS = {
     "view": _view_entry(),
     "sim": _sim_entry(),
     "info": (InfoCommand, run_info),
+    "eval": _eval_entry(),
+    "serve": _serve_entry(),
 }
 
 
