@@ -78,6 +78,12 @@ class EvalCommand:
     """worker: seconds between claims when the queue is empty."""
     max_jobs: int | None = None
     """worker: stop after this many jobs (default: run until interrupted)."""
+    exit_when_empty: bool = False
+    """worker: stop when the queue is empty."""
+    heartbeat_s: float = 2.0
+    """worker: seconds between heartbeats of a running job."""
+    stale_s: float = 30.0
+    """worker: requeue running jobs without a heartbeat for this long, s."""
     no_progress: bool = False
     """run: hide the progress bar."""
 
@@ -197,5 +203,8 @@ def _worker(cmd: EvalCommand) -> int:
         ray_address=cmd.ray_address,
         poll_s=cmd.poll_s,
         max_jobs=cmd.max_jobs,
+        exit_when_empty=cmd.exit_when_empty,
+        heartbeat_s=cmd.heartbeat_s,
+        stale_s=cmd.stale_s,
     )
     return run_worker(cfg)
