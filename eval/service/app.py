@@ -214,10 +214,10 @@ def create_app(cfg: ServiceConfig, engine=None) -> FastAPI:
 
     @app.delete("/jobs/{job_id}")
     def cancel(job_id: int):
-        status = q.cancel(engine, job_id)
+        changed, status = q.cancel(engine, job_id)
         if status is None:
             raise HTTPException(404, f"no job {job_id}")
-        if status != "canceled":
+        if not changed:
             raise HTTPException(409, f"job {job_id} is {status}: only queued jobs can be canceled")
         return {"id": job_id, "status": "canceled"}
 

@@ -168,9 +168,9 @@ def requeue_stale(engine: Engine, stale_after_s: float = STALE_AFTER_S) -> int:
     return int(n or 0)
 
 
-def cancel(engine: Engine, job_id: int) -> str | None:
-    """Cancel a queued job: 'canceled'; the job's status if it is not queued; None if
-    there is no such job."""
+def cancel(engine: Engine, job_id: int) -> tuple[bool, str | None]:
+    """Cancel a queued job: (True, 'canceled'); (False, its status) if it is not queued;
+    (False, None) if there is no such job."""
     with engine.begin() as conn:
         n = conn.execute(
             update(Job)
@@ -178,9 +178,9 @@ def cancel(engine: Engine, job_id: int) -> str | None:
             .values(status="canceled", finished_s=time.time())
         ).rowcount
         if n == 1:
-            return "canceled"
+            return True, "canceled"
         row = conn.execute(select(Job.status).where(Job.id == job_id)).first()
-    return None if row is None else str(row[0])
+    return False, None if row is None else str(row[0])
 
 
 def get_job(engine: Engine, job_id: int) -> Job | None:
