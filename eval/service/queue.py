@@ -1,7 +1,8 @@
 """The jobs queue on the database: submit, atomic claims, heartbeats, requeue of stale jobs,
 completion written once, failures with three attempts, cancellation.
 
-Claims: PostgreSQL `SELECT ... FOR UPDATE SKIP LOCKED` then an UPDATE in one transaction;
+Claims: PostgreSQL `UPDATE ... WHERE id = (SELECT ... FOR UPDATE SKIP LOCKED LIMIT 1)
+RETURNING` (one statement, one round trip; concurrent claimers skip each other's rows);
 SQLite a guarded `UPDATE ... WHERE id = (SELECT ...) AND status = 'queued' RETURNING` in a
 `BEGIN IMMEDIATE` transaction (one writer at a time). A claim gives the job a fresh
 `claim_token`; heartbeats, completion and failure only apply while the token is the job's
@@ -70,21 +71,15 @@ def claim(engine: Engine, worker: str) -> Claim | None:
                 {"w": worker, "t": token, "now": now},
             ).first()
         else:
-            picked = conn.execute(
-                text(
-                    "SELECT id FROM jobs WHERE status='queued' ORDER BY id "
-                    "FOR UPDATE SKIP LOCKED LIMIT 1"
-                )
-            ).first()
-            if picked is None:
-                return None
+            # one round trip: the row lock of the subquery's SKIP LOCKED pick is the claim
             row = conn.execute(
                 text(
                     "UPDATE jobs SET status='running', attempts=attempts+1, worker=:w, "
-                    "claim_token=:t, started_s=:now, heartbeat_s=:now WHERE id=:id "
-                    "RETURNING id, kind, spec, attempts"
+                    "claim_token=:t, started_s=:now, heartbeat_s=:now WHERE id = ("
+                    "SELECT id FROM jobs WHERE status='queued' ORDER BY id "
+                    "FOR UPDATE SKIP LOCKED LIMIT 1) RETURNING id, kind, spec, attempts"
                 ),
-                {"w": worker, "t": token, "now": now, "id": picked[0]},
+                {"w": worker, "t": token, "now": now},
             ).first()
     if row is None:
         return None

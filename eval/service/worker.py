@@ -17,6 +17,7 @@ import os
 import signal
 import socket
 import threading
+import time
 import traceback
 
 from eval.service import queue as q
@@ -110,6 +111,7 @@ class Worker:
         self.done = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._next_requeue = 0.0
         self._ray = None
         if cfg.executor == "ray":
             try:
@@ -201,9 +203,19 @@ class Worker:
                 ray.cancel(task, force=True)
                 return "lost", None
 
+    def _maybe_requeue(self) -> None:
+        """Requeue stale jobs, at most every stale_s / 4 per worker (not before each claim:
+        that write would serialize the claims)."""
+        now = time.monotonic()
+        with self._lock:
+            if now < self._next_requeue:
+                return
+            self._next_requeue = now + self.cfg.stale_s / 4
+        q.requeue_stale(self.engine, self.cfg.stale_s)
+
     def slot(self) -> None:
         while not self._stop.is_set():
-            q.requeue_stale(self.engine, self.cfg.stale_s)
+            self._maybe_requeue()
             if not self._take_slot():
                 return
             claim = q.claim(self.engine, f"{self.name}:{threading.get_ident()}")
