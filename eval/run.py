@@ -267,11 +267,15 @@ def results_doc(spec: EvalSpec, rows: list[dict], missing: list[dict] | None = N
 
 
 def run_units(
-    spec: EvalSpec, units: list[tuple[dict, str]], out: Path, progress=None
+    spec: EvalSpec, units: list[tuple[dict, str]], out: Path, progress=None, mapper=None
 ) -> list[dict]:
-    """Evaluate (spec dict, motion) units, in `spec.workers` processes; rows in unit order."""
+    """Evaluate (spec dict, motion) units, in `spec.workers` processes, or through `mapper`
+    (`mapper(fn, [args, ...]) -> [fn(*args), ...]`, e.g. tasks on a Ray cluster: the
+    service's `--executor ray`); rows in unit order."""
     results: list[list[dict] | None] = [None] * len(units)
-    if spec.workers == 1 or len(units) == 1:
+    if mapper is not None:
+        results = mapper(evaluate_motion, [(sd, m, str(out)) for sd, m in units])
+    elif spec.workers == 1 or len(units) == 1:
         for i, (sd, m) in enumerate(units):
             results[i] = evaluate_motion(sd, m, str(out))
             if progress:
@@ -292,12 +296,12 @@ def run_units(
     return [r for rows in results for r in (rows or [])]
 
 
-def run_eval(spec: EvalSpec, out: str | Path, progress=None) -> dict:
+def run_eval(spec: EvalSpec, out: str | Path, progress=None, mapper=None) -> dict:
     """Evaluate `spec` and write OUT/results.json and OUT/episodes/...; returns the document."""
     out = ensure_writable_dir(out)
     motions = expand_motions(spec.motions)
     units = [(spec.to_dict(), str(m)) for m in motions]
-    rows = run_units(spec, units, out, progress)
+    rows = run_units(spec, units, out, progress, mapper)
     doc = results_doc(spec, rows)
     write_results(out, doc)
     return doc
@@ -324,7 +328,9 @@ def load_results(path: str | Path) -> dict:
     return doc
 
 
-def run_suite(spec: EvalSpec, suite_name: str, out: str | Path, progress=None, say=print) -> dict:
+def run_suite(
+    spec: EvalSpec, suite_name: str, out: str | Path, progress=None, say=print, mapper=None
+) -> dict:
     """Run the named suite (eval.suites) with `spec`'s policy and settings on its motions:
     one category per case; cases without fitting motions go to `missing` (and are said)."""
     import dataclasses
@@ -351,7 +357,7 @@ def run_suite(spec: EvalSpec, suite_name: str, out: str | Path, progress=None, s
                 m, f0 = near_start_motion(m, out / "inputs" / case.category)
                 say(f"{suite.name}/{case.category}: {m.name} starts at frame {f0} (near start)")
             units.append((cs.to_dict(), str(m)))
-    rows = run_units(spec, units, out, progress) if units else []
+    rows = run_units(spec, units, out, progress, mapper) if units else []
     doc = results_doc(spec, rows, missing)
     doc["suite"] = {
         "name": suite.name,

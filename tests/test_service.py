@@ -465,3 +465,37 @@ def test_eval_job_survives_a_sigkilled_worker_and_stores_its_results_once(
     agg = next(r for r in stored if r["category"] == "all")
     assert agg["job_id"] == job and agg["episodes"] == 2
     assert agg["metrics"]["E_rpe"] == doc["aggregates"]["all"]["metrics"]["E_rpe"]
+
+
+@pytest.mark.slow
+def test_ray_executor_runs_an_eval_job_on_a_local_ray_instance(
+    tmp_path, root, omomo_retarget, monkeypatch
+):
+    ray = pytest.importorskip("ray", reason="the optional extra [cluster] (ray) is not installed")
+    from eval.service.worker import Worker, WorkerConfig
+
+    monkeypatch.setenv("VAIC_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("PYTHONPATH", str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    omomo_retarget.motion.save(root / "a.npz")
+    omomo_retarget.motion.save(root / "b.npz")
+    db = f"sqlite:///{tmp_path / 'ray.db'}"
+    engine = make_engine(db)
+    migrate(engine)
+    spec = {"kind": "eval", "policy": "track", "motions": ["a.npz", "b.npz"], "episodes": 1,
+            "max_steps": 8, "out": "ray-out"}  # fmt: skip
+    from eval.service.jobs import JOB_SPEC
+
+    job = q.submit(engine, "eval", JOB_SPEC.validate_python(spec).model_dump(mode="json"))
+    try:
+        w = Worker(
+            WorkerConfig(db=db, executor="ray", exit_when_empty=True, data_roots=(str(root),))
+        )
+        assert w.run() == 0
+        j = q.get_job(engine, job)
+        assert j.status == "done", j.error
+        doc = json.loads((root / "ray-out" / "results.json").read_text())
+        assert sorted(r["clip"] for r in doc["episodes"]) == ["a", "b"]
+        assert {r.category for r in q.list_results(engine)} == {"largebox", "all"}
+    finally:
+        ray.shutdown()
+        engine.dispose()

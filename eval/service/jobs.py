@@ -121,8 +121,10 @@ def _default_out(roots, job_id: int) -> Path:
     return Path(roots[0]).resolve() / "jobs" / str(job_id)
 
 
-def execute(kind: str, spec_dict: dict, roots, job_id: int) -> tuple[dict, list[dict]]:
-    """Run a job; returns (its result, the aggregate rows to store). Raises on failure."""
+def execute(kind: str, spec_dict: dict, roots, job_id: int, mapper=None) -> tuple[dict, list[dict]]:
+    """Run a job; returns (its result, the aggregate rows to store). Raises on failure.
+    `mapper(fn, [args, ...])`: runs the job's batch (eval motions, retarget clips) elsewhere,
+    e.g. as Ray tasks (eval.service.ray_executor); None: local processes."""
     spec = JOB_SPEC.validate_python(spec_dict)
     check_paths(spec, roots)
     if spec.kind == "noop":
@@ -132,11 +134,11 @@ def execute(kind: str, spec_dict: dict, roots, job_id: int) -> tuple[dict, list[
             raise RuntimeError(spec.fail)
         return {"job": job_id, "pid": os.getpid()}, []
     if spec.kind == "eval":
-        return _run_eval_job(spec, roots, job_id)
-    return _run_retarget_job(spec, roots, job_id)
+        return _run_eval_job(spec, roots, job_id, mapper)
+    return _run_retarget_job(spec, roots, job_id, mapper)
 
 
-def _run_eval_job(spec: EvalJobSpec, roots, job_id: int) -> tuple[dict, list[dict]]:
+def _run_eval_job(spec: EvalJobSpec, roots, job_id: int, mapper=None) -> tuple[dict, list[dict]]:
     from eval.run import run_eval, run_suite
     from eval.spec import EvalSpec
 
@@ -185,7 +187,15 @@ def _run_eval_job(spec: EvalJobSpec, roots, job_id: int) -> tuple[dict, list[dic
     return result, rows
 
 
-def _run_retarget_job(spec: RetargetJobSpec, roots, job_id: int) -> tuple[dict, list[dict]]:
+def _retarget_one(job):
+    from retarget.batch import run_batch
+
+    return run_batch([job], workers=1, skip_existing=False, show_progress=False)
+
+
+def _run_retarget_job(
+    spec: RetargetJobSpec, roots, job_id: int, mapper=None
+) -> tuple[dict, list[dict]]:
     from hoidata.readers import ClipOptions
     from hoidata.robot import RobotSource
     from retarget.batch import BatchJob, expand_inputs, run_batch

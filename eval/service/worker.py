@@ -114,15 +114,9 @@ class Worker:
         self._next_requeue = 0.0
         self._ray = None
         if cfg.executor == "ray":
-            try:
-                import ray
-            except ImportError:
-                raise ConfigError(
-                    "--executor ray needs the optional extra: pip install 'vaic[cluster]'"
-                ) from None
-            if not ray.is_initialized():
-                ray.init(address=cfg.ray_address, ignore_reinit_error=True, log_to_driver=False)
-            self._ray = ray
+            from eval.service.ray_executor import init_ray
+
+            self._ray = init_ray(cfg.ray_address)
 
     def _take_slot(self) -> bool:
         with self._lock:
@@ -185,23 +179,29 @@ class Worker:
         return "error", f"the job's process ended with exit code {proc.exitcode}"
 
     def _run_ray(self, claim: q.Claim, hb: _Heartbeat):
-        ray = self._ray
+        """The job's batch (its motions, its clips) as Ray tasks, driven from a thread of
+        this worker; a lost claim stops waiting (the tasks finish, nothing is written)."""
         from eval.service.jobs import execute
+        from eval.service.ray_executor import ray_map
 
-        task = ray.remote(num_cpus=1, max_retries=0)(execute).remote(
-            claim.kind, claim.spec, list(self.cfg.data_roots), claim.id
-        )
-        while True:
-            ready, _ = ray.wait([task], timeout=0.5)
-            if ready:
-                try:
-                    return "ok", ray.get(task)
-                except Exception as exc:  # noqa: BLE001 - the task's error, as Ray wraps it
-                    cause = getattr(exc, "cause", None) or exc
-                    return "error", _describe(cause)
+        box: dict = {}
+
+        def drive():
+            try:
+                box["out"] = (
+                    "ok",
+                    execute(claim.kind, claim.spec, self.cfg.data_roots, claim.id, ray_map),
+                )
+            except BaseException as exc:  # noqa: BLE001 - reported as the job's error
+                box["out"] = ("error", _describe(getattr(exc, "cause", None) or exc))
+
+        t = threading.Thread(target=drive, daemon=True)
+        t.start()
+        while t.is_alive():
+            t.join(0.2)
             if hb.lost.is_set() or self._stop.is_set():
-                ray.cancel(task, force=True)
                 return "lost", None
+        return box["out"]
 
     def _maybe_requeue(self) -> None:
         """Requeue stale jobs, at most every stale_s / 4 per worker (not before each claim:
