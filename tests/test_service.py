@@ -276,7 +276,10 @@ def test_token_origin_and_bind_rules(tmp_path, root, capsys):
     assert c.post("/jobs", json={"kind": "noop"}).status_code == 401
     assert c.post("/jobs", json={"kind": "noop"}, headers=ok).status_code == 201
     # on loopback: foreign origins and foreign Host headers (DNS rebinding) are refused
-    local = TestClient(create_app(ServiceConfig(db=db, port=8765, data_roots=(str(root),))))
+    local = TestClient(
+        create_app(ServiceConfig(db=db, port=8765, data_roots=(str(root),))),
+        base_url="http://127.0.0.1:8765",
+    )
     assert local.get("/health", headers={"origin": "http://evil.example"}).status_code == 403
     assert local.get("/health", headers={"origin": "http://127.0.0.1:8765"}).status_code == 200
     assert local.get("/health", headers={"host": "evil.example"}).status_code == 403

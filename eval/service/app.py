@@ -119,7 +119,7 @@ def create_app(cfg: ServiceConfig, engine=None) -> FastAPI:
     migrate(engine)
     app = FastAPI(title="vaic results service", version=API_VERSION, docs_url=None, redoc_url=None)
     app.state.engine = engine
-    own_hosts = {cfg.host, "127.0.0.1", "localhost", "[::1]", "testserver"}
+    own_hosts = {cfg.host, "127.0.0.1", "localhost", "[::1]"}
 
     @app.middleware("http")
     async def guard(request: Request, call_next):

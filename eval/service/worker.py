@@ -16,6 +16,7 @@ import multiprocessing as mp
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 import traceback
@@ -213,12 +214,36 @@ class Worker:
             self._next_requeue = now + self.cfg.stale_s / 4
         q.requeue_stale(self.engine, self.cfg.stale_s)
 
+    def _log(self, msg: str) -> None:
+        print(f"vaic eval worker {self.name}: {msg}", file=sys.stderr, flush=True)
+
+    def _retry(self, what: str, fn, *args):
+        """fn(*args), retried through database outages (5 tries, backing off)."""
+        for k in range(5):
+            try:
+                return fn(*args)
+            except Exception as exc:  # noqa: BLE001 - a lost connection, a restart
+                if k == 4:
+                    raise
+                self._log(f"{what}: {type(exc).__name__}: {exc}; retrying")
+                self._stop.wait(min(10.0, 0.5 * 2**k))
+        return None
+
     def slot(self) -> None:
         while not self._stop.is_set():
-            self._maybe_requeue()
+            try:
+                self._retry("requeue", self._maybe_requeue)
+            except Exception:  # noqa: BLE001 - the database is away: try again later
+                self._stop.wait(self.cfg.poll_s * 20)
+                continue
             if not self._take_slot():
                 return
-            claim = q.claim(self.engine, f"{self.name}:{threading.get_ident()}")
+            try:
+                claim = self._retry(
+                    "claim", q.claim, self.engine, f"{self.name}:{threading.get_ident()}"
+                )
+            except Exception:  # noqa: BLE001
+                claim = None
             if claim is None:
                 with self._lock:
                     self.done -= 1
@@ -226,12 +251,24 @@ class Worker:
                     return
                 self._stop.wait(self.cfg.poll_s)
                 continue
+            self._log(f"job {claim.id} ({claim.kind}), attempt {claim.attempts}")
+            t0 = time.monotonic()
             status, payload = self._run_job(claim)
-            if status == "ok":
-                result, rows = payload
-                q.complete(self.engine, claim.id, claim.token, result, rows)
-            elif status == "error":
-                q.fail(self.engine, claim.id, claim.token, payload)
+            try:
+                if status == "ok":
+                    result, rows = payload
+                    written = self._retry(
+                        "complete", q.complete, self.engine, claim.id, claim.token, result, rows
+                    )
+                    self._log(f"job {claim.id} done in {time.monotonic() - t0:.1f} s" if written
+                              else f"job {claim.id} finished but was no longer this worker's")  # fmt: skip
+                elif status == "error":
+                    new = self._retry("fail", q.fail, self.engine, claim.id, claim.token, payload)
+                    self._log(f"job {claim.id} attempt {claim.attempts} failed ({new}): {payload}")
+                else:
+                    self._log(f"job {claim.id} was requeued or canceled meanwhile")
+            except Exception as exc:  # noqa: BLE001 - the job becomes stale and is requeued
+                self._log(f"job {claim.id}: cannot record its outcome: {exc}")
 
     def run(self) -> int:
         threads = [
