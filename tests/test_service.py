@@ -502,3 +502,27 @@ def test_ray_executor_runs_an_eval_job_on_a_local_ray_instance(
     finally:
         ray.shutdown()
         engine.dispose()
+
+
+@pytest.mark.slow
+def test_retarget_job_writes_the_motion_of_the_shared_clip(tmp_path, root):
+    from eval.service.jobs import JOB_SPEC
+    from eval.service.worker import Worker, WorkerConfig
+    from hoidata.motion import RobotMotion
+
+    omomo = REPO.parent / "shared" / "data" / "omomo"
+    db = f"sqlite:///{tmp_path / 'rt.db'}"
+    engine = make_engine(db)
+    migrate(engine)
+    spec = JOB_SPEC.validate_python(
+        {"kind": "retarget", "inputs": [str(omomo / "sub3_largebox_003.pt")], "out": "retargeted"}
+    )
+    job = q.submit(engine, "retarget", spec.model_dump(mode="json"))
+    cfg = WorkerConfig(db=db, exit_when_empty=True, data_roots=(str(root), str(omomo)))
+    assert Worker(cfg).run() == 0
+    j = q.get_job(engine, job)
+    assert j.status == "done", j.error
+    assert j.result["clips"] == [{"name": "sub3_largebox_003", "status": "ok", "error": None}]
+    motion = RobotMotion.load(root / "retargeted" / "sub3_largebox_003.npz")
+    assert motion.has_object and motion.num_frames > 100
+    engine.dispose()
