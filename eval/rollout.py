@@ -34,7 +34,8 @@ class Episode:
     start_frame: int
     steps: int
     ended_by: str
-    """'fell', 'object lost', 'clip end' or 'step limit'."""
+    """'fell', 'object lost', 'clip end', 'step limit', or 'terminated' (a termination the
+    env's extras["terminations"] does not name)."""
     sim: dict[str, np.ndarray | None]
     """qpos (T+1, nq_robot), body_pos_w / body_quat_w (T+1, B, .), root_pos_w, root_quat_w,
     root_lin_vel_w, root_ang_vel_w, hands_pos_w (T+1, 2, 3), object_* or None,
@@ -107,13 +108,18 @@ def run_episodes(env, policy, max_steps: int | None = None) -> list[Episode]:
             steps[active] += 1
             d = done.detach().cpu().numpy().astype(bool)
             time_outs = extras["time_outs"].detach().cpu().numpy().astype(bool)
-            fell = extras.get("terminations", {}).get("fell")
-            fell = np.zeros(n, bool) if fell is None else fell.detach().cpu().numpy()
+            terms = extras.get("terminations") or {}
+            fell, lost = (
+                np.zeros(n, bool) if terms.get(k) is None else terms[k].detach().cpu().numpy()
+                for k in ("fell", "object_lost")
+            )
             for i in np.flatnonzero(active & d):
                 if time_outs[i]:
                     ended[i] = "clip end"
+                elif bool(fell[i]):
+                    ended[i] = "fell"
                 else:
-                    ended[i] = "fell" if bool(fell[i]) else "object lost"
+                    ended[i] = "object lost" if bool(lost[i]) else "terminated"
             active &= ~d
     stacked = {k: np.stack([s[k] for s in samples], 1) for k in samples[0]}
     hat_dim = next((h.shape[-1] for h in hats if h is not None), None)

@@ -6,6 +6,7 @@ The paper gives no thresholds; each is a typed setting of `SuccessConfig` with i
 
 - `fell`: the episode ended by the task's fall termination (pelvis height error > 0.25 m or
   roll/pitch error > 1.0 rad to the reference: sim.terminations, docs/task.md);
+- `terminated`: it ended by another termination of the env;
 - `object lost`: it ended by the task's object-lost termination (while c = 1 the object more
   than 0.3 m from the reference's, both in their root frames);
 - `velocity command`: the mean planar velocity error to the command v_t (heading frame) over
@@ -106,6 +107,8 @@ def judge(
         failures.append("fell")
     if ended_by == "object lost":
         failures.append("object lost")
+    if ended_by == "terminated":
+        failures.append("terminated")
     lin, yaw = velocity_command_errors(
         sim["root_quat_w"], sim["root_lin_vel_w"], sim["root_ang_vel_w"], ref["command_v"]
     )

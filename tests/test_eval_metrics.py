@@ -199,6 +199,8 @@ def test_success_and_each_failure():
     assert ok and failures == [] and measured["max_effector_object_error_m"] == pytest.approx(0)
     assert _judge_case(ended="fell")[1] == ["fell"]
     assert _judge_case(ended="object lost")[1] == ["object lost"]
+    assert _judge_case(ended="terminated")[1] == ["terminated"]
+    assert _judge_case(ended="step limit")[0]
     assert _judge_case(cmd=(1.0, 0.0, 0.0))[1] == ["velocity command"]  # stood still
     assert _judge_case(cmd=(0.0, 0.0, 1.0))[1] == ["velocity command"]
     assert _judge_case(obj_offset=0.25)[1] == ["interaction"]  # > 0.2 m from the hands
