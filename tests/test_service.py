@@ -291,6 +291,16 @@ def test_token_origin_and_bind_rules(tmp_path, root, capsys):
         )
 
 
+def test_unreachable_or_bad_databases_are_clear_errors(tmp_path, capsys):
+    assert main(["eval", "worker", "--db", "postgresql+psycopg://nobody@127.0.0.1:1/none"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot use the database" in err and "127.0.0.1:1" in err and "Traceback" not in err
+    assert main(["eval", "worker", "--db", "mysql://x@y/z"]) == 2
+    assert "only sqlite and postgresql" in capsys.readouterr().err
+    assert main(["serve", "--db", "sqlite://", "--data-root", str(tmp_path)]) == 2
+    assert "give a file" in capsys.readouterr().err
+
+
 def test_migrations_are_idempotent_and_keep_data(db_url):
     engine = make_engine(db_url)
     assert current_revision(engine) is None

@@ -154,10 +154,16 @@ def _migration_lock(engine: Engine):
 def migrate(engine: Engine) -> str:
     """Bring the schema to the newest revision (Alembic upgrade head); returns it."""
     from alembic import command
+    from sqlalchemy.exc import DBAPIError
 
-    with _migration_lock(engine):
-        command.upgrade(_alembic_config(engine), "head")
-    return current_revision(engine) or ""
+    try:
+        with _migration_lock(engine):
+            command.upgrade(_alembic_config(engine), "head")
+        return current_revision(engine) or ""
+    except DBAPIError as exc:
+        first = str(exc.orig or exc).strip().splitlines()[0][:300]
+        url = engine.url.render_as_string(hide_password=True)
+        raise ConfigError(f"--db {url}: cannot use the database: {first}") from None
 
 
 def current_revision(engine: Engine) -> str | None:
