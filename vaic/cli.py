@@ -297,6 +297,8 @@ COMMANDS = {
     "view": Lazy("vaic.view_cli:ViewCommand", "vaic.view_cli:run_view", "browser viewer of motion files (127.0.0.1)"),
     "sim": Lazy("vaic.sim_cli:SimCommand", "vaic.sim_cli:run_sim", "the MuJoCo tracking task: play references, roll policies out"),
     "train": Lazy("vaic.train_cli:TrainCommand", "vaic.train_cli:run_train", "train the VAIC teacher and student; export policies"),
+    "eval": Lazy("vaic.eval_cli:EvalCommand", "vaic.eval_cli:run_eval_command", "evaluate policies: run, table, worker"),
+    "serve": Lazy("vaic.serve_cli:ServeCommand", "vaic.serve_cli:run_serve", "the results service (127.0.0.1)"),
     "info": Lazy("vaic.cli:InfoCommand", "vaic.cli:run_info", "summarize a clip or motion file"),
 }  # fmt: skip
 """name -> `Lazy(...)` (or an eager `(CommandClass, run_function)` pair)."""
