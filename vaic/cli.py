@@ -41,7 +41,8 @@ class RetargetCommand:
     workers: int = 1
     """Clips retargeted in parallel processes."""
     skip_existing: bool = False
-    """Skip clips whose motion and quality report already exist (resume a batch)."""
+    """Skip clips whose committed outputs (OUT/<clip>.manifest.json) match the clip file and
+    these settings (resume a batch)."""
     spec: Path | None = None
     """Skeleton spec (YAML/JSON) for generic or BVH input; see docs/skeleton_spec.md."""
     units: str | None = None
@@ -102,8 +103,14 @@ def run_retarget(cmd: RetargetCommand) -> int:
     from retarget.quality import QualityReport, quality_table
 
     console = Console(width=max(Console().width, 150))
+    from hoidata.limits import check_fps, check_height
+
     if cmd.workers < 1:
         raise VaicError(f"--workers must be >= 1, got {cmd.workers}")
+    if cmd.fps is not None:
+        check_fps(cmd.fps, "--fps")
+    if cmd.human_height is not None:
+        check_height(cmd.human_height, "--human-height")
     if cmd.object_mesh is not None and not cmd.object_mesh.is_file():
         raise VaicError(f"{cmd.object_mesh}: --object-mesh: file not found")
     if cmd.objects is not None and not cmd.objects.is_dir():
@@ -138,8 +145,8 @@ def run_retarget(cmd: RetargetCommand) -> int:
     )
     rows = []
     for o in outcomes:
-        if o.status == "failed":
-            rows.append((o.name, o.error or "failed"))
+        if o.status in ("failed", "interrupted"):
+            rows.append((o.name, o.error or o.status))
         else:
             fields = {f.name for f in dataclasses.fields(QualityReport)}
             rows.append(
@@ -150,16 +157,28 @@ def run_retarget(cmd: RetargetCommand) -> int:
             )
     console.print(quality_table(rows))
     failed = [o for o in outcomes if o.status == "failed"]
+    stopped = [o for o in outcomes if o.status == "interrupted"]
     ok = sum(o.status == "ok" for o in outcomes)
     skipped = sum(o.status == "skipped" for o in outcomes)
     console.print(
-        f"{ok} retargeted, {skipped} skipped, {len(failed)} failed -> {cmd.out}/"
+        f"{ok} retargeted, {skipped} skipped, {len(failed)} failed"
+        + (f", {len(stopped)} not finished (interrupted)" if stopped else "")
+        + f" -> {cmd.out}/"
         + (
             ""
             if not failed
             else "\nfailed:\n" + "\n".join(f"  {o.name}: {o.error}" for o in failed)
         )
     )
+    if stopped:
+        import signal
+
+        name = stopped[0].error.rsplit(" ", 1)[-1]
+        console.print(
+            f"interrupted by {name}: the finished clips are committed; run again with "
+            f"--skip-existing to do the {len(stopped)} others"
+        )
+        return 128 + getattr(signal, name, signal.SIGINT).value
     return 1 if failed else 0
 
 
@@ -167,11 +186,13 @@ def run_export(cmd: ExportCommand) -> int:
     from rich.console import Console
     from rich.markup import escape
 
+    from hoidata.limits import check_fps
     from hoidata.motion import RobotMotion, is_motion_file
     from retarget.export import default_suffix, export_motion
 
     console = Console(width=max(Console().width, 120))
     default_suffix(cmd.format)  # unknown formats fail here, listing the valid ones
+    check_fps(cmd.fps, "--fps")
     files: list[Path] = []
     for raw in cmd.paths:
         matches = [Path(p) for p in sorted(glob.glob(raw, recursive=True))] or [Path(raw)]
@@ -189,12 +210,11 @@ def run_export(cmd: ExportCommand) -> int:
         try:
             export_motion(RobotMotion.load(path), cmd.format, target, fps=cmd.fps, robot=robot)
             console.print(f"[green]ok[/green] {path} -> {target}")
-        except VaicError as exc:
+        except Exception as exc:  # noqa: BLE001 - one bad motion never ends the run
+            from vaic.commands_cli import _failure_message
+
             failed.append(path)
-            message = str(exc)
-            if str(path) not in message:  # e.g. a motion too short to export: say which file
-                message = f"{path}: {message}"
-            console.print(f"[red]failed[/red] {escape(message)}")
+            console.print(f"[red]failed[/red] {escape(_failure_message(path, exc))}")
     console.print(f"{len(files) - len(failed)} exported, {len(failed)} failed -> {cmd.out}/")
     return 1 if failed else 0
 
