@@ -140,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from web.app import ViewerApp
     from web.export import quiet_server
-    from web.scene import SceneView, build_track, robot_visual_geoms
+    from web.geoms import robot_visual_geoms
+    from web.scene import SceneView
+    from web.track import build_track
 
     console = Console(width=max(Console().width, 120))
     with tempfile.TemporaryDirectory(prefix="vaic-bench-viewer-") as tmp:

@@ -223,7 +223,8 @@ def test_catalog_needs_existing_roots(tmp_path):
 
 # -- scene -------------------------------------------------------------------------------
 def test_geom_world_poses_match_mujoco(motion):
-    from web.scene import build_track, robot_visual_geoms
+    from web.geoms import robot_visual_geoms
+    from web.track import build_track
 
     geoms = robot_visual_geoms()
     assert len(geoms) > 20 and all(len(g.faces) for g in geoms)
@@ -248,7 +249,9 @@ def test_geom_world_poses_match_mujoco(motion):
 
 
 def test_track_contacts_from_labels_at_their_rate(tree):
-    from web.scene import build_track, read_contacts, robot_visual_geoms
+    from web.geoms import robot_visual_geoms
+    from web.sidecars import read_contacts
+    from web.track import build_track
 
     geoms = robot_visual_geoms()
     motion = RobotMotion.load(tree["a"] / f"{CLIP}.npz")
@@ -266,7 +269,7 @@ def test_track_contacts_from_labels_at_their_rate(tree):
 
 
 def test_skeleton_bones():
-    from web.scene import skeleton_bones
+    from web.skeleton import skeleton_bones
 
     names = ("Pelvis", "L_Hip", "L_Knee", "R_Hip", "L_Wrist", "L_Index1", "L_Index2", "Extra")
     pos = np.arange(len(names) * 3, dtype=float).reshape(-1, 3)
@@ -276,7 +279,7 @@ def test_skeleton_bones():
 
 
 def test_cursor_plot_data_has_a_vertical_cursor():
-    from web.app import CursorPlot
+    from web.plots import CursorPlot
 
     class Gui:
         def add_uplot(self, data, **kwargs):
@@ -296,7 +299,7 @@ def test_cursor_plot_data_has_a_vertical_cursor():
 
 
 def test_quality_markdown():
-    from web.app import quality_markdown
+    from web.tables import quality_markdown
 
     md = quality_markdown({"clip": "c", "a_m": 0.01234567, "n": 3}, {"a_m": 0.5})
     assert md.splitlines()[0] == "| metric | main | ghost |"
@@ -479,7 +482,8 @@ class _FakeScene:
 
 @pytest.mark.parametrize("mode", ["color", "swap"])
 def test_robot_drawing_contacts_and_skipped_poses(mode):
-    from web.scene import CONTACT_RGB, RobotDrawing, robot_visual_geoms
+    from web.drawing import CONTACT_RGB, RobotDrawing
+    from web.geoms import robot_visual_geoms
 
     geoms = robot_visual_geoms()[:3]
     scene = _FakeScene()

@@ -39,25 +39,19 @@ from web.export import (
     quiet_server,
     setup_scene,
 )
-from web.scene import (
-    SceneView,
-    TrackData,
-    build_track,
-    read_contacts,
-    read_quality,
-    robot_source_for,
-    robot_visual_geoms,
-)
+from web.plots import CursorPlot, NoPlot
+from web.geoms import robot_source_for, robot_visual_geoms
+from web.scene import SceneView
+from web.sidecars import read_contacts, read_quality
+from web.track import TrackData, build_track
+from web.tables import catalog_markdown, md_escape, quality_markdown
 
 NO_CLIPS = "(no motion files)"
 NO_GHOST = "none"
 TEST_MODE_MESH_CELL_M = 0.01
 """Robot mesh simplification cell in test mode (390k -> 37k triangles for the G1)."""
-PLOT_POINTS = 800
-"""Samples per plotted curve (long clips are subsampled)."""
 PLOT_CURSOR_PERIOD_S = 0.1
 """While playing, the plots' time cursor moves at most this often."""
-_QUALITY_SKIP = ("clip", "source")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,151 +79,6 @@ class ViewerOptions:
     simplify_mesh_m: float | None = None
     """Draw the robot's meshes simplified on a grid of this cell size (metres); default:
     full meshes, 0.01 in test mode (software WebGL takes ~1 s a frame for the full G1)."""
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if value == 0.0:
-            return "0"
-        if abs(value) >= 1000 or abs(value) < 1e-3:
-            return f"{value:.3g}"
-        return f"{value:.4g}"
-    if isinstance(value, (list, tuple)):
-        return ", ".join(_fmt(v) for v in value)
-    return str(value).replace("|", "\\|")
-
-
-def quality_markdown(
-    main: dict[str, Any] | None,
-    ghost: dict[str, Any] | None = None,
-    *,
-    main_label: str = "main",
-    ghost_label: str = "ghost",
-) -> str:
-    """The quality report(s) as a markdown table (metric | main [| ghost])."""
-    if main is None and ghost is None:
-        return "_No quality report (`<clip>.quality.json`) beside the motion._"
-    keys = [k for k in (main or {}) if k not in _QUALITY_SKIP]
-    keys += [k for k in (ghost or {}) if k not in _QUALITY_SKIP and k not in keys]
-    if ghost is None:
-        lines = ["| metric | value |", "|---|---|"]
-        lines += [f"| {k} | {_fmt(main.get(k, ''))} |" for k in keys]
-    else:
-        lines = [f"| metric | {main_label} | {ghost_label} |", "|---|---|---|"]
-        lines += [
-            f"| {k} | {_fmt((main or {}).get(k, '–'))} | {_fmt(ghost.get(k, '–'))} |" for k in keys
-        ]
-    return "\n".join(lines)
-
-
-def catalog_markdown(scan: CatalogScan) -> str:
-    n_files = sum(len(c.tracks) for c in scan.clips.values())
-    n_ghost = sum(1 for c in scan.clips.values() if c.ghosts)
-
-    def n(count: int, word: str) -> str:
-        return f"{count} {word}{'' if count == 1 else 's'}"
-
-    lines = [
-        f"{n(len(scan.clips), 'clip')} ({n(n_files, 'motion file')}, {n_ghost} with ghosts), "
-        f"{n(len(scan.errors), 'error')}"
-    ]
-    for e in scan.errors:
-        lines.append(f"- ⚠ error: `{e.label}`: {_fmt(e.message)}")
-    return "\n".join(lines)
-
-
-class CursorPlot:
-    """A uPlot chart of curves over time with a vertical cursor at the current time.
-
-    The cursor is one more series on its own fixed scale [0, 1]: three samples at the
-    cursor time going -1 -> 2 -> -1 (a vertical line; the rest, at -1, is clipped away).
-    Curves are subsampled to at most `PLOT_POINTS` samples.
-    """
-
-    def __init__(
-        self,
-        gui,
-        title: str,
-        t: np.ndarray,
-        ys: Sequence[np.ndarray],
-        series: Sequence[dict[str, Any]],
-        *,
-        scales: dict[str, Any] | None = None,
-        axes: Sequence[dict[str, Any]] | None = None,
-        height: int = 150,
-        order: float | None = None,
-    ):
-        n = len(t)
-        idx = np.unique(np.rint(np.linspace(0, n - 1, min(n, PLOT_POINTS))).astype(np.int64))
-        self.t = np.asarray(t, dtype=np.float64)[idx]
-        self.ys = [np.asarray(y, dtype=np.float64)[idx] for y in ys]
-        self.title = title
-        self._tc = float(self.t[0])
-        all_scales = {"x": {"time": False}, "cursor": {"range": (0.0, 1.0)}}
-        all_scales.update(scales or {})
-        self.handle = gui.add_uplot(
-            self._data(self._tc),
-            series=(
-                {"label": "t (s)"},
-                *series,
-                {
-                    "label": "now",
-                    "stroke": "rgba(0,0,0,0.55)",
-                    "width": 1.5,
-                    "scale": "cursor",
-                    "points": {"show": False},
-                },
-            ),
-            title=title,
-            scales=all_scales,
-            axes=tuple(axes) if axes is not None else None,
-            legend={"show": True, "live": False},
-            height=height,
-            order=order,
-        )
-
-    def _data(self, tc: float) -> tuple[np.ndarray, ...]:
-        i = int(np.searchsorted(self.t, tc))
-        x = np.concatenate([self.t[:i], [tc, tc, tc], self.t[i:]])
-        out = [x]
-        for y in self.ys:
-            yc = float(np.interp(tc, self.t, y))
-            out.append(np.concatenate([y[:i], [yc, yc, yc], y[i:]]))
-        cursor = np.full(len(x), -1.0)
-        cursor[i + 1] = 2.0
-        out.append(cursor)
-        return tuple(out)
-
-    def set_cursor(self, tc: float) -> None:
-        if tc == self._tc:
-            return
-        self._tc = float(tc)
-        self.handle.data = self._data(self._tc)
-
-    @property
-    def cursor_s(self) -> float:
-        return self._tc
-
-    def remove(self) -> None:
-        self.handle.remove()
-
-
-class _NoPlot:
-    """A note in place of a plot (no data for it)."""
-
-    def __init__(self, gui, text: str):
-        self.handle = gui.add_markdown(text)
-        self.title = text
-
-    def set_cursor(self, tc: float) -> None:
-        pass
-
-    def remove(self) -> None:
-        self.handle.remove()
 
 
 class ViewerApp:
@@ -424,7 +273,7 @@ class ViewerApp:
     def _report_error(self, message: str) -> None:
         self.last_error = message
         if self._server is not None:
-            self.gui_status.content = f"⚠ {_fmt(message)}"
+            self.gui_status.content = f"⚠ {md_escape(message)}"
 
     # -- catalog -----------------------------------------------------------------------
     def rescan(self) -> CatalogScan:
@@ -674,7 +523,7 @@ class ViewerApp:
         status = [f"**{self.entry.name}**: {main.num_frames} frames at {main.fps:g} fps"]
         if ghost is not None:
             status.append(f"ghost `{ghost.label}` ({ghost.num_frames} frames)")
-        status += [f"⚠ {_fmt(n)}" for n in notes]
+        status += [f"⚠ {md_escape(n)}" for n in notes]
         self.gui_status.content = "\n\n".join(status)
         self.last_error = None
         files = self.catalog.clip_files(self._main_file(), self.scan)
@@ -727,7 +576,7 @@ class ViewerApp:
                 )
             else:
                 self.plots.append(
-                    _NoPlot(gui, "_No commands file (`<clip>.commands.npz`): run `vaic commands`._")
+                    NoPlot(gui, "_No commands file (`<clip>.commands.npz`): run `vaic commands`._")
                 )
             if main.object_pos is not None:
                 t = np.arange(main.num_frames) / main.fps
@@ -1001,7 +850,9 @@ class ViewerApp:
                     client.send_file_download(out.name, out.read_bytes())
                 self.gui_files.content = msg
             except Exception as exc:
-                self.gui_files.content = f"⚠ export failed: {_fmt(f'{type(exc).__name__}: {exc}')}"
+                self.gui_files.content = (
+                    f"⚠ export failed: {md_escape(f'{type(exc).__name__}: {exc}')}"
+                )
             finally:
                 self.gui_export.disabled = False
 

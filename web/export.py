@@ -24,7 +24,9 @@ import numpy as np
 
 from hoidata.atomic import atomic_open
 from hoidata.errors import VaicError
-from web.scene import SceneView, TrackData, ViewOptions, VisualGeom
+from web.geoms import VisualGeom
+from web.scene import SceneView, ViewOptions
+from web.track import TrackData
 
 DEFAULT_FPS_CAP = 30.0
 DEFAULT_MAX_FRAMES = 3000
