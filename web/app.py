@@ -31,6 +31,9 @@ from commands.stream import read_commands
 from hoidata.errors import VaicError
 from hoidata.robot import RobotSource
 from web.catalog import Catalog, CatalogScan, ClipEntry, MotionFile
+from web.episode import EpisodeSeries, episode_series
+from web.eval_panel import EvalPanel, episode_plots
+from web.evaldata import EpisodeIndex, EpisodeRow
 from web.export import (
     DEFAULT_FPS_CAP,
     DEFAULT_MAX_FRAMES,
@@ -39,12 +42,13 @@ from web.export import (
     quiet_server,
     setup_scene,
 )
-from web.plots import CursorPlot, NoPlot
 from web.geoms import robot_source_for, robot_visual_geoms
+from web.overlay import CompareView, PredictionOverlay
+from web.plots import CursorPlot, NoPlot
 from web.scene import SceneView
 from web.sidecars import read_contacts, read_quality
-from web.track import TrackData, build_track
 from web.tables import catalog_markdown, md_escape, quality_markdown
+from web.track import TrackData, build_track
 
 NO_CLIPS = "(no motion files)"
 NO_GHOST = "none"
@@ -76,6 +80,11 @@ class ViewerOptions:
     """Print viser's banner and connection messages."""
     initial_clip: str | None = None
     """Clip shown first (default: the first by name)."""
+    load_in_background: bool = True
+    """start() returns with the controls in the page and loads the first clip or episode
+    in a thread (`wait_loaded()`); False: start() loads it before returning."""
+    compare_offset_m: float = 1.5
+    """Sideways (+y) shift of the compared policy's robot."""
     simplify_mesh_m: float | None = None
     """Draw the robot's meshes simplified on a grid of this cell size (metres); default:
     full meshes, 0.01 in test mode (software WebGL takes ~1 s a frame for the full G1)."""
@@ -90,9 +99,12 @@ class ViewerApp:
         host: str = "127.0.0.1",
         port: int = 8080,
         options: ViewerOptions | None = None,
+        runs: EpisodeIndex | None = None,
         **kwargs: Any,
     ):
         self.options = dataclasses.replace(options or ViewerOptions(), **kwargs)
+        self.runs = runs
+        """The evaluation runs shown by the episode browser (None: motion files only)."""
         self.catalog = Catalog(roots)
         self.host = host
         self.port = port
@@ -127,6 +139,16 @@ class ViewerApp:
         self._floor = None
         self.last_error: str | None = None
         self.last_export: Path | None = None
+        self.episode: EpisodeRow | None = None
+        """The evaluation episode shown (None: a clip of motion files)."""
+        self.compare: EpisodeRow | None = None
+        self.series: EpisodeSeries | None = None
+        self.eval_panel: EvalPanel | None = None
+        self._compare_track: TrackData | None = None
+        self._overlays: list = []
+        self._episode_pending: tuple | None = None
+        self._loaded = threading.Event()
+        self._loader: threading.Thread | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
     @property
@@ -151,19 +173,45 @@ class ViewerApp:
         )
         self._build_gui()
         self.rescan()
-        if self.scan.clips:
-            first = self.options.initial_clip or next(iter(self.scan.clips))
-            try:
-                self.select_clip(first)
-            except VaicError as exc:
-                self._report_error(str(exc))
+        self._loaded.clear()
+        if self.options.load_in_background:
+            # the controls are in the page now; the clip (plots, then meshes) follows
+            self.gui_status.content = "_Loading the first clip..._"
+            self._loader = threading.Thread(
+                target=self._load_first, name="vaic-view-load", daemon=True
+            )
+            self._loader.start()
+        else:
+            self._load_first()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="vaic-view-playback", daemon=True)
         self._thread.start()
         return self
 
+    def _load_first(self) -> None:
+        try:
+            if self.runs is not None and self.runs.episodes:
+                self.select_episode(self.runs.episodes[0])
+            elif self.scan.clips:
+                first = self.options.initial_clip or next(iter(self.scan.clips))
+                self.select_clip(first)
+        except VaicError as exc:
+            self._report_error(str(exc))
+        except Exception as exc:  # the loader thread must say why it stopped
+            self._report_error(f"loading failed: {type(exc).__name__}: {exc}")
+        finally:
+            self._loaded.set()
+
+    def wait_loaded(self, timeout_s: float = 120.0) -> bool:
+        """Wait until the first clip or episode is shown (start() loads it in the
+        background); True when it is."""
+        return self._loaded.wait(timeout_s)
+
     def stop(self) -> None:
         self._stop.set()
+        if self._loader is not None:
+            self._loader.join(timeout=60.0)
+            self._loader = None
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
@@ -183,7 +231,9 @@ class ViewerApp:
 
         gui = self._server.gui
         gui.add_markdown("**vaic viewer**: HOI motions on the Unitree G1")
-        with gui.add_folder("Clip"):
+        if self.runs is not None:
+            self.eval_panel = EvalPanel(self, self.runs)
+        with gui.add_folder("Clip", expand_by_default=self.runs is None):
             self.gui_clip = gui.add_dropdown("Clip", (NO_CLIPS,), hint="Clip (by file stem)")
             self.gui_track = gui.add_dropdown("Track", ("-",), hint="The main motion file")
             self.gui_ghost = gui.add_dropdown(
@@ -216,17 +266,7 @@ class ViewerApp:
             self.gui_export = gui.add_button("Export HTML replay", icon=viser.Icon.FILE_EXPORT)
             self.gui_files = gui.add_markdown("")
 
-        def guarded(fn):
-            def cb(event) -> None:
-                if getattr(self._local, "syncing", False):
-                    return
-                try:
-                    fn(event)
-                except VaicError as exc:
-                    self._report_error(str(exc))
-
-            return cb
-
+        guarded = self.guarded
         self.gui_clip.on_update(guarded(lambda e: self._on_clip(e.target.value)))
         self.gui_track.on_update(guarded(lambda e: self._on_track(e.target.value)))
         self.gui_ghost.on_update(guarded(lambda e: self._on_ghost(e.target.value)))
@@ -258,6 +298,24 @@ class ViewerApp:
                     client.camera.look_at = look_at
                 except Exception:
                     pass
+
+    def guarded(self, fn):
+        """A GUI callback that runs `fn(event)` unless the value was set from Python
+        (`sync`), and shows a VaicError in the status line instead of raising it."""
+
+        def cb(event) -> None:
+            if getattr(self._local, "syncing", False):
+                return
+            try:
+                fn(event)
+            except VaicError as exc:
+                self._report_error(str(exc))
+
+        return cb
+
+    def sync(self, handle, **values) -> None:
+        """Set GUI values without running their callbacks' actions."""
+        self._sync(handle, **values)
 
     def _sync(self, handle, **values) -> None:
         """Set GUI values without running their callbacks' actions (viser runs the
@@ -466,6 +524,7 @@ class ViewerApp:
             if ghost_track is not None and ghost_track.geoms is not main.geoms:
                 notes.append(f"ghost {ghost_track.label} is of another robot model: not drawn")
                 ghost_track = None
+            self._prepare_episode(scan, main, ghost_track, notes)
             was_playing = self.playing
             self.playing = False
             self.entry, self.main, self.ghost = entry, main, ghost_track
@@ -480,8 +539,89 @@ class ViewerApp:
                     self.play()
             return main
 
+    # -- evaluation episodes -------------------------------------------------------------
+    def select_episode(self, ep: EpisodeRow, compare: EpisodeRow | None = None) -> TrackData:
+        """Show an evaluation episode: its rollout (the robot and object as simulated), its
+        reference as the ghost, s_obj_hat where recorded; with `compare`, another policy's
+        episode of the same motion beside it on the same timeline."""
+        import os
+
+        from web.catalog import clip_stem
+
+        if ep.rollout is None or ep.reference is None:
+            raise VaicError(f"{ep.key}: the run's episode files are not here (aggregates only)")
+        with self._lock:
+            self._episode_pending = (ep, compare)
+            try:
+                return self.select_clip(
+                    clip_stem(ep.rollout.name),
+                    track=os.path.realpath(ep.rollout),
+                    ghost=os.path.realpath(ep.reference),
+                )
+            finally:
+                self._episode_pending = None
+
+    def _prepare_episode(self, scan, main: TrackData, ghost: TrackData | None, notes) -> None:
+        """Before a clip is shown: the episode's series and the compared rollout, or none
+        (a plain clip)."""
+        import os
+
+        from web.catalog import clip_stem
+
+        pending, self._episode_pending = self._episode_pending, None
+        self.episode = self.compare = self.series = None
+        self._compare_track = None
+        if pending is None:
+            return
+        ep, cmp = pending
+        self.episode = ep
+        self.series = episode_series(main.motion, ghost.motion if ghost else main.motion)
+        if cmp is not None and cmp.rollout is not None:
+            try:
+                entry = scan.clips[clip_stem(cmp.rollout.name)]
+                mf = entry.track(os.path.realpath(cmp.rollout))
+                self._compare_track = self._load_track(mf, scan, own_sidecars=True)
+                self.compare = cmp
+            except (VaicError, KeyError) as exc:
+                notes.append(f"compared episode not loaded: {exc}")
+
+    def _show_overlays(self) -> None:
+        for o in self._overlays:
+            o.remove()
+        self._overlays = []
+        scene = self._server.scene
+        s = self.series
+        if s is not None and (s.hat_points_w is not None or s.hat_pos_w is not None):
+            self._overlays.append(
+                PredictionOverlay(scene, "/prediction", self.main.fps, s.hat_points_w, s.hat_pos_w)
+            )
+        if self._compare_track is not None:
+            cv = CompareView(
+                scene, self.main.geoms, self._compare_track, self.options.compare_offset_m
+            )
+            tr = self._compare_track
+            cs = episode_series(tr.motion, tr.motion)
+            if cs.hat_points_w is not None or cs.hat_pos_w is not None:
+                off = cv.offset.astype(np.float32)
+                cv.prediction = PredictionOverlay(
+                    scene,
+                    "/compare/prediction",
+                    tr.fps,
+                    None if cs.hat_points_w is None else cs.hat_points_w + off,
+                    None if cs.hat_pos_w is None else cs.hat_pos_w + off,
+                )
+            self._overlays.append(cv)
+        if self.eval_panel is not None and self.episode is not None:
+            self.eval_panel.show(self.episode, self.compare)
+
     def _show_tracks(self, notes: list[str]) -> None:
         main, ghost = self.main, self.ghost
+        # the light parts first (controls, tables, plots), then the meshes
+        self._sync(self.gui_clip, value=self.entry.name)
+        self._sync_track_options()
+        self._sync(self.gui_frame, max=max(1, main.num_frames - 1), value=0)
+        self.gui_status.content = f"_Loading the 3D scene of **{md_escape(self.entry.name)}**..._"
+        self._build_plots()
         if self.view is None or self.view.geoms is not main.geoms:
             if self.view is not None:
                 self.view.remove()
@@ -506,16 +646,13 @@ class ViewerApp:
                 client.camera.look_at = look_at
             except Exception:
                 pass
-        self._sync(self.gui_clip, value=self.entry.name)
-        self._sync_track_options()
-        self._sync(self.gui_frame, max=max(1, main.num_frames - 1), value=0)
+        self._show_overlays()
         self.gui_quality.content = quality_markdown(
             main.quality,
             ghost.quality if ghost is not None else None,
             main_label="main",
             ghost_label="ghost",
         )
-        self._build_plots()
         sources = [f"main: {main.contact_source}"]
         if ghost is not None:
             sources.append(f"ghost: {ghost.contact_source}")
@@ -538,6 +675,10 @@ class ViewerApp:
         self.plots = []
         main, ghost = self.main, self.ghost
         gui = self._server.gui
+        if self.series is not None:
+            with self.gui_plots:
+                self.plots = episode_plots(gui, self.series)
+            return
         with self.gui_plots:
             cmd = main.commands
             if cmd is not None:
@@ -721,6 +862,8 @@ class ViewerApp:
         server = self._server
         with server.atomic():
             self.view.show_frame(k)
+            for o in self._overlays:
+                o.show_time(k / main.fps)
             if self.follow:
                 self._move_cameras(main.pelvis_pos[k])
         t_s = k / main.fps
