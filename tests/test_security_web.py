@@ -48,6 +48,7 @@ def viewer(tmp_path):
         export_dir=tmp_path / "exports",
     )
     app.start()
+    assert app.wait_loaded(120)
     try:
         yield app
     finally:

@@ -299,11 +299,29 @@ def test_cursor_plot_data_has_a_vertical_cursor():
 
 
 def test_quality_markdown():
+    """Human-readable names with units, values rounded as `vaic retarget`'s table prints
+    them (cm, %), never raw keys or numbers like 3.33e-16."""
     from web.tables import quality_markdown
 
-    md = quality_markdown({"clip": "c", "a_m": 0.01234567, "n": 3}, {"a_m": 0.5})
-    assert md.splitlines()[0] == "| metric | main | ghost |"
-    assert "| a_m | 0.01235 | 0.5 |" in md and "clip" not in md
+    main = {
+        "clip": "c",
+        "ground_penetration_max_m": 3.33e-16,
+        "foot_drag_share": 0.123456,
+        "keypoint_error_mean_m": 0.0412,
+        "joint_limit_violation_frames": 3,
+        "contact_kept": None,
+        "some_new_length_m": 0.5,
+    }
+    md = quality_markdown(main, {"ground_penetration_max_m": 0.0123})
+    lines = md.splitlines()
+    assert lines[0] == "| quality | main | ghost |"
+    assert "| deepest floor penetration (cm) | 0.00 | 1.23 |" in lines
+    assert "| foot drag (near-floor frames) (%) | 12.3 | - |" in lines
+    assert "| mean keypoint error (cm) | 4.1 | - |" in lines
+    assert "| frames past a joint limit | 3 | - |" in lines
+    assert "| contact kept (contact frames) (%) | - | - |" in lines
+    assert "| some new length (cm) | 50.00 | - |" in lines
+    assert "e-" not in md and "_m " not in md and "clip" not in md
     assert "No quality report" in quality_markdown(None)
 
 
@@ -322,6 +340,7 @@ def test_viewer_app_starts_selects_and_stops(tree, tmp_path):
     )
     try:
         app.start()
+        assert app.wait_loaded(120)
         assert app.server.get_port() == port and app.url == f"http://127.0.0.1:{port}"
         assert app.clip_names == ["other_clip_002", CLIP]
         assert len(app.catalog_errors) == 2
@@ -329,7 +348,7 @@ def test_viewer_app_starts_selects_and_stops(tree, tmp_path):
         app.select_clip(CLIP)
         assert app.main.label == f"a/{CLIP}.npz" and app.ghost.label == f"b/{CLIP}.npz"
         assert app.gui_clip.value == CLIP and app.gui_ghost.value == f"b/{CLIP}.npz"
-        assert "keypoint_error_mean_m" in app.gui_quality.content
+        assert "mean keypoint error (cm) | 1.2 |" in app.gui_quality.content
         assert [p.title for p in app.plots] == ["commands v", "contact phase c", "object"]
         assert app.set_frame(9) == 9 and app.gui_frame.value == 9
         assert app.step(-2) == 7 and app.step(100) == 11
@@ -371,7 +390,7 @@ def test_viewer_app_starts_selects_and_stops(tree, tmp_path):
         app.set_frame(5)
         (tree["a"] / f"{CLIP}.quality.json").write_text(json.dumps({"new_metric_m": 0.5}))
         app.refresh()
-        assert "new_metric_m" in app.gui_quality.content and app.frame == 5
+        assert "new metric (cm) | 50.00" in app.gui_quality.content and app.frame == 5
         # A new file shows after a rescan.
         make_motion(frames=4).save(tree["a"] / "late_clip_008.npz")
         assert "late_clip_008" not in app.clip_names

@@ -123,6 +123,7 @@ def test_viewer_in_chromium(roots, tmp_path):
     pw = browser = None
     try:
         app.start()
+        assert app.wait_loaded(120)
         app.server.on_client_connect(lambda client: connected.set())
         assert app.clip_names == [CLIP, HEAD]
         assert app.main.label == f"gt/{CLIP}.npz" and app.ghost.label == f"pred/{CLIP}.npz"
@@ -147,7 +148,7 @@ def test_viewer_in_chromium(roots, tmp_path):
         values = page.locator("input").evaluate_all("els => els.map(e => e.value)")
         assert CLIP in values and f"gt/{CLIP}.npz" in values and f"pred/{CLIP}.npz" in values
         page.get_by_text("broken_clip.npz", exact=False).first.wait_for(state="attached")
-        page.locator("table", has_text="keypoint_error_mean_m").first.wait_for(state="attached")
+        page.locator("table", has_text="mean keypoint error (cm)").first.wait_for(state="attached")
         page.get_by_text("commands v", exact=True).first.wait_for(state="attached")
         _wait(lambda: page.locator(".uplot canvas").count() >= 3, 30, "three uPlot charts")
         assert page.get_by_text("object", exact=True).count() >= 1

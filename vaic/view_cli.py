@@ -24,10 +24,14 @@ class ViewCommand:
     second track, downloads and HTML export). Serves on 127.0.0.1 by default; blocks
     until Ctrl-C. Only files under the given paths are ever read."""
 
-    paths: Annotated[tuple[str, ...], tyro.conf.Positional]
+    paths: Annotated[tuple[str, ...], tyro.conf.Positional] = ()
     """Motion files written by `vaic retarget`, folders of them (searched recursively;
     `<clip>.quality.json`, `<clip>.commands.npz` and `<clip>.contacts.npz` are found by
-    name), or globs."""
+    name), or globs; or `vaic eval run` output folders (results.json inside): their
+    episodes in the episode browser."""
+    db: str | None = None
+    """The results service's database (sqlite:///FILE or postgresql+psycopg://...), opened
+    read-only: the done evaluation jobs, each read from its output folder."""
     host: str = "127.0.0.1"
     """Address to serve on; 0.0.0.0 exposes the files under PATH to the network."""
     port: int = 8080
@@ -68,9 +72,26 @@ def _is_loopback(host: str) -> bool:
 def run_view(cmd: ViewCommand) -> int:
     """Run `vaic view`: serve until Ctrl-C (or write --export-html and return)."""
     from web.app import ViewerApp, ViewerOptions
+    from web.evaldata import eval_folders_of, load_runs
 
-    if not cmd.paths:
-        raise VaicError("give at least one motion file or folder (see vaic view --help)")
+    if not cmd.paths and not cmd.db:
+        raise VaicError(
+            "give at least one motion file or folder, an eval folder or --db (see vaic view --help)"
+        )
+    runs = None
+    roots = list(cmd.paths)
+    folders = eval_folders_of(cmd.paths)
+    if folders or cmd.db:
+        runs = load_runs(folders, cmd.db)
+        given = {Path(p).resolve() for p in cmd.paths}
+        roots += [
+            str(r.folder) for r in runs.runs if r.folder is not None and r.folder not in given
+        ]
+        if not roots:
+            raise VaicError(
+                f"--db {cmd.db}: no done evaluation job has its output folder on this machine "
+                "(nothing to show)"
+            )
     if not 0 <= cmd.port <= 65535:
         raise VaicError(f"--port must be in 0..65535, got {cmd.port}")
     if not (math.isfinite(cmd.export_fps) and cmd.export_fps > 0):
@@ -88,7 +109,7 @@ def run_view(cmd: ViewCommand) -> int:
         initial_clip=cmd.clip,
         simplify_mesh_m=cmd.simplify_mesh,
     )
-    app = ViewerApp(list(cmd.paths), host=cmd.host, port=cmd.port, options=options)
+    app = ViewerApp(roots, host=cmd.host, port=cmd.port, options=options, runs=runs)
     if cmd.export_html is not None:
         scan = app.rescan()
         if not scan.clips:
@@ -111,9 +132,10 @@ def run_view(cmd: ViewCommand) -> int:
         signal.signal(signal.SIGTERM, stop_on_term)  # `kill PID` stops it like Ctrl-C
     app.start()
     scan = app.scan
-    print(
-        f"vaic view: {app.url}  ({len(scan.clips)} clips, {len(scan.errors)} errors; Ctrl-C stops)"
-    )
+    what = f"{len(scan.clips)} clips"
+    if runs is not None:
+        what = f"{len(runs.runs)} eval runs, {len(runs.episodes)} episodes"
+    print(f"vaic view: {app.url}  ({what}, {len(scan.errors)} errors; Ctrl-C stops)")
     for line in app.catalog_errors:
         print(f"  error: {line}", file=sys.stderr)
     try:

@@ -148,6 +148,7 @@ class ViewerApp:
         self._overlays: list = []
         self._episode_pending: tuple | None = None
         self._loaded = threading.Event()
+        self._shown_since_start = False
         self._loader: threading.Thread | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -174,6 +175,7 @@ class ViewerApp:
         self._build_gui()
         self.rescan()
         self._loaded.clear()
+        self._shown_since_start = False
         if self.options.load_in_background:
             # the controls are in the page now; the clip (plots, then meshes) follows
             self.gui_status.content = "_Loading the first clip..._"
@@ -190,6 +192,9 @@ class ViewerApp:
 
     def _load_first(self) -> None:
         try:
+            with self._lock:
+                if self._shown_since_start:  # something was selected meanwhile
+                    return
             if self.runs is not None and self.runs.episodes:
                 self.select_episode(self.runs.episodes[0])
             elif self.scan.clips:
@@ -530,6 +535,7 @@ class ViewerApp:
             self.entry, self.main, self.ghost = entry, main, ghost_track
             self._loaded_key = self._shown_key()
             if self._server is not None:
+                self._shown_since_start = True
                 self._show_tracks(notes)
             self.frame = min(self.frame, main.num_frames - 1) if was_playing else 0
             self._follow_ref = None

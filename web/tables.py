@@ -92,6 +92,8 @@ def quality_cell(field: str, value: Any) -> tuple[str, str]:
         for suffix, u, s, f in _SUFFIX_UNITS:
             if field.endswith(suffix):
                 unit, scale, fmt = u, s, f
+                if field not in QUALITY_NAMES and suffix not in ("_frames", "_kept"):
+                    name = field[: -len(suffix)].replace("_", " ")
                 break
         if isinstance(value, int) and not isinstance(value, bool):
             fmt = "{:.0f}"
