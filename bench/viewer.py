@@ -22,6 +22,15 @@ a 10-minute clip at 50 fps). It is saved, then, in the same run and process:
 - **playback**: `ViewerApp.play()` for `--play-s` seconds at speed 1: frames shown per
   second against the clip's rate.
 
+With `--first-paint BASE` (a checkout of the code to compare with, e.g. `git worktree add
+--detach /tmp/viewer-base main`), the page instead: `vaic view` is started from BASE and
+from this checkout on the same folder (the real clip, its commands and contact labels),
+each in its own process, and headless Debian chromium (software WebGL, as in CI) opens it
+`--pages` times; per page the time from navigation to the first vaic control (the
+"Next frame" button) and to the first plot (a uPlot canvas) is taken; the median is
+reported. `--eval-dir DIR` adds this checkout on a `vaic eval run` folder (the episode
+browser; BASE cannot open one).
+
 The table goes to stdout. `MENAGERIE_ROOT` defaults to `../shared/menagerie`.
 """
 
@@ -124,8 +133,119 @@ def best_of(fn, repeat: int) -> tuple[float, object]:
     return best, out
 
 
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+def _serve(checkout: Path, paths: list[str], port: int):
+    """`vaic view PATHS --test-mode` of `checkout` in its own process; returns it once the
+    port answers."""
+    import os
+    import socket
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(checkout))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vaic", "view", *paths, "--port", str(port), "--test-mode"],
+        cwd=checkout,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(
+                f"vaic view of {checkout} exited: {proc.stderr.read().decode()[-2000:]}"
+            )
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return proc
+        time.sleep(0.2)
+    proc.kill()
+    raise SystemExit(f"vaic view of {checkout} did not listen within 300 s")
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def page_times(browser, url: str, pages: int) -> tuple[float, float]:
+    """Median seconds from navigation to the first vaic control and to the first plot."""
+    controls, plots = [], []
+    for _ in range(pages):
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.set_default_timeout(300_000)
+        t0 = time.perf_counter()
+        page.goto(url)
+        page.get_by_role("button", name="Next frame").first.wait_for(state="visible")
+        controls.append(time.perf_counter() - t0)
+        page.locator(".uplot canvas").first.wait_for(state="attached")
+        plots.append(time.perf_counter() - t0)
+        page.close()
+    return float(np.median(controls)), float(np.median(plots))
+
+
+def first_paint(base: Path, motion: Path | None, pages: int, eval_dir: Path | None) -> dict:
+    from playwright.sync_api import sync_playwright
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(width=max(Console().width, 120))
+    with tempfile.TemporaryDirectory(prefix="vaic-bench-paint-") as tmp:
+        work = Path(tmp)
+        src = real_motion(motion, work / "src")
+        folder = work / "clip"
+        path = src.save(folder / "sub3_largebox_003.npz")
+        from commands.stream import extract_commands, write_outputs
+
+        write_outputs(extract_commands(path), folder, mcap=False, png=False)
+        cases = [("baseline", base.resolve(), [str(folder)]), ("vaic", REPO, [str(folder)])]
+        if eval_dir is not None:
+            cases.append(("vaic, eval folder", REPO, [str(eval_dir.resolve())]))
+        out = {}
+        pw = sync_playwright().start()
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM), args=["--headless=new", "--no-sandbox", "--disable-gpu"]
+        )
+        try:
+            for name, checkout, paths in cases:
+                port = _free_port()
+                proc = _serve(checkout, paths, port)
+                try:
+                    out[name] = page_times(browser, f"http://127.0.0.1:{port}", pages)
+                finally:
+                    proc.terminate()
+                    proc.wait(timeout=30)
+        finally:
+            browser.close()
+            pw.stop()
+    table = Table(title=f"first paint in headless chromium (software WebGL), median of {pages}")
+    table.add_column("code")
+    table.add_column("first control", justify="right")
+    table.add_column("first plot", justify="right")
+    for name, (c, p) in out.items():
+        table.add_row(name, f"{c:.1f} s", f"{p:.1f} s")
+    b, v = out["baseline"], out["vaic"]
+    table.add_row("speed-up", f"{b[0] / v[0]:.1f}x", f"{b[1] / v[1]:.1f}x")
+    console.print(table)
+    console.print(f"baseline: {base.resolve()}; vaic: {REPO}")
+    return {k: {"first_control_s": c, "first_plot_s": p} for k, (c, p) in out.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--first-paint",
+        type=Path,
+        metavar="BASE",
+        help="time the page's first control and first plot, BASE's code against this checkout's",
+    )
+    parser.add_argument("--pages", type=int, default=3, help="--first-paint: page loads each")
+    parser.add_argument("--eval-dir", type=Path, help="--first-paint: also a vaic eval folder")
     parser.add_argument("motion", nargs="?", type=Path, help="a vaic motion file (.npz)")
     parser.add_argument("--frames", type=int, default=30000)
     parser.add_argument("--fps", type=float, default=50.0)
@@ -134,6 +254,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=2, help="load runs; the best is kept")
     parser.add_argument("--json", type=Path, help="write the numbers as JSON")
     args = parser.parse_args(argv)
+    if args.first_paint is not None:
+        numbers = first_paint(args.first_paint, args.motion, args.pages, args.eval_dir)
+        if args.json is not None:
+            args.json.write_text(json.dumps(numbers, indent=2))
+        return 0
 
     from rich.console import Console
     from rich.table import Table
@@ -226,6 +351,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         app.start()
         app_start_s = time.perf_counter() - t0
+        app.wait_loaded(600)
+        app_loaded_s = time.perf_counter() - t0
         try:
             t0 = time.perf_counter()
             for k in frames[: min(len(frames), 1000)]:
@@ -273,7 +400,10 @@ def main(argv: list[str] | None = None) -> int:
         "-",
     )
     table.add_row("app: set_frame (scene + GUI)", f"{app_upd * 1e3:.2f} ms", "-", "-")
-    table.add_row("app: start (scan + load + first frame)", f"{app_start_s:.2f} s", "-", "-")
+    table.add_row("app: start (server + controls)", f"{app_start_s:.2f} s", "-", "-")
+    table.add_row(
+        "app: first clip shown (scan + load + first frame)", f"{app_loaded_s:.2f} s", "-", "-"
+    )
     table.add_row(
         f"app: playback at speed 1 ({motion.fps:g} fps clip)",
         f"{play_fps:.1f} frames/s",
@@ -304,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
                     "update_baseline_ms": base_upd * 1e3,
                     "app_set_frame_ms": app_upd * 1e3,
                     "app_start_s": app_start_s,
+                    "app_loaded_s": app_loaded_s,
                     "play_frames_per_s": play_fps,
                 },
                 indent=2,

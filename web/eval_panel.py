@@ -175,6 +175,9 @@ class EvalPanel:
             self.dropdowns[level].on_update(app.guarded(lambda e, lv=level: self._on_level(lv)))
         self.compare.on_update(app.guarded(lambda e: self._on_compare(e.target.value)))
         self.sync_choices({})
+        docs = [r.doc for r in index.runs]
+        if docs:  # every run's aggregate until an episode is picked
+            self.aggregate.content = aggregate_markdown(docs[0], docs)
 
     def _summary_text(self) -> str:
         n = len(self.index.episodes)
