@@ -1,25 +1,21 @@
-"""`ViewerApp`: the viser server of `vaic view` and its GUI.
+"""`ViewerApp`: the viser server of `vaic view`, its page layout and what is selected.
 
-One page shows: the clip list (every motion file under the roots, grouped by clip, with
-error lines for files that cannot be read and a rescan button), the timeline (play, pause,
-frame steps, a frame slider, speed, loop, time and frame number), the view toggles
-(follow camera, skeleton beside or overlaid, ghost, contacts, object), the quality report
-as a table, plots of the command stream (v_x, v_y, v_yaw; c) and of the object's height
-and speed with a cursor at the current time, and buttons to download the clip's files or
-export a standalone HTML replay. See docs/viewer.md.
+The page: the episode browser when evaluation runs are given (web.eval_panel), the clip
+list (every motion file under the roots, grouped by clip, with error lines and a rescan
+button), the timeline (web.playback), the view toggles, the quality table (web.tables),
+the plots (web.clip_plots for clips, web.eval_panel for episodes) and the files
+(web.downloads). Tracks are loaded and cached by web.track_cache and drawn by
+web.scene; episodes add web.overlay (web.episodes).
 
-GUI state is shared by every connected browser. All state changes go through one lock;
-a background thread advances the frame on the wall clock while playing (frames are
-dropped, never queued, when the browser or the server falls behind).
+`start()` puts the controls in the page first and loads the first clip in a thread: the
+plots, then the 3D scene (the heavy meshes), with a loading line in between. GUI state is
+shared by every connected browser; all state changes go through one lock.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
 import threading
-import time
-import zipfile
 from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,35 +23,24 @@ from typing import Any
 
 import numpy as np
 
-from commands.stream import read_commands
 from hoidata.errors import VaicError
-from hoidata.robot import RobotSource
 from web.catalog import Catalog, CatalogScan, ClipEntry, MotionFile
-from web.episode import EpisodeSeries, episode_series
+from web.clip_plots import clip_plots
+from web.downloads import FilesMixin
+from web.episode import EpisodeSeries
+from web.episodes import EpisodesMixin
 from web.eval_panel import EvalPanel, episode_plots
 from web.evaldata import EpisodeIndex, EpisodeRow
-from web.export import (
-    DEFAULT_FPS_CAP,
-    DEFAULT_MAX_FRAMES,
-    camera_pose,
-    export_html,
-    quiet_server,
-    setup_scene,
-)
-from web.geoms import robot_source_for, robot_visual_geoms
-from web.overlay import CompareView, PredictionOverlay
-from web.plots import CursorPlot, NoPlot
+from web.export import DEFAULT_FPS_CAP, DEFAULT_MAX_FRAMES, camera_pose, quiet_server, setup_scene
+from web.playback import PlaybackMixin
+from web.plots import CursorPlot
 from web.scene import SceneView
-from web.sidecars import read_contacts, read_quality
 from web.tables import catalog_markdown, md_escape, quality_markdown
-from web.track import TrackData, build_track
+from web.track import TrackData
+from web.track_cache import TrackLoaderMixin
 
 NO_CLIPS = "(no motion files)"
 NO_GHOST = "none"
-TEST_MODE_MESH_CELL_M = 0.01
-"""Robot mesh simplification cell in test mode (390k -> 37k triangles for the G1)."""
-PLOT_CURSOR_PERIOD_S = 0.1
-"""While playing, the plots' time cursor moves at most this often."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +75,7 @@ class ViewerOptions:
     full meshes, 0.01 in test mode (software WebGL takes ~1 s a frame for the full G1)."""
 
 
-class ViewerApp:
+class ViewerApp(TrackLoaderMixin, EpisodesMixin, PlaybackMixin, FilesMixin):
     """The `vaic view` server: a viser app over the motion files under `roots`."""
 
     def __init__(
@@ -408,70 +393,6 @@ class ViewerApp:
         g = self.ghost.label if self.ghost is not None else NO_GHOST
         self._sync(self.gui_ghost, options=ghosts, value=g if g in ghosts else NO_GHOST)
 
-    @property
-    def simplify_mesh_m(self) -> float | None:
-        if self.options.simplify_mesh_m is not None:
-            return self.options.simplify_mesh_m or None
-        return TEST_MODE_MESH_CELL_M if self.options.test_mode else None
-
-    def _geoms_for(self, motion):
-        source = RobotSource(xml=self.options.robot_xml) if self.options.robot_xml else None
-        return robot_visual_geoms(source or robot_source_for(motion), self.simplify_mesh_m)
-
-    @staticmethod
-    def _track_key(mf: MotionFile, scan: CatalogScan, own_sidecars: bool) -> tuple:
-        """What a loaded track depends on: the motion file and its sidecars' versions."""
-        side = scan.own_sidecar if own_sidecars else scan.sidecar
-        parts: list[object] = [mf.path, mf.mtime_ns, mf.size, own_sidecars]
-        for kind in ("quality", "commands", "contacts"):
-            p = side(mf, kind)
-            try:
-                st = p.stat() if p is not None else None
-            except OSError:
-                st = None
-            parts.append((p, st.st_mtime_ns, st.st_size) if st is not None else None)
-        return tuple(parts)
-
-    def _load_track(self, mf: MotionFile, scan: CatalogScan, *, own_sidecars: bool) -> TrackData:
-        key = self._track_key(mf, scan, own_sidecars)
-        cached = self._track_cache.get(key)
-        if cached is not None:
-            self._track_cache.move_to_end(key)
-            return cached
-        motion = self.catalog.load_motion(mf.path)
-        geoms = self._geoms_for(motion)
-        side = scan.own_sidecar if own_sidecars else scan.sidecar
-        notes: list[str] = []
-
-        def read(kind, reader):
-            p = side(mf, kind)
-            if p is None:
-                return None, ""
-            try:
-                return reader(self.catalog.check_path(p)), self.catalog.label(p)
-            except VaicError as exc:
-                notes.append(str(exc))
-                return None, ""
-
-        quality, _ = read("quality", read_quality)
-        commands, _ = read("commands", read_commands)
-        contacts, contacts_name = read("contacts", read_contacts)
-        track = build_track(
-            motion,
-            geoms,
-            label=mf.label,
-            path=mf.path,
-            contacts=contacts,
-            contacts_name=contacts_name,
-            commands=commands,
-            quality=quality,
-            notes=tuple(notes),
-        )
-        self._track_cache[key] = track
-        while len(self._track_cache) > 6:
-            self._track_cache.popitem(last=False)
-        return track
-
     # -- selection ---------------------------------------------------------------------
     def _on_clip(self, name: str) -> None:
         if name != NO_CLIPS:
@@ -545,81 +466,6 @@ class ViewerApp:
                     self.play()
             return main
 
-    # -- evaluation episodes -------------------------------------------------------------
-    def select_episode(self, ep: EpisodeRow, compare: EpisodeRow | None = None) -> TrackData:
-        """Show an evaluation episode: its rollout (the robot and object as simulated), its
-        reference as the ghost, s_obj_hat where recorded; with `compare`, another policy's
-        episode of the same motion beside it on the same timeline."""
-        import os
-
-        from web.catalog import clip_stem
-
-        if ep.rollout is None or ep.reference is None:
-            raise VaicError(f"{ep.key}: the run's episode files are not here (aggregates only)")
-        with self._lock:
-            self._episode_pending = (ep, compare)
-            try:
-                return self.select_clip(
-                    clip_stem(ep.rollout.name),
-                    track=os.path.realpath(ep.rollout),
-                    ghost=os.path.realpath(ep.reference),
-                )
-            finally:
-                self._episode_pending = None
-
-    def _prepare_episode(self, scan, main: TrackData, ghost: TrackData | None, notes) -> None:
-        """Before a clip is shown: the episode's series and the compared rollout, or none
-        (a plain clip)."""
-        import os
-
-        from web.catalog import clip_stem
-
-        pending, self._episode_pending = self._episode_pending, None
-        self.episode = self.compare = self.series = None
-        self._compare_track = None
-        if pending is None:
-            return
-        ep, cmp = pending
-        self.episode = ep
-        self.series = episode_series(main.motion, ghost.motion if ghost else main.motion)
-        if cmp is not None and cmp.rollout is not None:
-            try:
-                entry = scan.clips[clip_stem(cmp.rollout.name)]
-                mf = entry.track(os.path.realpath(cmp.rollout))
-                self._compare_track = self._load_track(mf, scan, own_sidecars=True)
-                self.compare = cmp
-            except (VaicError, KeyError) as exc:
-                notes.append(f"compared episode not loaded: {exc}")
-
-    def _show_overlays(self) -> None:
-        for o in self._overlays:
-            o.remove()
-        self._overlays = []
-        scene = self._server.scene
-        s = self.series
-        if s is not None and (s.hat_points_w is not None or s.hat_pos_w is not None):
-            self._overlays.append(
-                PredictionOverlay(scene, "/prediction", self.main.fps, s.hat_points_w, s.hat_pos_w)
-            )
-        if self._compare_track is not None:
-            cv = CompareView(
-                scene, self.main.geoms, self._compare_track, self.options.compare_offset_m
-            )
-            tr = self._compare_track
-            cs = episode_series(tr.motion, tr.motion)
-            if cs.hat_points_w is not None or cs.hat_pos_w is not None:
-                off = cv.offset.astype(np.float32)
-                cv.prediction = PredictionOverlay(
-                    scene,
-                    "/compare/prediction",
-                    tr.fps,
-                    None if cs.hat_points_w is None else cs.hat_points_w + off,
-                    None if cs.hat_pos_w is None else cs.hat_pos_w + off,
-                )
-            self._overlays.append(cv)
-        if self.eval_panel is not None and self.episode is not None:
-            self.eval_panel.show(self.episode, self.compare)
-
     def _show_tracks(self, notes: list[str]) -> None:
         main, ghost = self.main, self.ghost
         # the light parts first (controls, tables, plots), then the meshes
@@ -679,86 +525,12 @@ class ViewerApp:
         for p in self.plots:
             p.remove()
         self.plots = []
-        main, ghost = self.main, self.ghost
         gui = self._server.gui
-        if self.series is not None:
-            with self.gui_plots:
-                self.plots = episode_plots(gui, self.series)
-            return
         with self.gui_plots:
-            cmd = main.commands
-            if cmd is not None:
-                self.plots.append(
-                    CursorPlot(
-                        gui,
-                        "commands v",
-                        cmd["t_s"],
-                        [cmd["v"][:, 0], cmd["v"][:, 1], cmd["v"][:, 2]],
-                        [
-                            {"label": "v_x m/s", "stroke": "#d62728", "width": 1.5},
-                            {"label": "v_y m/s", "stroke": "#2ca02c", "width": 1.5},
-                            {"label": "v_yaw rad/s", "stroke": "#1f77b4", "width": 1.5},
-                        ],
-                        order=1,
-                    )
-                )
-                self.plots.append(
-                    CursorPlot(
-                        gui,
-                        "contact phase c",
-                        cmd["t_s"],
-                        [cmd["c"]],
-                        [
-                            {
-                                "label": "c",
-                                "stroke": "#ff7f0e",
-                                "width": 2,
-                                "fill": "rgba(255,127,14,0.15)",
-                            }
-                        ],
-                        scales={"y": {"range": (-0.1, 1.1)}},
-                        height=110,
-                        order=2,
-                    )
-                )
+            if self.series is not None:
+                self.plots = episode_plots(gui, self.series)
             else:
-                self.plots.append(
-                    NoPlot(gui, "_No commands file (`<clip>.commands.npz`): run `vaic commands`._")
-                )
-            if main.object_pos is not None:
-                t = np.arange(main.num_frames) / main.fps
-                ys = [main.object_pos[:, 2], main.object_speed]
-                series = [
-                    {"label": "height m", "stroke": "#8c564b", "width": 1.5, "scale": "m"},
-                    {"label": "speed m/s", "stroke": "#9467bd", "width": 1.5, "scale": "mps"},
-                ]
-                if ghost is not None and ghost.object_pos is not None:
-                    tg = np.clip(np.rint(t * ghost.fps).astype(np.int64), 0, ghost.num_frames - 1)
-                    ys.append(ghost.object_pos[tg, 2])
-                    series.append(
-                        {
-                            "label": "ghost height m",
-                            "stroke": "#8c564b",
-                            "width": 1,
-                            "dash": [4, 4],
-                            "scale": "m",
-                        }
-                    )
-                self.plots.append(
-                    CursorPlot(
-                        gui,
-                        "object",
-                        t,
-                        ys,
-                        series,
-                        axes=(
-                            {},
-                            {"scale": "m", "label": "m"},
-                            {"scale": "mps", "side": 1, "label": "m/s", "grid": {"show": False}},
-                        ),
-                        order=3,
-                    )
-                )
+                self.plots = clip_plots(gui, self.main, self.ghost)
 
     def _read_view_options(self) -> None:
         o = self.view.options
@@ -792,217 +564,3 @@ class ViewerApp:
             if key not in boxes:
                 raise VaicError(f"unknown view option '{key}' (one of {', '.join(boxes)})")
             boxes[key].value = bool(value)  # runs the checkbox's callback
-
-    # -- timeline ----------------------------------------------------------------------
-    @property
-    def num_frames(self) -> int:
-        return self.main.num_frames if self.main is not None else 0
-
-    def set_frame(self, k: int) -> int:
-        """Show frame k (clamped); pauses playback. Returns the frame shown."""
-        with self._lock:
-            if self.main is None:
-                return 0
-            self.playing = False
-            self._sync_play_button()
-            return self._apply_frame(int(k), force_plots=True)
-
-    def step(self, n: int = 1) -> int:
-        """Step n frames (negative: back); pauses playback."""
-        with self._lock:
-            return self.set_frame(self.frame + int(n))
-
-    def play(self) -> None:
-        with self._lock:
-            if self.main is None:
-                return
-            if self.frame >= self.main.num_frames - 1:
-                self._apply_frame(0, force_plots=True)
-            self.playing = True
-            self._play_k0, self._play_t0 = self.frame, time.perf_counter()
-            self._sync_play_button()
-
-    def pause(self) -> None:
-        with self._lock:
-            self.playing = False
-            self._sync_play_button()
-            if self.main is not None:
-                self._apply_frame(self.frame, force_plots=True)
-
-    def toggle_play(self) -> None:
-        if self.playing:
-            self.pause()
-        else:
-            self.play()
-
-    def set_speed(self, speed: float) -> None:
-        with self._lock:
-            if not speed > 0:
-                raise VaicError(f"speed must be > 0, got {speed}")
-            self.speed = float(speed)
-            self._play_k0, self._play_t0 = self.frame, time.perf_counter()
-            if self._server is not None:
-                self._sync(self.gui_speed, value=self.speed)
-
-    def set_follow(self, follow: bool) -> None:
-        with self._lock:
-            self.follow = bool(follow)
-            self._follow_ref = None
-
-    def _sync_play_button(self) -> None:
-        if self._server is None:
-            return
-        import viser
-
-        want = "Pause" if self.playing else "Play"
-        if self.gui_play.label != want:
-            self.gui_play.label = want
-            self.gui_play.icon = viser.Icon.PLAYER_PAUSE if self.playing else viser.Icon.PLAYER_PLAY
-
-    def _apply_frame(self, k: int, *, force_plots: bool = False) -> int:
-        """Pose the scene at frame k and update the GUI (lock held)."""
-        main = self.main
-        k = int(np.clip(k, 0, main.num_frames - 1))
-        t0 = time.perf_counter()
-        self.frame = k
-        server = self._server
-        with server.atomic():
-            self.view.show_frame(k)
-            for o in self._overlays:
-                o.show_time(k / main.fps)
-            if self.follow:
-                self._move_cameras(main.pelvis_pos[k])
-        t_s = k / main.fps
-        self._sync(self.gui_frame, value=k)
-        self.gui_time.content = (
-            f"**t** {t_s:6.2f} / {main.duration_s:.2f} s · **frame** {k} / {main.num_frames - 1}"
-            f" · {main.fps:g} fps"
-        )
-        now = time.perf_counter()
-        if force_plots or not self.playing or now - self._last_plot_update >= self._plot_period():
-            for p in self.plots:
-                p.set_cursor(t_s)
-            self._last_plot_update = now
-            self._update_contact_info()
-        self.update_times_s.append(time.perf_counter() - t0)
-        del self.update_times_s[:-500]
-        return k
-
-    def _plot_period(self) -> float:
-        return PLOT_CURSOR_PERIOD_S * (3.0 if self.options.test_mode else 1.0)
-
-    def _update_contact_info(self) -> None:
-        if self.view is None:
-            return
-        touching = self.view.touching_bodies() if self.view.options.show_contacts else []
-        self.gui_contact_info.content = f"Contacts ({getattr(self, '_contact_sources', '')}): " + (
-            ", ".join(f"`{b}`" for b in touching) if touching else "none at this frame"
-        )
-
-    def _move_cameras(self, pelvis: np.ndarray) -> None:
-        ref = self._follow_ref
-        self._follow_ref = pelvis.copy()
-        if ref is None:
-            return
-        delta = pelvis - ref
-        if not np.any(delta):
-            return
-        for client in self._server.get_clients().values():
-            try:
-                client.camera.position = client.camera.position + delta
-            except Exception:  # no camera state from that client yet
-                pass
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            wait = 0.05
-            with self._lock:
-                main = self.main
-                if self.playing and main is not None and self._server is not None:
-                    rate = main.fps * self.speed
-                    now = time.perf_counter()
-                    k = self._play_k0 + int((now - self._play_t0) * rate)
-                    if k >= main.num_frames:
-                        if self.loop:
-                            self._play_k0, self._play_t0 = 0, now
-                            k = 0
-                        else:
-                            k = main.num_frames - 1
-                            self.playing = False
-                            self._sync_play_button()
-                    if k != self.frame or not self.playing:
-                        try:
-                            self._apply_frame(k, force_plots=not self.playing)
-                        except Exception as exc:  # never let the playback thread die
-                            self.playing = False
-                            self._report_error(f"playback stopped: {type(exc).__name__}: {exc}")
-                    if self.playing:
-                        next_t = self._play_t0 + (k - self._play_k0 + 1) / rate
-                        wait = min(0.05, max(0.0, next_t - time.perf_counter()))
-            self._stop.wait(wait)
-
-    # -- files -------------------------------------------------------------------------
-    def clip_archive(self) -> tuple[str, bytes]:
-        """(file name, bytes) of a zip of the current track's files (motion + sidecars)."""
-        with self._lock:
-            if self.main is None:
-                raise VaicError("no clip selected")
-            files = self.catalog.clip_files(self._main_file(), self.scan)
-            buf = io.BytesIO()
-            with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
-                for p in files:
-                    zf.writestr(p.name, self.catalog.read_bytes(p))
-            return f"{self.entry.name}.zip", buf.getvalue()
-
-    def download(self, client=None) -> str:
-        """Send the current clip's files (a zip) to `client` (default: every client)."""
-        name, content = self.clip_archive()
-        target = client if client is not None else self.server
-        target.send_file_download(name, content)
-        self.gui_files.content = f"Sent `{name}` ({len(content) / 1e6:.1f} MB)."
-        return name
-
-    def export_html(self, path: str | Path | None = None) -> Path:
-        """Write a standalone HTML replay of the current clip (and ghost); returns its path."""
-        with self._lock:
-            if self.main is None:
-                raise VaicError("no clip selected")
-            main, ghost = self.main, self.ghost
-            options = dataclasses.replace(self.view.options) if self.view is not None else None
-            if options is not None and not options.show_ghost:
-                ghost = None
-            name = self.entry.name
-        target = Path(path) if path is not None else self.options.export_dir / f"{name}.html"
-        out = export_html(
-            main,
-            main.geoms,
-            target,
-            ghost=ghost,
-            options=options,
-            shadows=self.shadows,
-            fps_cap=self.options.export_fps,
-            max_frames=self.options.export_max_frames,
-        )
-        self.last_export = out
-        return out
-
-    def _export_in_background(self, client) -> None:
-        self.gui_files.content = "Exporting the HTML replay..."
-        self.gui_export.disabled = True
-
-        def work() -> None:
-            try:
-                out = self.export_html()
-                size = out.stat().st_size
-                msg = f"Wrote `{out}` ({size / 1e6:.1f} MB)."
-                if client is not None:
-                    client.send_file_download(out.name, out.read_bytes())
-                self.gui_files.content = msg
-            except Exception as exc:
-                self.gui_files.content = (
-                    f"⚠ export failed: {md_escape(f'{type(exc).__name__}: {exc}')}"
-                )
-            finally:
-                self.gui_export.disabled = False
-
-        threading.Thread(target=work, name="vaic-view-export", daemon=True).start()
