@@ -152,3 +152,89 @@ def test_db_is_read_only_and_jobs_without_folders_show_aggregates(tmp_path):
     assert sqlite3.connect(path).execute("SELECT COUNT(*) FROM jobs").fetchone() == (2,)
     with pytest.raises(VaicError, match="no such database"):
         load_db_runs(f"sqlite:///{tmp_path / 'missing.db'}")
+
+
+def _episode_folder(tmp_path, depth: bool):
+    """An eval folder whose one episode is the synthetic motion of test_web (a G1 and a box
+    moving up), its rollout recording s_obj_hat (the box 5 cm off along x, in the
+    `object_state_b` layout), v_t, c_t and, with `depth`, depth images."""
+    import dataclasses
+
+    import torch
+
+    from eval.aggregate import aggregate_by_category
+    from eval.metrics import METRIC_KEYS
+    from sim.observations import object_state_b
+    from tests.test_web import make_motion
+
+    ref = dataclasses.replace(make_motion(frames=20, fps=50.0), extras={})
+    n = ref.num_frames
+    t = {k: torch.from_numpy(np.asarray(v, np.float64)) for k, v in dict(
+        rp=ref.qpos[:, :3], rq=ref.qpos[:, 3:7], op=ref.object_pos_w + [0.05, 0, 0],
+        oq=ref.object_quat_w).items()}  # fmt: skip
+    zero = torch.zeros(n, 3, dtype=torch.float64)
+    hat = object_state_b(t["rp"], t["rq"], t["op"], t["oq"], zero, zero).numpy()
+    hat = np.concatenate([np.full((1, 15), np.nan), hat[:-1]])  # as eval records it
+    extras = {
+        "object_state_hat": hat,
+        "command_v": np.tile([0.3, 0.0, 0.1], (n, 1)),
+        "contact_phase": (np.arange(n) >= 8).astype(np.float64),
+    }
+    if depth:
+        extras["depth_image"] = np.linspace(0.5, 3.0, n)[:, None, None, None] * np.ones(
+            (n, 1, 36, 64)
+        )
+    folder = tmp_path / "run"
+    ep = folder / "episodes" / "box"
+    dataclasses.replace(ref, extras=extras).save(ep / "c__e000.rollout.npz")
+    ref.save(ep / "c__e000.npz")
+    row = {"category": "box", "method": "student", "clip": "c", "episode": 0, "success": True,
+           "ended_by": "clip end", "steps": n - 1, "duration_s": (n - 1) / 50, "failures": [],
+           "rollout": "episodes/box/c__e000.rollout.npz", "reference": "episodes/box/c__e000.npz",
+           **{k: 0.0 for k in METRIC_KEYS}}  # fmt: skip
+    doc = {"format": "vaic.eval_results", "method": "student", "episodes": [row],
+           "aggregates": aggregate_by_category([row])}  # fmt: skip
+    (folder / "results.json").write_text(json.dumps(doc))
+    return folder
+
+
+@pytest.mark.parametrize("depth", [True, False])
+def test_app_shows_an_episode_prediction_and_depth(tmp_path, depth):
+    from web.app import ViewerApp
+    from web.evaldata import load_runs
+
+    folder = _episode_folder(tmp_path, depth)
+    app = ViewerApp([folder], port=0, test_mode=True, verbose=False,
+                    runs=load_runs([folder]), load_in_background=False)  # fmt: skip
+    try:
+        app.start()
+        assert app.episode is not None and app.episode.clip == "c"
+        s = app.series
+        # the prediction is the box 5 cm off along x, one sample earlier (as recorded)
+        np.testing.assert_allclose(
+            s.hat_pos_w[:-1], app.ghost.motion.object_pos_w[:-1] + [0.05, 0, 0], atol=1e-9
+        )
+        assert np.isnan(s.hat_pos_w[-1]).all()
+        titles = [p.title for p in app.plots]
+        assert titles[0] == "object position: predicted vs true"
+        assert "v_t commanded vs achieved" in titles
+        pred = app._overlays[0]
+        app.set_frame(7)
+        np.testing.assert_allclose(pred.handle.points, s.hat_points_w[7])
+        assert pred.handle.visible
+        app.set_frame(app.num_frames - 1)  # no prediction for the last sample: hidden
+        assert not pred.handle.visible
+        panel = app.eval_panel
+        if depth:
+            assert panel.depth_image.visible
+            app.set_frame(0)
+            near = panel.depth_image.image.copy()
+            app.set_frame(15)
+            far = panel.depth_image.image
+            assert near.shape == far.shape == (144, 256, 3) and near.mean() > far.mean()
+        else:
+            assert not panel.depth_image.visible
+            assert "not recorded in this run" in panel.depth.content
+        assert "| success | **yes** |" in panel.metrics.content
+    finally:
+        app.stop()

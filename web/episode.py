@@ -59,6 +59,9 @@ class EpisodeSeries:
     """k of the recorded s_obj_hat, None when the run did not record one."""
     hat_note: str
     """Why no prediction is drawn (empty when one is)."""
+    depth_m: np.ndarray | None = None
+    """(T+1, H, W) the depth images the policy saw (extra `depth_image`, metres), or None
+    (not recorded)."""
 
 
 def rot6d_to_mat(r6: np.ndarray) -> np.ndarray:
@@ -176,7 +179,28 @@ def episode_series(rollout: RobotMotion, reference: RobotMotion) -> EpisodeSerie
         hat_points_w=pts,
         hat_dim=hat_dim,
         hat_note=note,
+        depth_m=_depth(ex.get("depth_image"), n),
     )
+
+
+def _depth(d, n: int) -> np.ndarray | None:
+    """(n, H, W) from a recorded (T+1, [1,] H, W) depth array, or None."""
+    if d is None:
+        return None
+    d = np.asarray(d, np.float32)
+    if d.ndim == 4 and d.shape[1] == 1:
+        d = d[:, 0]
+    return d[:n] if d.ndim == 3 else None
+
+
+def depth_rgb(depth_m: np.ndarray, max_m: float | None = None) -> np.ndarray:
+    """A depth image as uint8 RGB (near bright, far dark; 0 / invalid black), 4x upscaled."""
+    d = np.nan_to_num(np.asarray(depth_m, np.float64), nan=0.0, posinf=0.0)
+    top = max_m or (float(d.max()) if d.max() > 0 else 1.0)
+    v = np.where(d > 0, 1.0 - np.clip(d / top, 0, 1) * 0.85, 0.0)
+    img = (v * 255).astype(np.uint8)
+    img = np.repeat(np.repeat(img, 4, axis=0), 4, axis=1)
+    return np.stack([img] * 3, axis=-1)
 
 
 def fill_for_plot(x: np.ndarray) -> np.ndarray:

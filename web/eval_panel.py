@@ -31,10 +31,7 @@ if TYPE_CHECKING:  # pragma: no cover
 LEVELS = ("job", "policy", "suite", "motion", "episode")
 NO_COMPARE = "none"
 PHASE_FILL = "rgba(255,127,14,0.16)"
-DEPTH_NOTE = (
-    "_Depth images: not recorded in this run (`vaic eval run` records no `depth` array; "
-    "the panel shows them when a rollout holds the extra `depth_image`)._"
-)
+DEPTH_NOTE = "_Depth images: not recorded in this run (its rollout has no extra `depth_image`)._"
 
 
 def _phase_series() -> dict:
@@ -168,8 +165,11 @@ class EvalPanel:
             self.metrics = gui.add_markdown("")
         with gui.add_folder("Run aggregate", expand_by_default=False):
             self.aggregate = gui.add_markdown("")
-        with gui.add_folder("Depth", expand_by_default=False):
+        with gui.add_folder("Depth the policy saw", expand_by_default=False):
             self.depth = gui.add_markdown(DEPTH_NOTE)
+            self.depth_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), visible=False)
+        self._depth: np.ndarray | None = None
+        self._depth_max = 1.0
         self._viser = viser
         for level in LEVELS:
             self.dropdowns[level].on_update(app.guarded(lambda e, lv=level: self._on_level(lv)))
@@ -215,8 +215,28 @@ class EvalPanel:
         other = None if value == NO_COMPARE else self.index.by_key(value)
         self.app.select_episode(ep, compare=other)
 
+    def show_depth(self, k: int) -> None:
+        """The depth image of sample k (when the run recorded depth)."""
+        from web.episode import depth_rgb
+
+        if self._depth is None:
+            return
+        k = int(np.clip(k, 0, len(self._depth) - 1))
+        self.depth_image.image = depth_rgb(self._depth[k], self._depth_max)
+
     def show(self, ep: EpisodeRow, compare: EpisodeRow | None) -> None:
         """Fill the panel for the episode shown."""
+        s = self.app.series
+        self._depth = None if s is None else s.depth_m
+        if self._depth is not None:
+            self._depth_max = float(np.nanmax(self._depth)) or 1.0
+            h, w = self._depth.shape[1:]
+            self.depth.content = f"{h} x {w} depth image at the current frame (near: bright)"
+            self.depth_image.visible = True
+            self.show_depth(0)
+        else:
+            self.depth.content = DEPTH_NOTE
+            self.depth_image.visible = False
         from web.evaldata import _level
 
         self.sync_choices({lv: _level(ep, lv) for lv in LEVELS})

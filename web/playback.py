@@ -105,6 +105,8 @@ class PlaybackMixin:
         if force_plots or not self.playing or now - self._last_plot_update >= self._plot_period():
             for p in self.plots:
                 p.set_cursor(t_s)
+            if self.eval_panel is not None and self.episode is not None:
+                self.eval_panel.show_depth(k)
             self._last_plot_update = now
             self._update_contact_info()
         self.update_times_s.append(time.perf_counter() - t0)
