@@ -136,16 +136,17 @@ def best_of(fn, repeat: int) -> tuple[float, object]:
 CHROMIUM = Path("/usr/bin/chromium")
 
 
-def _serve(checkout: Path, paths: list[str], port: int):
-    """`vaic view PATHS --test-mode` of `checkout` in its own process; returns it once the
-    port answers."""
+def _serve(checkout: Path, paths: list[str], port: int, test_mode: bool = True):
+    """`vaic view PATHS [--test-mode]` of `checkout` in its own process; returns it once
+    the port answers."""
     import os
     import socket
     import subprocess
 
     env = dict(os.environ, PYTHONPATH=str(checkout))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vaic", "view", *paths, "--port", str(port), "--test-mode"],
+        [sys.executable, "-m", "vaic", "view", *paths, "--port", str(port)]
+        + (["--test-mode"] if test_mode else []),
         cwd=checkout,
         env=env,
         stdout=subprocess.DEVNULL,
@@ -189,7 +190,9 @@ def page_times(browser, url: str, pages: int) -> tuple[float, float]:
     return float(np.median(controls)), float(np.median(plots))
 
 
-def first_paint(base: Path, motion: Path | None, pages: int, eval_dir: Path | None) -> dict:
+def first_paint(
+    base: Path, motion: Path | None, pages: int, eval_dir: Path | None, test_mode: bool = True
+) -> dict:
     from playwright.sync_api import sync_playwright
     from rich.console import Console
     from rich.table import Table
@@ -214,7 +217,7 @@ def first_paint(base: Path, motion: Path | None, pages: int, eval_dir: Path | No
         try:
             for name, checkout, paths in cases:
                 port = _free_port()
-                proc = _serve(checkout, paths, port)
+                proc = _serve(checkout, paths, port, test_mode)
                 try:
                     out[name] = page_times(browser, f"http://127.0.0.1:{port}", pages)
                 finally:
@@ -223,7 +226,10 @@ def first_paint(base: Path, motion: Path | None, pages: int, eval_dir: Path | No
         finally:
             browser.close()
             pw.stop()
-    table = Table(title=f"first paint in headless chromium (software WebGL), median of {pages}")
+    mode = "--test-mode" if test_mode else "full meshes, no --test-mode"
+    table = Table(
+        title=f"first paint in headless chromium (software WebGL, {mode}), median of {pages}"
+    )
     table.add_column("code")
     table.add_column("first control", justify="right")
     table.add_column("first plot", justify="right")
@@ -246,6 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--pages", type=int, default=3, help="--first-paint: page loads each")
     parser.add_argument("--eval-dir", type=Path, help="--first-paint: also a vaic eval folder")
+    parser.add_argument(
+        "--full-meshes", action="store_true", help="--first-paint: serve without --test-mode"
+    )
     parser.add_argument("motion", nargs="?", type=Path, help="a vaic motion file (.npz)")
     parser.add_argument("--frames", type=int, default=30000)
     parser.add_argument("--fps", type=float, default=50.0)
@@ -255,7 +264,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="write the numbers as JSON")
     args = parser.parse_args(argv)
     if args.first_paint is not None:
-        numbers = first_paint(args.first_paint, args.motion, args.pages, args.eval_dir)
+        numbers = first_paint(
+            args.first_paint, args.motion, args.pages, args.eval_dir, not args.full_meshes
+        )
         if args.json is not None:
             args.json.write_text(json.dumps(numbers, indent=2))
         return 0

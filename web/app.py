@@ -27,7 +27,7 @@ from hoidata.errors import VaicError
 from web.catalog import Catalog, CatalogScan, ClipEntry, MotionFile
 from web.clip_plots import clip_plots
 from web.downloads import FilesMixin
-from web.episode import EpisodeSeries
+from web.episode import EpisodeSeries, episode_series
 from web.episodes import EpisodesMixin
 from web.eval_panel import EvalPanel, episode_plots
 from web.evaldata import EpisodeIndex, EpisodeRow
@@ -528,7 +528,14 @@ class ViewerApp(TrackLoaderMixin, EpisodesMixin, PlaybackMixin, FilesMixin):
         gui = self._server.gui
         with self.gui_plots:
             if self.series is not None:
-                self.plots = episode_plots(gui, self.series)
+                cmp, label = None, ""
+                if self._compare_track is not None and self.compare is not None:
+                    tr = self._compare_track
+                    cmp, label = episode_series(tr.motion, tr.motion), self.compare.policy
+                    ref = self._compare_reference()
+                    if ref is not None:
+                        cmp = episode_series(tr.motion, ref)
+                self.plots = episode_plots(gui, self.series, compare=cmp, compare_label=label)
             else:
                 self.plots = clip_plots(gui, self.main, self.ghost)
 

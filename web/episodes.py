@@ -88,3 +88,12 @@ class EpisodesMixin:
             self._overlays.append(cv)
         if self.eval_panel is not None and self.episode is not None:
             self.eval_panel.show(self.episode, self.compare)
+
+    def _compare_reference(self):
+        """The compared episode's reference motion (for its errors), or None."""
+        if self.compare is None or self.compare.reference is None:
+            return None
+        try:
+            return self.catalog.load_motion(self.compare.reference)
+        except VaicError:
+            return None

@@ -45,8 +45,20 @@ def _phase_series() -> dict:
     }
 
 
-def episode_plots(gui, s: EpisodeSeries, order0: float = 10.0) -> list:
-    """The plots of an episode (CursorPlot / NoPlot), in the current GUI container."""
+def _on(t: np.ndarray, other: EpisodeSeries, y: np.ndarray) -> np.ndarray:
+    """A compared episode's series at the times `t` (held at its ends)."""
+    return np.interp(t, other.t_s, y)
+
+
+def episode_plots(
+    gui,
+    s: EpisodeSeries,
+    order0: float = 10.0,
+    compare: EpisodeSeries | None = None,
+    compare_label: str = "",
+) -> list:
+    """The plots of an episode (CursorPlot / NoPlot), in the current GUI container; with
+    `compare`, the compared episode's errors dashed in the error plot."""
     plots: list = []
     t = s.t_s
     phase = s.contact_phase if s.contact_phase is not None else np.zeros_like(t)
@@ -120,6 +132,26 @@ def episode_plots(gui, s: EpisodeSeries, order0: float = 10.0) -> list:
     if s.object_pos_err_m is not None:
         ys.append(s.object_pos_err_m)
         series.append({"label": "object position error m", "stroke": "#8c564b", "width": 1.5})
+    if compare is not None:
+        ys.append(_on(t, compare, compare.root_pos_err_m))
+        series.append(
+            {
+                "label": f"root position error m ({compare_label})",
+                "stroke": "#1f77b4",
+                "width": 1.5,
+                "dash": [5, 4],
+            }  # fmt: skip
+        )
+        if compare.object_pos_err_m is not None:
+            ys.append(_on(t, compare, compare.object_pos_err_m))
+            series.append(
+                {
+                    "label": f"object position error m ({compare_label})",
+                    "stroke": "#8c564b",
+                    "width": 1.5,
+                    "dash": [5, 4],
+                }  # fmt: skip
+            )
     ys.append(s.root_ori_err_rad)
     series.append(
         {"label": "root orientation error rad", "stroke": "#9467bd", "width": 1, "scale": "rad"}
