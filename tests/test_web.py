@@ -72,6 +72,32 @@ def motion() -> RobotMotion:
     return make_motion()
 
 
+def _save_contacts(path: Path, body_names, contact: np.ndarray) -> None:
+    """Contact labels in the commands stage's format (commands.contacts.save_contacts)."""
+    from commands.contacts import ContactLabels, save_contacts
+
+    t, n = contact.shape
+    quat = np.zeros((t, n + 1, 4))
+    quat[..., 0] = 1.0
+    save_contacts(
+        ContactLabels(
+            fps=50.0,
+            body_names=(*body_names, "box"),
+            body_object_contact=contact,
+            foot_floor_contact=np.zeros((t, 2), bool),
+            hand_object_contact=np.zeros((t, 2), bool),
+            state_pos_w=np.zeros((t, n + 1, 3)),
+            state_quat_w=quat,
+            state_lin_vel_w=np.zeros((t, n + 1, 3)),
+            state_ang_vel_w=np.zeros((t, n + 1, 3)),
+            thresholds={"body_object_m": 0.02, "foot_floor_m": 0.02, "distmax_m": 0.5},
+            body_object_distance_m=np.where(contact, 0.0, 0.5),
+            foot_floor_distance_m=np.zeros((t, 2)),
+        ),
+        path,
+    )
+
+
 @pytest.fixture
 def tree(tmp_path: Path, motion: RobotMotion) -> dict[str, Path]:
     """roots: a/ (motion + sidecars + a garbage and a truncated npz), b/ (a ghost)."""
@@ -93,12 +119,7 @@ def tree(tmp_path: Path, motion: RobotMotion) -> dict[str, Path]:
     )
     contact = np.zeros((20, len(motion.body_names)), dtype=bool)
     contact[10:, motion.body_names.index("left_wrist_yaw_link")] = True
-    np.savez(
-        a / f"{CLIP}.contacts.npz",
-        fps=np.array(50.0),
-        body_names=np.array([*motion.body_names, "box"]),
-        body_object_contact=contact,
-    )
+    _save_contacts(a / f"{CLIP}.contacts.npz", motion.body_names, contact)
     (a / "garbage.npz").write_bytes(b"this is not a zip file at all")
     full = (a / f"{CLIP}.npz").read_bytes()
     (a / "truncated_003.npz").write_bytes(full[: len(full) // 2])
