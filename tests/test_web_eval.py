@@ -152,6 +152,11 @@ def test_db_is_read_only_and_jobs_without_folders_show_aggregates(tmp_path):
     assert sqlite3.connect(path).execute("SELECT COUNT(*) FROM jobs").fetchone() == (2,)
     with pytest.raises(VaicError, match="no such database"):
         load_db_runs(f"sqlite:///{tmp_path / 'missing.db'}")
+    # the CLI: a clear error, no traceback, when nothing of the database can be shown
+    from vaic.cli import main
+
+    assert main(["view", "--db", url]) == 2
+    assert main(["view", "--db", "not a url"]) == 2
 
 
 def _episode_folder(tmp_path, depth: bool):
@@ -238,3 +243,17 @@ def test_app_shows_an_episode_prediction_and_depth(tmp_path, depth):
         assert "| success | **yes** |" in panel.metrics.content
     finally:
         app.stop()
+
+
+def test_view_cli_reads_an_eval_folder(tmp_path, capsys):
+    """`vaic view EVAL_DIR` builds the episode browser's index from the folder (here with
+    --export-html, which writes a replay of the first episode's clip and exits)."""
+    from vaic.cli import main
+
+    folder = _episode_folder(tmp_path, depth=False)
+    out = tmp_path / "replay.html"
+    assert main(["view", str(folder), "--export-html", str(out)]) == 0
+    assert out.stat().st_size > 100_000
+    (folder / "results.json").write_text("{not json")
+    assert main(["view", str(folder)]) == 2
+    assert "results.json" in capsys.readouterr().err
