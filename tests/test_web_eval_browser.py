@@ -203,7 +203,15 @@ def test_episode_browser_in_chromium(runs, tmp_path, capsys):
         # the comparison: the track policy's robot beside, one timeline, two columns
         page.locator('input[value="none"]').first.click()
         page.get_by_role("option", name=index.same_motion(app.episode)[0].key).click()
-        _wait(lambda: app.compare is not None and app.compare.policy == "track", 60, "compare")
+
+        def compared():
+            with app._lock:  # the selection is complete
+                return app.compare is not None and any(
+                    type(o).__name__ == "CompareView" for o in app._overlays
+                )
+
+        _wait(compared, 60, "the comparison")
+        assert app.compare.policy == "track"
         cv = next(o for o in app._overlays if type(o).__name__ == "CompareView")
         app.set_frame(10)
         k = cv.track.frame_at_time(10 / 50)

@@ -284,43 +284,6 @@ class Lazy:
             module, _, name = spec.partition(":")
             return getattr(importlib.import_module(module), name)
 
-<<<<<<< HEAD
-def _sim_entry():
-    from vaic.sim_cli import SimCommand, run_sim
-
-    return SimCommand, run_sim
-
-
-def _eval_entry():
-    from vaic.eval_cli import EvalCommand, run_eval_command
-
-    return EvalCommand, run_eval_command
-
-
-def _serve_entry():
-    from vaic.serve_cli import ServeCommand, run_serve
-
-    return ServeCommand, run_serve
-
-
-def _view_entry():
-    from vaic.view_cli import ViewCommand, run_view
-
-    return ViewCommand, run_view
-
-
-COMMANDS = {
-    "retarget": (RetargetCommand, run_retarget),
-    "export": (ExportCommand, run_export),
-    "objects": _objects_entry(),
-    "commands": _commands_entry(),
-    "view": _view_entry(),
-    "sim": _sim_entry(),
-    "info": (InfoCommand, run_info),
-    "eval": _eval_entry(),
-    "serve": _serve_entry(),
-}
-=======
         if self.runner is None:
             return attr(self.command)()
         return attr(self.command), attr(self.runner)
@@ -334,6 +297,8 @@ COMMANDS = {
     "view": Lazy("vaic.view_cli:ViewCommand", "vaic.view_cli:run_view", "browser viewer of motion files (127.0.0.1)"),
     "sim": Lazy("vaic.sim_cli:SimCommand", "vaic.sim_cli:run_sim", "the MuJoCo tracking task: play references, roll policies out"),
     "info": Lazy("vaic.cli:InfoCommand", "vaic.cli:run_info", "summarize a clip or motion file"),
+    "eval": Lazy("vaic.eval_cli:EvalCommand", "vaic.eval_cli:run_eval_command", "evaluate policies: run, table, worker"),
+    "serve": Lazy("vaic.serve_cli:ServeCommand", "vaic.serve_cli:run_serve", "the results service (127.0.0.1)"),
 }  # fmt: skip
 """name -> `Lazy(...)` (or an eager `(CommandClass, run_function)` pair)."""
 
@@ -365,7 +330,6 @@ def _print_help(file=None) -> None:
         "Run `vaic COMMAND --help` for a command's options.",
     ]
     print("\n".join(lines), file=file or sys.stdout)
->>>>>>> harden
 
 
 def main(argv: list[str] | None = None) -> int:
