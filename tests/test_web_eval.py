@@ -241,6 +241,7 @@ def test_app_shows_an_episode_prediction_and_depth(tmp_path, depth):
             assert not panel.depth_image.visible
             assert "not recorded in this run" in panel.depth.content
         assert "| success | **yes** |" in panel.metrics.content
+        assert "| **c** | 0 | yes | clip end | 19 | 0.00 | 0.00 |" in panel.listing.content
     finally:
         app.stop()
 

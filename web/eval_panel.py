@@ -16,17 +16,12 @@ without an `object_state` output; the depth images, which `vaic eval run` does n
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from web.episode import EpisodeSeries, fill_for_plot
-from web.evaldata import EpisodeIndex, EpisodeRow
+from web.evaldata import EpisodeIndex, EpisodeRow, level_value
 from web.plots import CursorPlot, NoPlot
-from web.tables import aggregate_markdown, episode_markdown, md_escape
-
-if TYPE_CHECKING:  # pragma: no cover
-    pass
+from web.tables import aggregate_markdown, episode_list_markdown, episode_markdown, md_escape
 
 LEVELS = ("job", "policy", "suite", "motion", "episode")
 NO_COMPARE = "none"
@@ -193,6 +188,7 @@ class EvalPanel:
                 "Compare with", (NO_COMPARE,), hint="Another policy's episode of this motion"
             )
             self.result = gui.add_markdown("")
+            self.listing = gui.add_markdown("")
         with gui.add_folder("Episode metrics"):
             self.metrics = gui.add_markdown("")
         with gui.add_folder("Run aggregate", expand_by_default=False):
@@ -269,9 +265,7 @@ class EvalPanel:
         else:
             self.depth.content = DEPTH_NOTE
             self.depth_image.visible = False
-        from web.evaldata import _level
-
-        self.sync_choices({lv: _level(ep, lv) for lv in LEVELS})
+        self.sync_choices({lv: level_value(ep, lv) for lv in LEVELS})
         others = self.index.same_motion(ep)
         opts = [NO_COMPARE] + [o.key for o in others]
         self.app.sync(
@@ -289,6 +283,16 @@ class EvalPanel:
                 f"_{md_escape(compare.ended_by)}_"
             )
         self.result.content = "\n\n".join(lines)
+        group = [
+            e
+            for e in self.index.episodes
+            if (e.job, e.policy, level_value(e, "suite"))
+            == (ep.job, ep.policy, level_value(ep, "suite"))
+        ]
+        self.listing.content = (
+            f"Episodes of {md_escape(ep.policy)} in {md_escape(level_value(ep, 'suite'))}:\n\n"
+            + episode_list_markdown(group, ep)
+        )
         cmp = [(f"{compare.policy} ({compare.job})", compare.row)] if compare else []
         self.metrics.content = episode_markdown(ep.row, cmp)
         run = next(r for r in self.index.runs if r.job == ep.job)

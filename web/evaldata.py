@@ -245,23 +245,23 @@ class EpisodeIndex:
         out: dict[str, list[str]] = {}
         eps = list(self.episodes)
         for level in levels:
-            values = sorted({_level(e, level) for e in eps}, key=_natural)
+            values = sorted({level_value(e, level) for e in eps}, key=_natural)
             out[level] = values
             want = fixed.get(level)
             if want is not None and want in values:
-                eps = [e for e in eps if _level(e, level) == want]
+                eps = [e for e in eps if level_value(e, level) == want]
             elif values:
-                eps = [e for e in eps if _level(e, level) == values[0]]
+                eps = [e for e in eps if level_value(e, level) == values[0]]
         return out
 
     def find(self, job: str, policy: str, suite: str, motion: str, episode: str) -> EpisodeRow:
         for e in self.episodes:
             if (
-                _level(e, "job"),
+                level_value(e, "job"),
                 e.policy,
-                _level(e, "suite"),
-                _level(e, "motion"),
-                _level(e, "episode"),
+                level_value(e, "suite"),
+                level_value(e, "motion"),
+                level_value(e, "episode"),
             ) == (job, policy, suite, motion, episode):
                 return e
         raise VaicError(f"no episode {job} / {policy} / {suite} / {motion} / {episode}")
@@ -281,7 +281,7 @@ class EpisodeIndex:
         ]
 
 
-def _level(e: EpisodeRow, level: str) -> str:
+def level_value(e: EpisodeRow, level: str) -> str:
     if level == "suite":  # a plain run: its category; a suite: suite/category
         return e.category if e.suite == "-" else f"{e.suite}/{e.category}"
     if level == "motion":

@@ -216,3 +216,22 @@ def _units() -> dict[str, str]:
     from eval.metrics import METRIC_UNITS
 
     return {k: v.replace("^2", "²") for k, v in METRIC_UNITS.items()}
+
+
+def episode_list_markdown(episodes, current=None) -> str:
+    """The episodes of a group as a table: motion, episode, success, end reason, steps and
+    the root / object position errors (two decimals); the shown one in bold."""
+    from eval.aggregate import format_pm
+
+    lines = [
+        f"| motion | # | success | ended by | steps | {metric_label('E_rpe')} | {metric_label('E_ope')} |",
+        "|---|---:|---|---|---:|---:|---:|",
+    ]
+    for e in episodes:
+        mark = "**" if e is current or (current is not None and e.key == current.key) else ""
+        lines.append(
+            f"| {mark}{md_escape(e.clip)}{mark} | {e.episode} | {'yes' if e.success else 'no'} "
+            f"| {md_escape(e.ended_by)} | {e.steps} | {format_pm(e.row.get('E_rpe'), None)} "
+            f"| {format_pm(e.row.get('E_ope'), None)} |"
+        )
+    return "\n".join(lines)
