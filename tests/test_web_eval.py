@@ -5,7 +5,6 @@ results database opened read-only."""
 from __future__ import annotations
 
 import json
-import sqlite3
 
 import numpy as np
 import pytest
@@ -116,14 +115,40 @@ def test_tables_are_eval_tables_text_with_names_and_units(tmp_path):
     assert "e-" not in ep
 
 
-def test_db_is_read_only_and_jobs_without_folders_show_aggregates(tmp_path):
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request, tmp_path):
+    """A fresh results database: a SQLite file, or a database on the PostgreSQL server of
+    the service's tests (VAIC_TEST_POSTGRES_URL; skipped where none is reachable)."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'results.db'}"
+        return
+    from tests.test_service import _postgres_database
+
+    url, drop = _postgres_database()
+    yield url
+    drop()
+
+
+def _count_jobs(url: str) -> int:
+    from sqlalchemy import text
+
+    from eval.service.db import make_engine
+
+    engine = make_engine(url)
+    try:
+        with engine.connect() as conn:
+            return int(conn.execute(text("SELECT COUNT(*) FROM jobs")).scalar_one())
+    finally:
+        engine.dispose()
+
+
+def test_db_is_read_only_and_jobs_without_folders_show_aggregates(db_url):
     from sqlalchemy.orm import Session
 
     from eval.service.db import Job, Result, make_engine, migrate
     from web.evaldata import _readonly_engine, load_db_runs
 
-    path = tmp_path / "results.db"
-    url = f"sqlite:///{path}"
+    url = db_url
     engine = make_engine(url)
     migrate(engine)
     doc = _doc("track")
@@ -137,7 +162,6 @@ def test_db_is_read_only_and_jobs_without_folders_show_aggregates(tmp_path):
                          metrics=agg["metrics"], out=None, created_s=0.0))  # fmt: skip
         s.add(Job(kind="eval", spec={}, status="queued", created_s=0.0))
     engine.dispose()
-    before = path.read_bytes()
     runs = load_db_runs(url)
     assert [r.job for r in runs] == ["job 1"] and runs[0].folder is None
     assert runs[0].doc["aggregates"]["all"]["SR"] == pytest.approx(0.5)
@@ -145,13 +169,13 @@ def test_db_is_read_only_and_jobs_without_folders_show_aggregates(tmp_path):
 
     assert "| track | **50.0%** |" in aggregate_markdown(runs[0].doc)
     ro = _readonly_engine(url)
-    with pytest.raises(Exception, match="readonly"), ro.connect() as conn:
+    with pytest.raises(Exception, match="(?i)read.?only"), ro.connect() as conn:
         conn.exec_driver_sql("DELETE FROM jobs")
+        conn.commit()
     ro.dispose()
-    assert path.read_bytes() == before
-    assert sqlite3.connect(path).execute("SELECT COUNT(*) FROM jobs").fetchone() == (2,)
+    assert _count_jobs(url) == 2
     with pytest.raises(VaicError, match="no such database"):
-        load_db_runs(f"sqlite:///{tmp_path / 'missing.db'}")
+        load_db_runs("sqlite:////nonexistent/missing.db")
     # the CLI: a clear error, no traceback, when nothing of the database can be shown
     from vaic.cli import main
 
