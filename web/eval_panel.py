@@ -173,8 +173,6 @@ class EvalPanel:
     """The GUI of the episode browser; `app` is the ViewerApp that shows the episodes."""
 
     def __init__(self, app, index: EpisodeIndex):
-        import viser
-
         self.app = app
         self.index = index
         gui = app.server.gui
@@ -198,7 +196,6 @@ class EvalPanel:
             self.depth_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), visible=False)
         self._depth: np.ndarray | None = None
         self._depth_max = 1.0
-        self._viser = viser
         for level in LEVELS:
             self.dropdowns[level].on_update(app.guarded(lambda e, lv=level: self._on_level(lv)))
         self.compare.on_update(app.guarded(lambda e: self._on_compare(e.target.value)))
