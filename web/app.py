@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
@@ -175,11 +176,52 @@ class ViewerApp(TrackLoaderMixin, EpisodesMixin, PlaybackMixin, FilesMixin):
         self._thread.start()
         return self
 
+    def _preview_plots(self) -> None:
+        """The first clip's (or episode's) plots from its motion files alone, before the
+        robot's meshes are compiled and sent (replaced when the clip is shown)."""
+        from commands.stream import read_commands
+        from web.episode import episode_series
+        from web.track import build_track
+
+        if self.runs is not None and self.runs.episodes:
+            ep = self.runs.episodes[0]
+            if ep.rollout is None or ep.reference is None:
+                return
+            series = episode_series(
+                self.catalog.load_motion(ep.rollout), self.catalog.load_motion(ep.reference)
+            )
+
+            def make(gui):
+                return episode_plots(gui, series)
+        elif self.scan.clips:
+            entry = self.scan.clips.get(self.options.initial_clip or "") or next(
+                iter(self.scan.clips.values())
+            )
+            mf = entry.primary
+            side = self.scan.sidecar(mf, "commands")
+            commands = read_commands(self.catalog.check_path(side)) if side else None
+            track = build_track(self.catalog.load_motion(mf.path), (), commands=commands)
+
+            def make(gui):
+                return clip_plots(gui, track, None)
+        else:
+            return
+        with self._lock:
+            if self._shown_since_start or self.plots:
+                return
+            with self.gui_plots:
+                self.plots = make(self._server.gui)
+
     def _load_first(self) -> None:
         try:
             with self._lock:
                 if self._shown_since_start:  # something was selected meanwhile
                     return
+            if self.options.load_in_background:
+                try:
+                    self._preview_plots()
+                except Exception:  # the full load below reports what is wrong
+                    pass
             if self.runs is not None and self.runs.episodes:
                 self.select_episode(self.runs.episodes[0])
             elif self.scan.clips:
@@ -474,6 +516,10 @@ class ViewerApp(TrackLoaderMixin, EpisodesMixin, PlaybackMixin, FilesMixin):
         self._sync(self.gui_frame, max=max(1, main.num_frames - 1), value=0)
         self.gui_status.content = f"_Loading the 3D scene of **{md_escape(self.entry.name)}**..._"
         self._build_plots()
+        if self.view is None and self._server.get_clients():
+            # the first scene: let the browsers draw the panel before the meshes arrive
+            self._server.flush()
+            time.sleep(0.3)
         if self.view is None or self.view.geoms is not main.geoms:
             if self.view is not None:
                 self.view.remove()

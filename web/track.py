@@ -116,11 +116,15 @@ def build_track(
     body_idx = {n: i for i, n in enumerate(motion.body_names)}
     visible = np.array([g.body in body_idx for g in geoms], dtype=bool)
     index = np.array([body_idx.get(g.body, 0) for g in geoms], dtype=np.int64)
-    local_pos = np.stack([g.pos for g in geoms])
-    local_quat = np.stack([g.quat for g in geoms])
-    pos, quat = geom_world_poses(
-        motion.body_pos_w, motion.body_quat_w, index, local_pos, local_quat
-    )
+    if geoms:
+        local_pos = np.stack([g.pos for g in geoms])
+        local_quat = np.stack([g.quat for g in geoms])
+        pos, quat = geom_world_poses(
+            motion.body_pos_w, motion.body_quat_w, index, local_pos, local_quat
+        )
+    else:  # no robot to draw (a preview for the plots)
+        pos = np.zeros((motion.num_frames, 0, 3), np.float32)
+        quat = np.zeros((motion.num_frames, 0, 4), np.float32)
     geom_contact = None
     source = "none (no contact labels)"
     if contacts is not None:
