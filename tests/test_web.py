@@ -72,6 +72,32 @@ def motion() -> RobotMotion:
     return make_motion()
 
 
+def _save_contacts(path: Path, body_names, contact: np.ndarray) -> None:
+    """Contact labels in the commands stage's format (commands.contacts.save_contacts)."""
+    from commands.contacts import ContactLabels, save_contacts
+
+    t, n = contact.shape
+    quat = np.zeros((t, n + 1, 4))
+    quat[..., 0] = 1.0
+    save_contacts(
+        ContactLabels(
+            fps=50.0,
+            body_names=(*body_names, "box"),
+            body_object_contact=contact,
+            foot_floor_contact=np.zeros((t, 2), bool),
+            hand_object_contact=np.zeros((t, 2), bool),
+            state_pos_w=np.zeros((t, n + 1, 3)),
+            state_quat_w=quat,
+            state_lin_vel_w=np.zeros((t, n + 1, 3)),
+            state_ang_vel_w=np.zeros((t, n + 1, 3)),
+            thresholds={"body_object_m": 0.02, "foot_floor_m": 0.02, "distmax_m": 0.5},
+            body_object_distance_m=np.where(contact, 0.0, 0.5),
+            foot_floor_distance_m=np.zeros((t, 2)),
+        ),
+        path,
+    )
+
+
 @pytest.fixture
 def tree(tmp_path: Path, motion: RobotMotion) -> dict[str, Path]:
     """roots: a/ (motion + sidecars + a garbage and a truncated npz), b/ (a ghost)."""
@@ -93,12 +119,7 @@ def tree(tmp_path: Path, motion: RobotMotion) -> dict[str, Path]:
     )
     contact = np.zeros((20, len(motion.body_names)), dtype=bool)
     contact[10:, motion.body_names.index("left_wrist_yaw_link")] = True
-    np.savez(
-        a / f"{CLIP}.contacts.npz",
-        fps=np.array(50.0),
-        body_names=np.array([*motion.body_names, "box"]),
-        body_object_contact=contact,
-    )
+    _save_contacts(a / f"{CLIP}.contacts.npz", motion.body_names, contact)
     (a / "garbage.npz").write_bytes(b"this is not a zip file at all")
     full = (a / f"{CLIP}.npz").read_bytes()
     (a / "truncated_003.npz").write_bytes(full[: len(full) // 2])
@@ -223,7 +244,8 @@ def test_catalog_needs_existing_roots(tmp_path):
 
 # -- scene -------------------------------------------------------------------------------
 def test_geom_world_poses_match_mujoco(motion):
-    from web.scene import build_track, robot_visual_geoms
+    from web.geoms import robot_visual_geoms
+    from web.track import build_track
 
     geoms = robot_visual_geoms()
     assert len(geoms) > 20 and all(len(g.faces) for g in geoms)
@@ -248,7 +270,9 @@ def test_geom_world_poses_match_mujoco(motion):
 
 
 def test_track_contacts_from_labels_at_their_rate(tree):
-    from web.scene import build_track, read_contacts, robot_visual_geoms
+    from web.geoms import robot_visual_geoms
+    from web.sidecars import read_contacts
+    from web.track import build_track
 
     geoms = robot_visual_geoms()
     motion = RobotMotion.load(tree["a"] / f"{CLIP}.npz")
@@ -266,7 +290,7 @@ def test_track_contacts_from_labels_at_their_rate(tree):
 
 
 def test_skeleton_bones():
-    from web.scene import skeleton_bones
+    from web.skeleton import skeleton_bones
 
     names = ("Pelvis", "L_Hip", "L_Knee", "R_Hip", "L_Wrist", "L_Index1", "L_Index2", "Extra")
     pos = np.arange(len(names) * 3, dtype=float).reshape(-1, 3)
@@ -276,7 +300,7 @@ def test_skeleton_bones():
 
 
 def test_cursor_plot_data_has_a_vertical_cursor():
-    from web.app import CursorPlot
+    from web.plots import CursorPlot
 
     class Gui:
         def add_uplot(self, data, **kwargs):
@@ -296,11 +320,29 @@ def test_cursor_plot_data_has_a_vertical_cursor():
 
 
 def test_quality_markdown():
-    from web.app import quality_markdown
+    """Human-readable names with units, values rounded as `vaic retarget`'s table prints
+    them (cm, %), never raw keys or numbers like 3.33e-16."""
+    from web.tables import quality_markdown
 
-    md = quality_markdown({"clip": "c", "a_m": 0.01234567, "n": 3}, {"a_m": 0.5})
-    assert md.splitlines()[0] == "| metric | main | ghost |"
-    assert "| a_m | 0.01235 | 0.5 |" in md and "clip" not in md
+    main = {
+        "clip": "c",
+        "ground_penetration_max_m": 3.33e-16,
+        "foot_drag_share": 0.123456,
+        "keypoint_error_mean_m": 0.0412,
+        "joint_limit_violation_frames": 3,
+        "contact_kept": None,
+        "some_new_length_m": 0.5,
+    }
+    md = quality_markdown(main, {"ground_penetration_max_m": 0.0123})
+    lines = md.splitlines()
+    assert lines[0] == "| quality | main | ghost |"
+    assert "| deepest floor penetration (cm) | 0.00 | 1.23 |" in lines
+    assert "| foot drag (near-floor frames) (%) | 12.3 | - |" in lines
+    assert "| mean keypoint error (cm) | 4.1 | - |" in lines
+    assert "| frames past a joint limit | 3 | - |" in lines
+    assert "| contact kept (contact frames) (%) | - | - |" in lines
+    assert "| some new length (cm) | 50.00 | - |" in lines
+    assert "e-" not in md and "_m " not in md and "clip" not in md
     assert "No quality report" in quality_markdown(None)
 
 
@@ -319,6 +361,7 @@ def test_viewer_app_starts_selects_and_stops(tree, tmp_path):
     )
     try:
         app.start()
+        assert app.wait_loaded(120)
         assert app.server.get_port() == port and app.url == f"http://127.0.0.1:{port}"
         assert app.clip_names == ["other_clip_002", CLIP]
         assert len(app.catalog_errors) == 2
@@ -326,7 +369,7 @@ def test_viewer_app_starts_selects_and_stops(tree, tmp_path):
         app.select_clip(CLIP)
         assert app.main.label == f"a/{CLIP}.npz" and app.ghost.label == f"b/{CLIP}.npz"
         assert app.gui_clip.value == CLIP and app.gui_ghost.value == f"b/{CLIP}.npz"
-        assert "keypoint_error_mean_m" in app.gui_quality.content
+        assert "mean keypoint error (cm) | 1.2 |" in app.gui_quality.content
         assert [p.title for p in app.plots] == ["commands v", "contact phase c", "object"]
         assert app.set_frame(9) == 9 and app.gui_frame.value == 9
         assert app.step(-2) == 7 and app.step(100) == 11
@@ -368,7 +411,7 @@ def test_viewer_app_starts_selects_and_stops(tree, tmp_path):
         app.set_frame(5)
         (tree["a"] / f"{CLIP}.quality.json").write_text(json.dumps({"new_metric_m": 0.5}))
         app.refresh()
-        assert "new_metric_m" in app.gui_quality.content and app.frame == 5
+        assert "new metric (cm) | 50.00" in app.gui_quality.content and app.frame == 5
         # A new file shows after a rescan.
         make_motion(frames=4).save(tree["a"] / "late_clip_008.npz")
         assert "late_clip_008" not in app.clip_names
@@ -479,7 +522,8 @@ class _FakeScene:
 
 @pytest.mark.parametrize("mode", ["color", "swap"])
 def test_robot_drawing_contacts_and_skipped_poses(mode):
-    from web.scene import CONTACT_RGB, RobotDrawing, robot_visual_geoms
+    from web.drawing import CONTACT_RGB, RobotDrawing
+    from web.geoms import robot_visual_geoms
 
     geoms = robot_visual_geoms()[:3]
     scene = _FakeScene()

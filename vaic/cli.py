@@ -294,7 +294,7 @@ COMMANDS = {
     "export": Lazy("vaic.cli:ExportCommand", "vaic.cli:run_export", "motions -> mjlab npz, GMR pickle or USD"),
     "objects": Lazy("vaic.objects_cli:ObjectsCommand", "vaic.objects_cli:run_objects", "object meshes -> simulation-ready assets; list, show"),
     "commands": Lazy("vaic.commands_cli:CommandsCommand", "vaic.commands_cli:run_commands", "motions -> command streams v_t, c_t at 50 fps"),
-    "view": Lazy("vaic.view_cli:ViewCommand", "vaic.view_cli:run_view", "browser viewer of motion files (127.0.0.1)"),
+    "view": Lazy("vaic.view_cli:ViewCommand", "vaic.view_cli:run_view", "browser viewer of motions, rollouts and evaluations (127.0.0.1)"),
     "sim": Lazy("vaic.sim_cli:SimCommand", "vaic.sim_cli:run_sim", "the MuJoCo tracking task: play references, roll policies out"),
     "train": Lazy("vaic.train_cli:TrainCommand", "vaic.train_cli:run_train", "train the VAIC teacher and student; export policies"),
     "eval": Lazy("vaic.eval_cli:EvalCommand", "vaic.eval_cli:run_eval_command", "evaluate policies: run, table, worker"),

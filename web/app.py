@@ -1,25 +1,22 @@
-"""`ViewerApp`: the viser server of `vaic view` and its GUI.
+"""`ViewerApp`: the viser server of `vaic view`, its page layout and what is selected.
 
-One page shows: the clip list (every motion file under the roots, grouped by clip, with
-error lines for files that cannot be read and a rescan button), the timeline (play, pause,
-frame steps, a frame slider, speed, loop, time and frame number), the view toggles
-(follow camera, skeleton beside or overlaid, ghost, contacts, object), the quality report
-as a table, plots of the command stream (v_x, v_y, v_yaw; c) and of the object's height
-and speed with a cursor at the current time, and buttons to download the clip's files or
-export a standalone HTML replay. See docs/viewer.md.
+The page: the episode browser when evaluation runs are given (web.eval_panel), the clip
+list (every motion file under the roots, grouped by clip, with error lines and a rescan
+button), the timeline (web.playback), the view toggles, the quality table (web.tables),
+the plots (web.clip_plots for clips, web.eval_panel for episodes) and the files
+(web.downloads). Tracks are loaded and cached by web.track_cache and drawn by
+web.scene; episodes add web.overlay (web.episodes).
 
-GUI state is shared by every connected browser. All state changes go through one lock;
-a background thread advances the frame on the wall clock while playing (frames are
-dropped, never queued, when the browser or the server falls behind).
+`start()` puts the controls in the page first and loads the first clip in a thread: the
+plots, then the 3D scene (the heavy meshes), with a loading line in between. GUI state is
+shared by every connected browser; all state changes go through one lock.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
 import threading
 import time
-import zipfile
 from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,37 +24,24 @@ from typing import Any
 
 import numpy as np
 
-from commands.stream import read_commands
 from hoidata.errors import VaicError
-from hoidata.robot import RobotSource
 from web.catalog import Catalog, CatalogScan, ClipEntry, MotionFile
-from web.export import (
-    DEFAULT_FPS_CAP,
-    DEFAULT_MAX_FRAMES,
-    camera_pose,
-    export_html,
-    quiet_server,
-    setup_scene,
-)
-from web.scene import (
-    SceneView,
-    TrackData,
-    build_track,
-    read_contacts,
-    read_quality,
-    robot_source_for,
-    robot_visual_geoms,
-)
+from web.clip_plots import clip_plots
+from web.downloads import FilesMixin
+from web.episode import EpisodeSeries, episode_series
+from web.episodes import EpisodesMixin
+from web.eval_panel import EvalPanel, episode_plots
+from web.evaldata import EpisodeIndex, EpisodeRow
+from web.export import DEFAULT_FPS_CAP, DEFAULT_MAX_FRAMES, camera_pose, quiet_server, setup_scene
+from web.playback import PlaybackMixin
+from web.plots import CursorPlot
+from web.scene import SceneView
+from web.tables import catalog_markdown, md_escape, quality_markdown
+from web.track import TrackData
+from web.track_cache import TrackLoaderMixin
 
 NO_CLIPS = "(no motion files)"
 NO_GHOST = "none"
-TEST_MODE_MESH_CELL_M = 0.01
-"""Robot mesh simplification cell in test mode (390k -> 37k triangles for the G1)."""
-PLOT_POINTS = 800
-"""Samples per plotted curve (long clips are subsampled)."""
-PLOT_CURSOR_PERIOD_S = 0.1
-"""While playing, the plots' time cursor moves at most this often."""
-_QUALITY_SKIP = ("clip", "source")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,157 +66,17 @@ class ViewerOptions:
     """Print viser's banner and connection messages."""
     initial_clip: str | None = None
     """Clip shown first (default: the first by name)."""
+    load_in_background: bool = True
+    """start() returns with the controls in the page and loads the first clip or episode
+    in a thread (`wait_loaded()`); False: start() loads it before returning."""
+    compare_offset_m: float = 1.5
+    """Sideways (+y) shift of the compared policy's robot."""
     simplify_mesh_m: float | None = None
     """Draw the robot's meshes simplified on a grid of this cell size (metres); default:
     full meshes, 0.01 in test mode (software WebGL takes ~1 s a frame for the full G1)."""
 
 
-def _fmt(value: Any) -> str:
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if value == 0.0:
-            return "0"
-        if abs(value) >= 1000 or abs(value) < 1e-3:
-            return f"{value:.3g}"
-        return f"{value:.4g}"
-    if isinstance(value, (list, tuple)):
-        return ", ".join(_fmt(v) for v in value)
-    return str(value).replace("|", "\\|")
-
-
-def quality_markdown(
-    main: dict[str, Any] | None,
-    ghost: dict[str, Any] | None = None,
-    *,
-    main_label: str = "main",
-    ghost_label: str = "ghost",
-) -> str:
-    """The quality report(s) as a markdown table (metric | main [| ghost])."""
-    if main is None and ghost is None:
-        return "_No quality report (`<clip>.quality.json`) beside the motion._"
-    keys = [k for k in (main or {}) if k not in _QUALITY_SKIP]
-    keys += [k for k in (ghost or {}) if k not in _QUALITY_SKIP and k not in keys]
-    if ghost is None:
-        lines = ["| metric | value |", "|---|---|"]
-        lines += [f"| {k} | {_fmt(main.get(k, ''))} |" for k in keys]
-    else:
-        lines = [f"| metric | {main_label} | {ghost_label} |", "|---|---|---|"]
-        lines += [
-            f"| {k} | {_fmt((main or {}).get(k, '–'))} | {_fmt(ghost.get(k, '–'))} |" for k in keys
-        ]
-    return "\n".join(lines)
-
-
-def catalog_markdown(scan: CatalogScan) -> str:
-    n_files = sum(len(c.tracks) for c in scan.clips.values())
-    n_ghost = sum(1 for c in scan.clips.values() if c.ghosts)
-
-    def n(count: int, word: str) -> str:
-        return f"{count} {word}{'' if count == 1 else 's'}"
-
-    lines = [
-        f"{n(len(scan.clips), 'clip')} ({n(n_files, 'motion file')}, {n_ghost} with ghosts), "
-        f"{n(len(scan.errors), 'error')}"
-    ]
-    for e in scan.errors:
-        lines.append(f"- ⚠ error: `{e.label}`: {_fmt(e.message)}")
-    return "\n".join(lines)
-
-
-class CursorPlot:
-    """A uPlot chart of curves over time with a vertical cursor at the current time.
-
-    The cursor is one more series on its own fixed scale [0, 1]: three samples at the
-    cursor time going -1 -> 2 -> -1 (a vertical line; the rest, at -1, is clipped away).
-    Curves are subsampled to at most `PLOT_POINTS` samples.
-    """
-
-    def __init__(
-        self,
-        gui,
-        title: str,
-        t: np.ndarray,
-        ys: Sequence[np.ndarray],
-        series: Sequence[dict[str, Any]],
-        *,
-        scales: dict[str, Any] | None = None,
-        axes: Sequence[dict[str, Any]] | None = None,
-        height: int = 150,
-        order: float | None = None,
-    ):
-        n = len(t)
-        idx = np.unique(np.rint(np.linspace(0, n - 1, min(n, PLOT_POINTS))).astype(np.int64))
-        self.t = np.asarray(t, dtype=np.float64)[idx]
-        self.ys = [np.asarray(y, dtype=np.float64)[idx] for y in ys]
-        self.title = title
-        self._tc = float(self.t[0])
-        all_scales = {"x": {"time": False}, "cursor": {"range": (0.0, 1.0)}}
-        all_scales.update(scales or {})
-        self.handle = gui.add_uplot(
-            self._data(self._tc),
-            series=(
-                {"label": "t (s)"},
-                *series,
-                {
-                    "label": "now",
-                    "stroke": "rgba(0,0,0,0.55)",
-                    "width": 1.5,
-                    "scale": "cursor",
-                    "points": {"show": False},
-                },
-            ),
-            title=title,
-            scales=all_scales,
-            axes=tuple(axes) if axes is not None else None,
-            legend={"show": True, "live": False},
-            height=height,
-            order=order,
-        )
-
-    def _data(self, tc: float) -> tuple[np.ndarray, ...]:
-        i = int(np.searchsorted(self.t, tc))
-        x = np.concatenate([self.t[:i], [tc, tc, tc], self.t[i:]])
-        out = [x]
-        for y in self.ys:
-            yc = float(np.interp(tc, self.t, y))
-            out.append(np.concatenate([y[:i], [yc, yc, yc], y[i:]]))
-        cursor = np.full(len(x), -1.0)
-        cursor[i + 1] = 2.0
-        out.append(cursor)
-        return tuple(out)
-
-    def set_cursor(self, tc: float) -> None:
-        if tc == self._tc:
-            return
-        self._tc = float(tc)
-        self.handle.data = self._data(self._tc)
-
-    @property
-    def cursor_s(self) -> float:
-        return self._tc
-
-    def remove(self) -> None:
-        self.handle.remove()
-
-
-class _NoPlot:
-    """A note in place of a plot (no data for it)."""
-
-    def __init__(self, gui, text: str):
-        self.handle = gui.add_markdown(text)
-        self.title = text
-
-    def set_cursor(self, tc: float) -> None:
-        pass
-
-    def remove(self) -> None:
-        self.handle.remove()
-
-
-class ViewerApp:
+class ViewerApp(TrackLoaderMixin, EpisodesMixin, PlaybackMixin, FilesMixin):
     """The `vaic view` server: a viser app over the motion files under `roots`."""
 
     def __init__(
@@ -241,9 +85,12 @@ class ViewerApp:
         host: str = "127.0.0.1",
         port: int = 8080,
         options: ViewerOptions | None = None,
+        runs: EpisodeIndex | None = None,
         **kwargs: Any,
     ):
         self.options = dataclasses.replace(options or ViewerOptions(), **kwargs)
+        self.runs = runs
+        """The evaluation runs shown by the episode browser (None: motion files only)."""
         self.catalog = Catalog(roots)
         self.host = host
         self.port = port
@@ -278,6 +125,17 @@ class ViewerApp:
         self._floor = None
         self.last_error: str | None = None
         self.last_export: Path | None = None
+        self.episode: EpisodeRow | None = None
+        """The evaluation episode shown (None: a clip of motion files)."""
+        self.compare: EpisodeRow | None = None
+        self.series: EpisodeSeries | None = None
+        self.eval_panel: EvalPanel | None = None
+        self._compare_track: TrackData | None = None
+        self._overlays: list = []
+        self._episode_pending: tuple | None = None
+        self._loaded = threading.Event()
+        self._shown_since_start = False
+        self._loader: threading.Thread | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
     @property
@@ -302,19 +160,90 @@ class ViewerApp:
         )
         self._build_gui()
         self.rescan()
-        if self.scan.clips:
-            first = self.options.initial_clip or next(iter(self.scan.clips))
-            try:
-                self.select_clip(first)
-            except VaicError as exc:
-                self._report_error(str(exc))
+        self._loaded.clear()
+        self._shown_since_start = False
+        if self.options.load_in_background:
+            # the controls are in the page now; the clip (plots, then meshes) follows
+            self.gui_status.content = "_Loading the first clip..._"
+            self._loader = threading.Thread(
+                target=self._load_first, name="vaic-view-load", daemon=True
+            )
+            self._loader.start()
+        else:
+            self._load_first()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="vaic-view-playback", daemon=True)
         self._thread.start()
         return self
 
+    def _preview_plots(self) -> None:
+        """The first clip's (or episode's) plots from its motion files alone, before the
+        robot's meshes are compiled and sent (replaced when the clip is shown)."""
+        from commands.stream import read_commands
+        from web.episode import episode_series
+        from web.track import build_track
+
+        if self.runs is not None and self.runs.episodes:
+            ep = self.runs.episodes[0]
+            if ep.rollout is None or ep.reference is None:
+                return
+            series = episode_series(
+                self.catalog.load_motion(ep.rollout), self.catalog.load_motion(ep.reference)
+            )
+
+            def make(gui):
+                return episode_plots(gui, series)
+        elif self.scan.clips:
+            entry = self.scan.clips.get(self.options.initial_clip or "") or next(
+                iter(self.scan.clips.values())
+            )
+            mf = entry.primary
+            side = self.scan.sidecar(mf, "commands")
+            commands = read_commands(self.catalog.check_path(side)) if side else None
+            track = build_track(self.catalog.load_motion(mf.path), (), commands=commands)
+
+            def make(gui):
+                return clip_plots(gui, track, None)
+        else:
+            return
+        with self._lock:
+            if self._shown_since_start or self.plots:
+                return
+            with self.gui_plots:
+                self.plots = make(self._server.gui)
+
+    def _load_first(self) -> None:
+        try:
+            with self._lock:
+                if self._shown_since_start:  # something was selected meanwhile
+                    return
+            if self.options.load_in_background:
+                try:
+                    self._preview_plots()
+                except Exception:  # the full load below reports what is wrong
+                    pass
+            if self.runs is not None and self.runs.episodes:
+                self.select_episode(self.runs.episodes[0])
+            elif self.scan.clips:
+                first = self.options.initial_clip or next(iter(self.scan.clips))
+                self.select_clip(first)
+        except VaicError as exc:
+            self._report_error(str(exc))
+        except Exception as exc:  # the loader thread must say why it stopped
+            self._report_error(f"loading failed: {type(exc).__name__}: {exc}")
+        finally:
+            self._loaded.set()
+
+    def wait_loaded(self, timeout_s: float = 120.0) -> bool:
+        """Wait until the first clip or episode is shown (start() loads it in the
+        background); True when it is."""
+        return self._loaded.wait(timeout_s)
+
     def stop(self) -> None:
         self._stop.set()
+        if self._loader is not None:
+            self._loader.join(timeout=60.0)
+            self._loader = None
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
@@ -334,7 +263,9 @@ class ViewerApp:
 
         gui = self._server.gui
         gui.add_markdown("**vaic viewer**: HOI motions on the Unitree G1")
-        with gui.add_folder("Clip"):
+        if self.runs is not None:
+            self.eval_panel = EvalPanel(self, self.runs)
+        with gui.add_folder("Clip", expand_by_default=self.runs is None):
             self.gui_clip = gui.add_dropdown("Clip", (NO_CLIPS,), hint="Clip (by file stem)")
             self.gui_track = gui.add_dropdown("Track", ("-",), hint="The main motion file")
             self.gui_ghost = gui.add_dropdown(
@@ -367,17 +298,7 @@ class ViewerApp:
             self.gui_export = gui.add_button("Export HTML replay", icon=viser.Icon.FILE_EXPORT)
             self.gui_files = gui.add_markdown("")
 
-        def guarded(fn):
-            def cb(event) -> None:
-                if getattr(self._local, "syncing", False):
-                    return
-                try:
-                    fn(event)
-                except VaicError as exc:
-                    self._report_error(str(exc))
-
-            return cb
-
+        guarded = self.guarded
         self.gui_clip.on_update(guarded(lambda e: self._on_clip(e.target.value)))
         self.gui_track.on_update(guarded(lambda e: self._on_track(e.target.value)))
         self.gui_ghost.on_update(guarded(lambda e: self._on_ghost(e.target.value)))
@@ -410,6 +331,24 @@ class ViewerApp:
                 except Exception:
                     pass
 
+    def guarded(self, fn):
+        """A GUI callback that runs `fn(event)` unless the value was set from Python
+        (`sync`), and shows a VaicError in the status line instead of raising it."""
+
+        def cb(event) -> None:
+            if getattr(self._local, "syncing", False):
+                return
+            try:
+                fn(event)
+            except VaicError as exc:
+                self._report_error(str(exc))
+
+        return cb
+
+    def sync(self, handle, **values) -> None:
+        """Set GUI values without running their callbacks' actions."""
+        self._sync(handle, **values)
+
     def _sync(self, handle, **values) -> None:
         """Set GUI values without running their callbacks' actions (viser runs the
         callbacks of a value set from Python synchronously, in the same thread)."""
@@ -424,7 +363,7 @@ class ViewerApp:
     def _report_error(self, message: str) -> None:
         self.last_error = message
         if self._server is not None:
-            self.gui_status.content = f"⚠ {_fmt(message)}"
+            self.gui_status.content = f"⚠ {md_escape(message)}"
 
     # -- catalog -----------------------------------------------------------------------
     def rescan(self) -> CatalogScan:
@@ -496,70 +435,6 @@ class ViewerApp:
         g = self.ghost.label if self.ghost is not None else NO_GHOST
         self._sync(self.gui_ghost, options=ghosts, value=g if g in ghosts else NO_GHOST)
 
-    @property
-    def simplify_mesh_m(self) -> float | None:
-        if self.options.simplify_mesh_m is not None:
-            return self.options.simplify_mesh_m or None
-        return TEST_MODE_MESH_CELL_M if self.options.test_mode else None
-
-    def _geoms_for(self, motion):
-        source = RobotSource(xml=self.options.robot_xml) if self.options.robot_xml else None
-        return robot_visual_geoms(source or robot_source_for(motion), self.simplify_mesh_m)
-
-    @staticmethod
-    def _track_key(mf: MotionFile, scan: CatalogScan, own_sidecars: bool) -> tuple:
-        """What a loaded track depends on: the motion file and its sidecars' versions."""
-        side = scan.own_sidecar if own_sidecars else scan.sidecar
-        parts: list[object] = [mf.path, mf.mtime_ns, mf.size, own_sidecars]
-        for kind in ("quality", "commands", "contacts"):
-            p = side(mf, kind)
-            try:
-                st = p.stat() if p is not None else None
-            except OSError:
-                st = None
-            parts.append((p, st.st_mtime_ns, st.st_size) if st is not None else None)
-        return tuple(parts)
-
-    def _load_track(self, mf: MotionFile, scan: CatalogScan, *, own_sidecars: bool) -> TrackData:
-        key = self._track_key(mf, scan, own_sidecars)
-        cached = self._track_cache.get(key)
-        if cached is not None:
-            self._track_cache.move_to_end(key)
-            return cached
-        motion = self.catalog.load_motion(mf.path)
-        geoms = self._geoms_for(motion)
-        side = scan.own_sidecar if own_sidecars else scan.sidecar
-        notes: list[str] = []
-
-        def read(kind, reader):
-            p = side(mf, kind)
-            if p is None:
-                return None, ""
-            try:
-                return reader(self.catalog.check_path(p)), self.catalog.label(p)
-            except VaicError as exc:
-                notes.append(str(exc))
-                return None, ""
-
-        quality, _ = read("quality", read_quality)
-        commands, _ = read("commands", read_commands)
-        contacts, contacts_name = read("contacts", read_contacts)
-        track = build_track(
-            motion,
-            geoms,
-            label=mf.label,
-            path=mf.path,
-            contacts=contacts,
-            contacts_name=contacts_name,
-            commands=commands,
-            quality=quality,
-            notes=tuple(notes),
-        )
-        self._track_cache[key] = track
-        while len(self._track_cache) > 6:
-            self._track_cache.popitem(last=False)
-        return track
-
     # -- selection ---------------------------------------------------------------------
     def _on_clip(self, name: str) -> None:
         if name != NO_CLIPS:
@@ -617,11 +492,13 @@ class ViewerApp:
             if ghost_track is not None and ghost_track.geoms is not main.geoms:
                 notes.append(f"ghost {ghost_track.label} is of another robot model: not drawn")
                 ghost_track = None
+            self._prepare_episode(scan, main, ghost_track, notes)
             was_playing = self.playing
             self.playing = False
             self.entry, self.main, self.ghost = entry, main, ghost_track
             self._loaded_key = self._shown_key()
             if self._server is not None:
+                self._shown_since_start = True
                 self._show_tracks(notes)
             self.frame = min(self.frame, main.num_frames - 1) if was_playing else 0
             self._follow_ref = None
@@ -633,6 +510,16 @@ class ViewerApp:
 
     def _show_tracks(self, notes: list[str]) -> None:
         main, ghost = self.main, self.ghost
+        # the light parts first (controls, tables, plots), then the meshes
+        self._sync(self.gui_clip, value=self.entry.name)
+        self._sync_track_options()
+        self._sync(self.gui_frame, max=max(1, main.num_frames - 1), value=0)
+        self.gui_status.content = f"_Loading the 3D scene of **{md_escape(self.entry.name)}**..._"
+        self._build_plots()
+        if self.view is None and self._server.get_clients():
+            # the first scene: let the browsers draw the panel before the meshes arrive
+            self._server.flush()
+            time.sleep(0.3)
         if self.view is None or self.view.geoms is not main.geoms:
             if self.view is not None:
                 self.view.remove()
@@ -657,16 +544,13 @@ class ViewerApp:
                 client.camera.look_at = look_at
             except Exception:
                 pass
-        self._sync(self.gui_clip, value=self.entry.name)
-        self._sync_track_options()
-        self._sync(self.gui_frame, max=max(1, main.num_frames - 1), value=0)
+        self._show_overlays()
         self.gui_quality.content = quality_markdown(
             main.quality,
             ghost.quality if ghost is not None else None,
             main_label="main",
             ghost_label="ghost",
         )
-        self._build_plots()
         sources = [f"main: {main.contact_source}"]
         if ghost is not None:
             sources.append(f"ghost: {ghost.contact_source}")
@@ -674,7 +558,7 @@ class ViewerApp:
         status = [f"**{self.entry.name}**: {main.num_frames} frames at {main.fps:g} fps"]
         if ghost is not None:
             status.append(f"ghost `{ghost.label}` ({ghost.num_frames} frames)")
-        status += [f"⚠ {_fmt(n)}" for n in notes]
+        status += [f"⚠ {md_escape(n)}" for n in notes]
         self.gui_status.content = "\n\n".join(status)
         self.last_error = None
         files = self.catalog.clip_files(self._main_file(), self.scan)
@@ -687,82 +571,19 @@ class ViewerApp:
         for p in self.plots:
             p.remove()
         self.plots = []
-        main, ghost = self.main, self.ghost
         gui = self._server.gui
         with self.gui_plots:
-            cmd = main.commands
-            if cmd is not None:
-                self.plots.append(
-                    CursorPlot(
-                        gui,
-                        "commands v",
-                        cmd["t_s"],
-                        [cmd["v"][:, 0], cmd["v"][:, 1], cmd["v"][:, 2]],
-                        [
-                            {"label": "v_x m/s", "stroke": "#d62728", "width": 1.5},
-                            {"label": "v_y m/s", "stroke": "#2ca02c", "width": 1.5},
-                            {"label": "v_yaw rad/s", "stroke": "#1f77b4", "width": 1.5},
-                        ],
-                        order=1,
-                    )
-                )
-                self.plots.append(
-                    CursorPlot(
-                        gui,
-                        "contact phase c",
-                        cmd["t_s"],
-                        [cmd["c"]],
-                        [
-                            {
-                                "label": "c",
-                                "stroke": "#ff7f0e",
-                                "width": 2,
-                                "fill": "rgba(255,127,14,0.15)",
-                            }
-                        ],
-                        scales={"y": {"range": (-0.1, 1.1)}},
-                        height=110,
-                        order=2,
-                    )
-                )
+            if self.series is not None:
+                cmp, label = None, ""
+                if self._compare_track is not None and self.compare is not None:
+                    tr = self._compare_track
+                    cmp, label = episode_series(tr.motion, tr.motion), self.compare.policy
+                    ref = self._compare_reference()
+                    if ref is not None:
+                        cmp = episode_series(tr.motion, ref)
+                self.plots = episode_plots(gui, self.series, compare=cmp, compare_label=label)
             else:
-                self.plots.append(
-                    _NoPlot(gui, "_No commands file (`<clip>.commands.npz`): run `vaic commands`._")
-                )
-            if main.object_pos is not None:
-                t = np.arange(main.num_frames) / main.fps
-                ys = [main.object_pos[:, 2], main.object_speed]
-                series = [
-                    {"label": "height m", "stroke": "#8c564b", "width": 1.5, "scale": "m"},
-                    {"label": "speed m/s", "stroke": "#9467bd", "width": 1.5, "scale": "mps"},
-                ]
-                if ghost is not None and ghost.object_pos is not None:
-                    tg = np.clip(np.rint(t * ghost.fps).astype(np.int64), 0, ghost.num_frames - 1)
-                    ys.append(ghost.object_pos[tg, 2])
-                    series.append(
-                        {
-                            "label": "ghost height m",
-                            "stroke": "#8c564b",
-                            "width": 1,
-                            "dash": [4, 4],
-                            "scale": "m",
-                        }
-                    )
-                self.plots.append(
-                    CursorPlot(
-                        gui,
-                        "object",
-                        t,
-                        ys,
-                        series,
-                        axes=(
-                            {},
-                            {"scale": "m", "label": "m"},
-                            {"scale": "mps", "side": 1, "label": "m/s", "grid": {"show": False}},
-                        ),
-                        order=3,
-                    )
-                )
+                self.plots = clip_plots(gui, self.main, self.ghost)
 
     def _read_view_options(self) -> None:
         o = self.view.options
@@ -796,213 +617,3 @@ class ViewerApp:
             if key not in boxes:
                 raise VaicError(f"unknown view option '{key}' (one of {', '.join(boxes)})")
             boxes[key].value = bool(value)  # runs the checkbox's callback
-
-    # -- timeline ----------------------------------------------------------------------
-    @property
-    def num_frames(self) -> int:
-        return self.main.num_frames if self.main is not None else 0
-
-    def set_frame(self, k: int) -> int:
-        """Show frame k (clamped); pauses playback. Returns the frame shown."""
-        with self._lock:
-            if self.main is None:
-                return 0
-            self.playing = False
-            self._sync_play_button()
-            return self._apply_frame(int(k), force_plots=True)
-
-    def step(self, n: int = 1) -> int:
-        """Step n frames (negative: back); pauses playback."""
-        with self._lock:
-            return self.set_frame(self.frame + int(n))
-
-    def play(self) -> None:
-        with self._lock:
-            if self.main is None:
-                return
-            if self.frame >= self.main.num_frames - 1:
-                self._apply_frame(0, force_plots=True)
-            self.playing = True
-            self._play_k0, self._play_t0 = self.frame, time.perf_counter()
-            self._sync_play_button()
-
-    def pause(self) -> None:
-        with self._lock:
-            self.playing = False
-            self._sync_play_button()
-            if self.main is not None:
-                self._apply_frame(self.frame, force_plots=True)
-
-    def toggle_play(self) -> None:
-        if self.playing:
-            self.pause()
-        else:
-            self.play()
-
-    def set_speed(self, speed: float) -> None:
-        with self._lock:
-            if not speed > 0:
-                raise VaicError(f"speed must be > 0, got {speed}")
-            self.speed = float(speed)
-            self._play_k0, self._play_t0 = self.frame, time.perf_counter()
-            if self._server is not None:
-                self._sync(self.gui_speed, value=self.speed)
-
-    def set_follow(self, follow: bool) -> None:
-        with self._lock:
-            self.follow = bool(follow)
-            self._follow_ref = None
-
-    def _sync_play_button(self) -> None:
-        if self._server is None:
-            return
-        import viser
-
-        want = "Pause" if self.playing else "Play"
-        if self.gui_play.label != want:
-            self.gui_play.label = want
-            self.gui_play.icon = viser.Icon.PLAYER_PAUSE if self.playing else viser.Icon.PLAYER_PLAY
-
-    def _apply_frame(self, k: int, *, force_plots: bool = False) -> int:
-        """Pose the scene at frame k and update the GUI (lock held)."""
-        main = self.main
-        k = int(np.clip(k, 0, main.num_frames - 1))
-        t0 = time.perf_counter()
-        self.frame = k
-        server = self._server
-        with server.atomic():
-            self.view.show_frame(k)
-            if self.follow:
-                self._move_cameras(main.pelvis_pos[k])
-        t_s = k / main.fps
-        self._sync(self.gui_frame, value=k)
-        self.gui_time.content = (
-            f"**t** {t_s:6.2f} / {main.duration_s:.2f} s · **frame** {k} / {main.num_frames - 1}"
-            f" · {main.fps:g} fps"
-        )
-        now = time.perf_counter()
-        if force_plots or not self.playing or now - self._last_plot_update >= self._plot_period():
-            for p in self.plots:
-                p.set_cursor(t_s)
-            self._last_plot_update = now
-            self._update_contact_info()
-        self.update_times_s.append(time.perf_counter() - t0)
-        del self.update_times_s[:-500]
-        return k
-
-    def _plot_period(self) -> float:
-        return PLOT_CURSOR_PERIOD_S * (3.0 if self.options.test_mode else 1.0)
-
-    def _update_contact_info(self) -> None:
-        if self.view is None:
-            return
-        touching = self.view.touching_bodies() if self.view.options.show_contacts else []
-        self.gui_contact_info.content = f"Contacts ({getattr(self, '_contact_sources', '')}): " + (
-            ", ".join(f"`{b}`" for b in touching) if touching else "none at this frame"
-        )
-
-    def _move_cameras(self, pelvis: np.ndarray) -> None:
-        ref = self._follow_ref
-        self._follow_ref = pelvis.copy()
-        if ref is None:
-            return
-        delta = pelvis - ref
-        if not np.any(delta):
-            return
-        for client in self._server.get_clients().values():
-            try:
-                client.camera.position = client.camera.position + delta
-            except Exception:  # no camera state from that client yet
-                pass
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            wait = 0.05
-            with self._lock:
-                main = self.main
-                if self.playing and main is not None and self._server is not None:
-                    rate = main.fps * self.speed
-                    now = time.perf_counter()
-                    k = self._play_k0 + int((now - self._play_t0) * rate)
-                    if k >= main.num_frames:
-                        if self.loop:
-                            self._play_k0, self._play_t0 = 0, now
-                            k = 0
-                        else:
-                            k = main.num_frames - 1
-                            self.playing = False
-                            self._sync_play_button()
-                    if k != self.frame or not self.playing:
-                        try:
-                            self._apply_frame(k, force_plots=not self.playing)
-                        except Exception as exc:  # never let the playback thread die
-                            self.playing = False
-                            self._report_error(f"playback stopped: {type(exc).__name__}: {exc}")
-                    if self.playing:
-                        next_t = self._play_t0 + (k - self._play_k0 + 1) / rate
-                        wait = min(0.05, max(0.0, next_t - time.perf_counter()))
-            self._stop.wait(wait)
-
-    # -- files -------------------------------------------------------------------------
-    def clip_archive(self) -> tuple[str, bytes]:
-        """(file name, bytes) of a zip of the current track's files (motion + sidecars)."""
-        with self._lock:
-            if self.main is None:
-                raise VaicError("no clip selected")
-            files = self.catalog.clip_files(self._main_file(), self.scan)
-            buf = io.BytesIO()
-            with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
-                for p in files:
-                    zf.writestr(p.name, self.catalog.read_bytes(p))
-            return f"{self.entry.name}.zip", buf.getvalue()
-
-    def download(self, client=None) -> str:
-        """Send the current clip's files (a zip) to `client` (default: every client)."""
-        name, content = self.clip_archive()
-        target = client if client is not None else self.server
-        target.send_file_download(name, content)
-        self.gui_files.content = f"Sent `{name}` ({len(content) / 1e6:.1f} MB)."
-        return name
-
-    def export_html(self, path: str | Path | None = None) -> Path:
-        """Write a standalone HTML replay of the current clip (and ghost); returns its path."""
-        with self._lock:
-            if self.main is None:
-                raise VaicError("no clip selected")
-            main, ghost = self.main, self.ghost
-            options = dataclasses.replace(self.view.options) if self.view is not None else None
-            if options is not None and not options.show_ghost:
-                ghost = None
-            name = self.entry.name
-        target = Path(path) if path is not None else self.options.export_dir / f"{name}.html"
-        out = export_html(
-            main,
-            main.geoms,
-            target,
-            ghost=ghost,
-            options=options,
-            shadows=self.shadows,
-            fps_cap=self.options.export_fps,
-            max_frames=self.options.export_max_frames,
-        )
-        self.last_export = out
-        return out
-
-    def _export_in_background(self, client) -> None:
-        self.gui_files.content = "Exporting the HTML replay..."
-        self.gui_export.disabled = True
-
-        def work() -> None:
-            try:
-                out = self.export_html()
-                size = out.stat().st_size
-                msg = f"Wrote `{out}` ({size / 1e6:.1f} MB)."
-                if client is not None:
-                    client.send_file_download(out.name, out.read_bytes())
-                self.gui_files.content = msg
-            except Exception as exc:
-                self.gui_files.content = f"⚠ export failed: {_fmt(f'{type(exc).__name__}: {exc}')}"
-            finally:
-                self.gui_export.disabled = False
-
-        threading.Thread(target=work, name="vaic-view-export", daemon=True).start()
