@@ -39,7 +39,11 @@ class Episode:
     sim: dict[str, np.ndarray | None]
     """qpos (T+1, nq_robot), body_pos_w / body_quat_w (T+1, B, .), root_pos_w, root_quat_w,
     root_lin_vel_w, root_ang_vel_w, hands_pos_w (T+1, 2, 3), object_* or None,
-    object_state_hat (T+1, k) or None (a student policy's prediction; NaN at the reset)."""
+    object_state_hat (T+1, k) or None (a student policy's prediction; NaN at the reset),
+    object_state (T+1, k) or None (the true s_obj of the env's `object_state` group, the
+    Object Adapter's target, in its frame), depth_image (T+1, H, W) or None (the depth the
+    policy was given at each sample, in metres, 0 = no reading; None when depth is
+    zero-filled). Both obs-derived arrays are NaN at a last sample that the env reset."""
     ref: dict[str, np.ndarray | None]
     """The reference over frames start .. start + T (clamped to the clip): the same keys
     (no object_state_hat) plus command_v (T+1, 3), contact_phase (T+1,), frames (T+1,)."""
@@ -54,6 +58,27 @@ def _observations(env):
     out = reset() if reset is not None else None
     get = getattr(env, "get_observations", None)
     return get() if get is not None else out
+
+
+def _depth_metres(env, depth: torch.Tensor) -> np.ndarray:
+    """(N, 1, H, W) depth observations -> (N, H, W) metres (0 stays 0: no reading)."""
+    cfg = env.cfg.depth
+    d = depth.detach().to("cpu", torch.float32).numpy()[:, 0].copy()
+    if cfg.noise.normalize:
+        d = np.where(d > 0, cfg.near_m + d * (cfg.far_m - cfg.near_m), 0.0).astype(np.float32)
+    return d
+
+
+def _obs_records(env, obs) -> dict[str, np.ndarray]:
+    """What the evaluation keeps of an observation: the true object state and the depth
+    image (when the env renders depth)."""
+    out = {}
+    keys = set(obs.keys())
+    if "object_state" in keys:
+        out["object_state"] = _np(obs["object_state"])
+    if "depth" in keys and not env.cfg.depth.zero_fill:
+        out["depth_image"] = _depth_metres(env, obs["depth"])
+    return out
 
 
 def run_episodes(env, policy, max_steps: int | None = None) -> list[Episode]:
@@ -90,6 +115,7 @@ def run_episodes(env, policy, max_steps: int | None = None) -> list[Episode]:
 
     samples = [sample(env.state)]
     hats: list[np.ndarray | None] = [None]
+    seen = [_obs_records(env, obs)]
     motion = env.motion.detach().cpu().numpy().copy()
     start = env.frame.detach().cpu().numpy().copy()
     steps = np.zeros(n, dtype=np.int64)
@@ -107,6 +133,10 @@ def run_episodes(env, policy, max_steps: int | None = None) -> list[Episode]:
             hats.append(None if hat is None else _np(hat))
             steps[active] += 1
             d = done.detach().cpu().numpy().astype(bool)
+            rec = _obs_records(env, obs)
+            for v in rec.values():  # a reset env's observation is of its next episode
+                v[d] = np.nan
+            seen.append(rec)
             time_outs = extras["time_outs"].detach().cpu().numpy().astype(bool)
             terms = extras.get("terminations") or {}
             fell, lost = (
@@ -131,6 +161,10 @@ def run_episodes(env, policy, max_steps: int | None = None) -> list[Episode]:
         sim["root_quat_w"] = sim["body_quat_w"][:, 0]
         for k in ("object_pos_w", "object_quat_w", "object_lin_vel_w", "object_ang_vel_w"):
             sim.setdefault(k, None)
+        for k in seen[0]:
+            sim[k] = np.stack([r[k][i] for r in seen[: t + 1]])
+        sim.setdefault("object_state", None)
+        sim.setdefault("depth_image", None)
         sim["object_state_hat"] = None
         if hat_dim is not None:
             sim["object_state_hat"] = np.stack(

@@ -176,7 +176,11 @@ def _episode_files(ep, spec: EvalSpec, category: str, k: int, out: Path, ref_mot
     }
     rollout = motion(
         ep.sim,
-        {**{k: ep.sim[k] for k in vel}, **common, "object_state_hat": ep.sim["object_state_hat"]},
+        {
+            **{k: ep.sim[k] for k in vel},
+            **common,
+            **{k: ep.sim.get(k) for k in ("object_state_hat", "object_state", "depth_image")},
+        },
         "eval rollout",
     )
     reference = motion(ep.ref, {**{k: ep.ref[k] for k in vel}, **common}, "eval reference")

@@ -180,32 +180,43 @@ def test_bad_inputs_are_clear_errors(tmp_path, capsys):
     not (REPO / "policy" / "files.py").is_file(),
     reason="policy/files.py (the ONNX policy loader of contract C2, issue 15) is not in this checkout",
 )
-def test_an_onnx_policy_file_is_evaluated(motions_dir, tmp_path):  # pragma: no cover - needs C2
-    pytest.importorskip("onnx")
+def test_an_onnx_policy_file_is_evaluated(motions_dir, tmp_path):
+    """A student-like ONNX policy (reads student + depth, outputs object_state): its
+    prediction, the true object state and the depth it saw are recorded per sample."""
     import torch
 
+    from policy.files import save_onnx_policy
     from sim.task import TaskConfig, TrackingEnv
 
     env = TrackingEnv(TaskConfig(motions=(motions_dir / "sub3_largebox_003.npz",)), 1)
-    d = env.get_observations()["student"].shape[1]
+    obs = env.get_observations()
+    d, k = obs["student"].shape[1], obs["object_state"].shape[1]
     env.close()
 
-    class Zero(torch.nn.Module):
-        def forward(self, student):
-            return student[:, :23] * 0.0
+    class Still(torch.nn.Module):
+        def forward(self, student, depth):
+            return student[:, :23] * 0.0, depth.flatten(1)[:, :k] * 0.0 + 0.5
 
-    path = tmp_path / "zero.onnx"
-    torch.onnx.export(Zero(), (torch.zeros(1, d),), str(path), input_names=["student"],
-                      output_names=["actions"], dynamic_axes={"student": {0: "n"}, "actions": {0: "n"}})  # fmt: skip
-    import onnx
-
-    model = onnx.load(str(path))
-    for k, v in {"vaic.format": "vaic-policy/1", "vaic.num_actions": "23",
-                 "vaic.obs_shapes": json.dumps({"student": [d]}), "vaic.kind": "student"}.items():  # fmt: skip
-        model.metadata_props.add(key=k, value=v)
-    onnx.save(model, str(path))
+    path = save_onnx_policy(
+        Still(),
+        tmp_path / "zero.onnx",
+        obs_shapes={"student": (d,), "depth": (1, 36, 64)},
+        num_actions=23,
+        object_state_dim=k,
+        kind="student",
+        dynamo=False,
+    )
     out = tmp_path / "onnx"
     assert _run(["--policy", str(path), "--motions", str(motions_dir / "sub3_largebox_003.npz"),
                  "--max-steps", "10", "--out", str(out)]) == 0  # fmt: skip
     doc = json.loads((out / "results.json").read_text())
     assert doc["method"] == "zero" and len(doc["episodes"]) == 1
+    row = doc["episodes"][0]
+    extras = RobotMotion.load(out / row["rollout"]).extras
+    t = row["steps"] + 1
+    hat, true, depth = extras["object_state_hat"], extras["object_state"], extras["depth_image"]
+    assert hat.shape == (t, k) and np.isnan(hat[0]).all() and np.allclose(hat[1:], 0.5)
+    assert true.shape == (t, k) and np.isfinite(true[: t - 1]).all()
+    assert depth.shape == (t, 36, 64) and np.isfinite(depth[: t - 1]).all()
+    valid = depth[: t - 1][depth[: t - 1] > 0]
+    assert valid.size and valid.min() >= 0.1 - 1e-6 and valid.max() <= 3.0 + 1e-6

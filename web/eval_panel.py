@@ -11,7 +11,8 @@ with on the same motion, and the episode's plots with the timeline's cursor:
 - per-step root and object position errors against the reference.
 
 What the run did not record is said in place of its plot or panel (s_obj_hat for a policy
-without an `object_state` output; the depth images, which `vaic eval run` does not record).
+without an `object_state` output; the depth images for a policy that reads no depth: its
+run renders none).
 """
 
 from __future__ import annotations
