@@ -61,9 +61,10 @@ class RetargetConfig:
     """A frame stops iterating when the joint-space step is below this (rad)."""
     ik_damping: float = 1e-3
     """Levenberg-Marquardt damping of the IK least squares."""
-    contact_near_m: float = 0.06
-    """A human wrist this close to the object's surface is fully in contact."""
-    contact_far_m: float = 0.15
+    contact_near_m: float = 0.02
+    """A human hand this close to the object's surface (its nearest joint: wrist, hand or
+    finger; inside counts) is fully in contact: the robot's hand is laid on the surface."""
+    contact_far_m: float = 0.10
     """Beyond this distance the hand follows the scaled human wrist alone (blend between)."""
     hand_surface_margin_m: float = 0.004
     """Gap kept between the robot's hand geoms and the object's surface in contact."""
@@ -78,6 +79,10 @@ class RetargetConfig:
     """The object counts as handled (follows the robot's hands) above this speed ..."""
     object_lifted_m: float = 0.01
     """... or when its lowest point is this far above the floor."""
+    object_scale: float = 1.0
+    """Scale of the object the robot handles, about the centre of its base (the point
+    under its bounding box's centre where it rests in the first frame): the robot's
+    hands are placed on the scaled object's surface (box-scale augmentation)."""
     floor_clearance_m: float = 0.0
     """No robot collision geom goes below this height (z) after the floor pass."""
     weights: TaskWeights = dataclasses.field(default_factory=TaskWeights)
@@ -96,6 +101,8 @@ class RetargetConfig:
             )
         if self.scale is not None and not (0.05 < self.scale < 20):
             raise ConfigError(f"scale must lie in (0.05, 20), got {self.scale}")
+        if not (0.05 <= self.object_scale <= 20):
+            raise ConfigError(f"object_scale must lie in [0.05, 20], got {self.object_scale}")
         if self.ik_iterations < 1:
             raise ConfigError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
         if not 0 <= self.contact_near_m < self.contact_far_m:

@@ -10,17 +10,17 @@ import mujoco
 import numpy as np
 
 from hoidata.clip import HOIClip
-from hoidata.geometry import ConvexShape
 from hoidata.kinematics import KinematicTree
 from hoidata.motion import RobotMotion
 from hoidata.robot import RobotSource
 from hoidata.rotations import mat_to_quat, quat_to_mat
 from hoidata.scene import Scene
+from retarget.cache import convex_shape
 from retarget.config import RetargetConfig
 from retarget.ik import FrameIK, build_ik_scene, sole_offset, task_specs
 from retarget.robot_map import RobotFrameMap
 from retarget.solver import BatchSolver, CollisionGeometry, OrientationTask, PointTask
-from retarget.targets import Targets, build_targets
+from retarget.targets import Targets, build_targets, scale_object
 
 
 @dataclasses.dataclass
@@ -101,9 +101,7 @@ def solve_batch(
         cfg.batch,
     )
     q_init = _initial_batch_qpos(model, tree, targets, frame_map)
-    shape = (
-        ConvexShape.from_vertices(obj.mesh_vertices) if targets.object_pos_w is not None else None
-    )
+    shape = convex_shape(obj.mesh_vertices) if targets.object_pos_w is not None else None
     return solver.solve(
         q_init,
         point_tasks,
@@ -181,8 +179,9 @@ def prepare(
     frame_map: RobotFrameMap = RobotFrameMap(),
 ) -> tuple[Scene, Targets, dict[str, float]]:
     """The IK scene (robot, floor, object, IK sites) and the targets of a clip, with the
-    seconds each took (scene_s, targets_s)."""
-    obj = clip.object
+    seconds each took (scene_s, targets_s). With `cfg.object_scale`, the scene holds the
+    scaled object."""
+    obj = scale_object(clip, cfg.object_scale).object
     with_object = obj is not None and obj.has_mesh
     tick = time.perf_counter()
     scene, hand_radius = build_ik_scene(
@@ -212,8 +211,9 @@ def retarget_clip(
     frame_map: RobotFrameMap = RobotFrameMap(),
     progress: Callable[[int, int], None] | None = None,
 ) -> RetargetResult:
-    obj = clip.object
     scene, targets, timings = prepare(clip, cfg, robot=robot, frame_map=frame_map)
+    clip = scale_object(clip, cfg.object_scale)  # the object the robot holds
+    obj = clip.object
     t_count = clip.num_frames
     tick = time.perf_counter()
     specs = task_specs(targets, frame_map, cfg)

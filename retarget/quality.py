@@ -21,10 +21,15 @@ from rich.text import Text
 
 from hoidata.clip import HOIClip
 from hoidata.errors import ClipError, MotionError, RobotError
-from hoidata.geometry import ConvexShape
 from hoidata.motion import RobotMotion
 from hoidata.rotations import quat_apply, quat_conj
 from hoidata.scene import Scene
+from retarget.cache import convex_shape
+from retarget.hands import (  # noqa: F401
+    HUMAN_HAND_CONTACT_M,
+    hand_joint_indices,
+    human_hand_object_distance,
+)
 
 #: A frame "penetrates" when it is deeper than this (ground and object), metres.
 PENETRATION_FRAME_M = 0.01
@@ -32,10 +37,12 @@ PENETRATION_FRAME_M = 0.01
 FOOT_NEAR_FLOOR_M = 0.01
 #: A near-floor foot drags when its site moves faster than this horizontally, m/s.
 FOOT_DRAG_SPEED_MPS = 0.3
-#: The human is in contact when both wrists are within this of the object's surface.
+#: A human hand is on the object when its wrist joint is within this of the object's
+#: surface (the input `human_wrist_dist_m`; the wrist joint sits inside the hand).
 HUMAN_CONTACT_M = 0.10
-#: The robot keeps the contact when both hands are within this of the object's surface.
-ROBOT_CONTACT_M = 0.02
+#: A robot hand keeps the contact when one of its collision geoms is within this of the
+#: object's collision shape (penetration included).
+ROBOT_CONTACT_M = 0.01
 #: Joint angles are resampled to this rate before the jerk is taken, frames per second.
 JERK_FPS = 30.0
 #: A joint-limit violation counts for the frame count above this, radians.
@@ -86,12 +93,14 @@ class QualityReport:
     """Deepest contact MuJoCo reports between two robot geoms, over all frames (metres,
     >= 0)."""
     contact_kept: float | None
-    """Among the contact frames, the share (0..1) in which both robot hands are within
-    2 cm of the object's surface (penetration included); NaN without contact frames,
-    None without an object or without the human's wrist distances."""
+    """Per hand and frame: among the (hand, frame) pairs in which the human's hand is on
+    the object, the share (0..1) in which the robot's hand (the collision geoms of its
+    wrist bodies) is within 1 cm of the object's collision shape (penetration
+    included). One-handed holds count. NaN without contact, None without an object or
+    without the human's hand distances."""
     contact_frames: int | None
-    """Frames in which both human wrists are within 10 cm of the object's surface; None
-    without an object or without the human's wrist distances."""
+    """Frames in which at least one human hand is on the object; None without an object
+    or without the human's hand distances."""
     joint_jerk_mean_radps3: float
     """Mean absolute third finite difference of the joint angles after resampling to
     30 fps (rad/s^3); NaN for motions shorter than 4 resampled frames."""
@@ -106,6 +115,10 @@ class QualityReport:
     keypoint_error_max_m: float | None
     """Max of the retargeter's per-keypoint tracking distances (metres); None if not
     given."""
+    contact_kept_left: float | None = None
+    """`contact_kept` of the left hand alone (NaN: the human's left hand never touches)."""
+    contact_kept_right: float | None = None
+    """`contact_kept` of the right hand alone."""
 
     def to_dict(self) -> dict[str, Any]:
         """The report as JSON-safe Python values (NaN and inf become None)."""
@@ -126,11 +139,14 @@ class QualityReport:
         """Inverse of `to_dict`: None reads back as NaN for the metrics that are always
         computed (and for contact_kept when contact_frames is 0), as None elsewhere."""
         names = {f.name for f in dataclasses.fields(cls)}
-        missing = sorted(names - set(data))
+        required = {f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING}
+        missing = sorted(required - set(data))
         if missing:
             raise ValueError(f"quality report misses fields: {', '.join(missing)}")
         kwargs: dict[str, Any] = {}
         for name in names:
+            if name not in data:
+                continue
             value = data[name]
             if name in _INT_FIELDS:
                 kwargs[name] = None if value is None else int(value)
@@ -140,6 +156,9 @@ class QualityReport:
                 kwargs[name] = float(value)
         if kwargs["contact_kept"] is None and kwargs["contact_frames"] == 0:
             kwargs["contact_kept"] = math.nan
+        for side in ("contact_kept_left", "contact_kept_right"):
+            if kwargs.get(side) is None and kwargs["contact_frames"] is not None:
+                kwargs[side] = math.nan
         return cls(**kwargs)
 
 
@@ -170,7 +189,7 @@ def human_wrist_object_distance(clip: HOIClip) -> np.ndarray:
             path=clip.source or None,
             field="objects",
         )
-    shape = ConvexShape.from_vertices(obj.mesh_vertices)
+    shape = convex_shape(obj.mesh_vertices)
     wrists_w = np.stack([clip.role_pos_w(f"{side}_wrist") for side in SIDES], axis=1)  # (T,2,3)
     wrists_o = quat_apply(quat_conj(obj.quat_wxyz)[:, None, :], wrists_w - obj.pos_w[:, None, :])
     return shape.signed_distance(wrists_o)
@@ -254,14 +273,17 @@ def compute_quality(
     scene: Scene,
     motion: RobotMotion,
     *,
+    human_hand_dist_m: np.ndarray | None = None,
     human_wrist_dist_m: np.ndarray | None = None,
     keypoint_error_m: np.ndarray | None = None,
 ) -> QualityReport:
     """Measure a motion in `scene` (the robot it was made for, with its object's mesh).
 
-    human_wrist_dist_m: (T, 2) distances of the human's wrists to the object's surface
-    (`human_wrist_object_distance`), for contact kept. keypoint_error_m: (T, K) tracking
-    distances from the retargeter."""
+    human_hand_dist_m: (T, 2) distances of the human's hands to the object's surface
+    (`human_hand_object_distance`), for contact kept: a hand is on the object within
+    HUMAN_HAND_CONTACT_M. human_wrist_dist_m: the same from the wrist joints alone
+    (`human_wrist_object_distance`, HUMAN_CONTACT_M), where the clip has no hand joints;
+    give one of the two. keypoint_error_m: (T, K) tracking distances from the retargeter."""
     model = scene.model
     t_frames = motion.num_frames
     if motion.qpos.shape[1] != model.nq:
@@ -281,12 +303,19 @@ def compute_quality(
             "object's mesh",
             field="object_name",
         )
-    if human_wrist_dist_m is not None:
-        human_wrist_dist_m = np.asarray(human_wrist_dist_m, dtype=np.float64)
-        if human_wrist_dist_m.shape != (t_frames, 2):
-            raise ValueError(
-                f"human_wrist_dist_m: expected shape ({t_frames}, 2), got {human_wrist_dist_m.shape}"
-            )
+    human_on = None
+    for label, dist, limit in (
+        ("human_hand_dist_m", human_hand_dist_m, HUMAN_HAND_CONTACT_M),
+        ("human_wrist_dist_m", human_wrist_dist_m, HUMAN_CONTACT_M),
+    ):
+        if dist is None:
+            continue
+        dist = np.asarray(dist, dtype=np.float64)
+        if dist.shape != (t_frames, 2):
+            raise ValueError(f"{label}: expected shape ({t_frames}, 2), got {dist.shape}")
+        if human_on is not None:
+            raise ValueError("give human_hand_dist_m or human_wrist_dist_m, not both")
+        human_on = dist <= limit  # (T, 2) per hand
     if keypoint_error_m is not None:
         keypoint_error_m = np.asarray(keypoint_error_m, dtype=np.float64)
         if keypoint_error_m.ndim != 2 or keypoint_error_m.shape[0] != t_frames:
@@ -301,7 +330,7 @@ def compute_quality(
         np.flatnonzero(np.isin(scene.robot_geom_ids, _body_geoms(scene, b))) for b in FOOT_BODIES
     ]
     foot_sites = [_site_id(scene, s) for s in FOOT_SITES]
-    want_contact = with_object and human_wrist_dist_m is not None
+    want_contact = with_object and human_on is not None
     hand_cols = (
         [np.flatnonzero(np.isin(scene.robot_geom_ids, _hand_geoms(scene, s))) for s in SIDES]
         if want_contact
@@ -357,18 +386,20 @@ def compute_quality(
     obj_max = obj_share = None
     contact_kept: float | None = None
     contact_frames: int | None = None
+    kept_side: list[float | None] = [None, None]
     if obj_dist is not None:
         obj_depth = np.maximum(0.0, -obj_dist.min(axis=1))
         obj_max = float(obj_depth.max())
         obj_share = _share(obj_depth > PENETRATION_FRAME_M)
-        if human_wrist_dist_m is not None:
-            human_contact = np.all(human_wrist_dist_m <= HUMAN_CONTACT_M, axis=1)
+        if human_on is not None:
             robot_hand = np.stack([obj_dist[:, cols].min(axis=1) for cols in hand_cols], axis=1)
-            robot_contact = np.all(robot_hand <= ROBOT_CONTACT_M, axis=1)
-            contact_frames = int(human_contact.sum())
-            contact_kept = (
-                float(np.mean(robot_contact[human_contact])) if contact_frames else math.nan
-            )
+            robot_on = robot_hand <= ROBOT_CONTACT_M  # (T, 2)
+            contact_frames = int(human_on.any(axis=1).sum())
+            contact_kept = float(np.mean(robot_on[human_on])) if human_on.any() else math.nan
+            kept_side = [
+                float(np.mean(robot_on[human_on[:, k], k])) if human_on[:, k].any() else math.nan
+                for k in range(2)
+            ]
     # Joints.
     violation = joint_limit_violation(motion.joint_pos, scene.robot.joint_range)
     kp_mean = kp_max = None
@@ -395,6 +426,8 @@ def compute_quality(
         joint_limit_violation_frames=int(np.sum(np.any(violation > LIMIT_TOLERANCE_RAD, axis=1))),
         keypoint_error_mean_m=kp_mean,
         keypoint_error_max_m=kp_max,
+        contact_kept_left=kept_side[0],
+        contact_kept_right=kept_side[1],
     )
 
 

@@ -32,8 +32,16 @@ from hoidata.rotations import (
     quat_to_mat,
 )
 from retarget.config import RetargetConfig
+from retarget.hands import human_hand_object_distance
 
 SIDES = ("left", "right")
+
+
+def hull(vertices: np.ndarray) -> ConvexShape:
+    """The convex hull of a mesh (built once per distinct mesh in a process)."""
+    from retarget.cache import convex_shape
+
+    return convex_shape(vertices)
 
 
 @dataclasses.dataclass
@@ -54,11 +62,35 @@ class Targets:
     hand_contact_weight: np.ndarray
     """(T, 2) blend of each hand (left, right) towards its surface target, 0 to 1."""
     human_wrist_dist_m: np.ndarray | None
-    """(T, 2) the human's wrist distances to the object's surface."""
+    """(T, 2) the human's hand distances to the recorded object's surface (nearest
+    hand joint)."""
     stance: np.ndarray
     """(T, 2) human foot stance flags (left, right)."""
     handled: np.ndarray
     """(T,) frames in which the object is handled (moving or lifted)."""
+
+
+def object_scale_base(obj) -> np.ndarray:
+    """(3,) the point an object is scaled about, in its own frame: below the centre of its
+    mesh's bounding box, on the plane of its lowest vertex as it lies in the first frame."""
+    v = np.asarray(obj.mesh_vertices, dtype=np.float64)
+    center = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    down_o = quat_to_mat(obj.quat_wxyz[0]).T @ np.array([0.0, 0.0, -1.0])
+    return center + down_o * float(np.max((v - center) @ down_o))
+
+
+def scale_object(clip: HOIClip, factor: float) -> HOIClip:
+    """The clip with its object's mesh scaled by `factor` about the centre of its base: the
+    point below the centre of its bounding box, on the plane of its lowest vertex as it
+    lies in the first frame, in the object's frame. An object resting on the floor stays
+    on it; the human's motion is unchanged."""
+    obj = clip.object
+    if factor == 1.0 or obj is None or not obj.has_mesh:
+        return clip
+    v = np.asarray(obj.mesh_vertices, dtype=np.float64)
+    base = object_scale_base(obj)
+    scaled = obj.with_mesh(base + factor * (v - base), obj.mesh_faces, obj.mesh_path)
+    return clip.replace(objects=(scaled, *clip.objects[1:]))
 
 
 def human_scale(clip: HOIClip, robot_height_m: float, config: RetargetConfig) -> float:
@@ -199,12 +231,24 @@ def _hand_targets(
     obj_pos_r: np.ndarray | None,
     obj_quat_r: np.ndarray | None,
     hand_radius_m: float,
+    recorded_shape: ConvexShape | None = None,
+    scale_base_o: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
-    """Targets 'wrist', 'hand_a' (capsule start) and 'hand_b' (capsule end) per side."""
+    """Targets 'wrist', 'hand_a' (capsule start) and 'hand_b' (capsule end) per side.
+
+    How much a hand is in contact comes from the human's whole hand (its nearest joint:
+    wrist, hand or finger) against the object as recorded (`recorded_shape`), so that it
+    depends neither on where the wrist joint sits in a subject's hand nor on a scaled
+    object. The surface targets lie on `shape` (the object the robot holds), nearest the
+    human's wrist and hand joints; for a scaled object those are first scaled with it
+    about `scale_base_o` (a hand on a side stays on that side)."""
     out: dict[str, np.ndarray] = {}
     t = clip.num_frames
     beta = np.zeros((t, 2))
-    dist = None if shape is None else np.zeros((t, 2))
+    dist = None
+    if shape is not None:
+        recorded = shape if recorded_shape is None else recorded_shape
+        dist = human_hand_object_distance(clip, recorded)
     for k, side in enumerate(SIDES):
         wrist = clip.role_pos_w(f"{side}_wrist")
         elbow = clip.role_pos_w(f"{side}_elbow")
@@ -221,14 +265,17 @@ def _hand_targets(
         inv = quat_conj(obj.quat_wxyz)
         wrist_o = quat_apply(inv, wrist - obj.pos_w)
         hand_o = quat_apply(inv, hand - obj.pos_w)
-        sw, dw, nw = shape.closest_points(wrist_o)
+        if scale_base_o is not None:
+            wrist_o = scale_base_o + cfg.object_scale * (wrist_o - scale_base_o)
+            hand_o = scale_base_o + cfg.object_scale * (hand_o - scale_base_o)
+        sw, _, nw = shape.closest_points(wrist_o)
         sh, _, nh = shape.closest_points(hand_o)
         off = hand_radius_m + cfg.hand_surface_margin_m
         a_o = sw + nw * off
         b_o = sh + nh * off
         out[f"{side}_hand_a"] = obj_pos_r + quat_apply(obj_quat_r, a_o)
         out[f"{side}_hand_b"] = obj_pos_r + quat_apply(obj_quat_r, b_o)
-        dist[:, k] = dw
+        dw = dist[:, k]
         b = np.clip((cfg.contact_far_m - dw) / (cfg.contact_far_m - cfg.contact_near_m), 0.0, 1.0)
         beta[:, k] = b * b * (3 - 2 * b)  # smoothstep
     return out, beta, dist
@@ -265,14 +312,18 @@ def build_targets(
     for name in foot_pos:
         weights[name] = np.ones(t)
 
-    shape = obj_pos = obj_quat = None
+    shape = recorded = obj_pos = obj_quat = base = None
     handled = np.zeros(t, dtype=bool)
     obj = clip.object
     if obj is not None and obj.has_mesh:
-        shape = ConvexShape.from_vertices(obj.mesh_vertices)
+        recorded = hull(obj.mesh_vertices)
+        shape = recorded
+        if cfg.object_scale != 1.0:
+            base = object_scale_base(obj)
+            shape = hull(scale_object(clip, cfg.object_scale).object.mesh_vertices)
         obj_pos, obj_quat, handled = _object_map(clip, s, origin_xy, cfg, shape)
     hands, beta, dist = _hand_targets(
-        clip, s, origin_xy, cfg, shape, obj_pos, obj_quat, hand_radius_m
+        clip, s, origin_xy, cfg, shape, obj_pos, obj_quat, hand_radius_m, recorded, base
     )
     for k, side in enumerate(SIDES):
         positions[f"{side}_wrist"] = hands[f"{side}_wrist"]
