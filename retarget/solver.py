@@ -58,14 +58,21 @@ class SolverConfig:
     """Geoms this much farther than a margin from the object or each other already enter
     the normal equations with a zero residual: they resist moving towards the surface, so
     that a step cannot jump deep inside, and the active set does not chatter."""
-    band_weight_fraction: float = 0.1
+    band_weight_fraction: float = 0.01
     """Weight of those zero-residual rows relative to the penalty's."""
-    exact_object_distance: bool = False
-    """Exact closest points on the object's hull for the penalty (slower); by default the
-    hull's face planes, exact inside and a close lower bound outside."""
+    exact_object_distance: bool = True
+    """Exact closest points on the object's hull for the penalty (the default); False:
+    the hull's face planes, exact inside and a lower bound outside that is faster but
+    overstates how close an arm is to an edge, so that arms wrapped around a large box
+    are held off it and the hands cannot reach its sides."""
     penalty_start: int = 3
-    """Iterations on the tasks alone before the penalties join (they then ramp up over as
-    many iterations again), so that they act on a pose that is already close."""
+    """Iterations on the tasks alone before the penalties join, so that they act on a
+    pose that is already close."""
+    penalty_ramp: int = 3
+    """Iterations over which the penalties' weights then ramp up (geometrically, from
+    1/100 of their weight): the hands reach the object's surface while the arms are
+    gently pushed out of it, instead of the full penalty locking the arms where they
+    first touched it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,7 +307,8 @@ class BatchSolver:
                 _k.accumulate_orientation_tasks(
                     hess, grad, kin.joint_axis_w, chain, chain_len, ori_body, err, ori_weight
                 )
-            ramp = min(1.0, max(0.0, (it - cfg.penalty_start + 1) / max(cfg.penalty_start, 1)))
+            frac = (it - cfg.penalty_start + 1) / max(cfg.penalty_ramp, 1)
+            ramp = 0.0 if frac <= 0 else min(1.0, 0.01 ** (1.0 - min(frac, 1.0)))
             if ramp > 0:
                 self._penalties(
                     kin,

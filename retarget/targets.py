@@ -191,12 +191,23 @@ def _foot_targets(
 
 
 def _object_map(
-    clip: HOIClip, s: float, origin_xy: np.ndarray, cfg: RetargetConfig, shape: ConvexShape
+    clip: HOIClip,
+    s: float,
+    origin_xy: np.ndarray,
+    cfg: RetargetConfig,
+    shape: ConvexShape,
+    recorded_shape: ConvexShape | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(object_pos_w (T, 3), object_quat_w (T, 4), handled (T,)) in the robot's world."""
+    """(object_pos_w (T, 3), object_quat_w (T, 4), handled (T,)) in the robot's world.
+
+    `shape` is the object the robot holds; when it is a scaled copy of `recorded_shape`,
+    it is moved away from (or towards) the pelvis by as much as its side facing the
+    pelvis grew (or shrank), so that the body keeps its distance to the object."""
     obj = clip.object
     pos, quat = obj.pos_w, obj.quat_wxyz
-    verts_w_z = (quat_to_mat(quat) @ shape.triangles.reshape(-1, 3).T)[:, 2, :]  # (T, V)
+    rot = quat_to_mat(quat)
+    verts_w = rot @ shape.triangles.reshape(-1, 3).T  # (T, 3, V)
+    verts_w_z = verts_w[:, 2, :]  # (T, V)
     lowest = pos[:, 2] + verts_w_z.min(axis=1)
     lift = np.maximum(lowest, 0.0)
     speed = np.linalg.norm(np.gradient(pos, axis=0), axis=1) * clip.fps
@@ -204,6 +215,13 @@ def _object_map(
     handled = _drop_short(handled, _frames_at(clip.fps, 3))
     pelvis_xy = clip.role_pos_w("pelvis")[:, :2]
     offset = (1.0 - s) * (pos[:, :2] - pelvis_xy)
+    if recorded_shape is not None and recorded_shape is not shape:
+        away = pos[:, :2] - pelvis_xy
+        away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-9)
+        rec_w = rot[:, :2, :] @ recorded_shape.triangles.reshape(-1, 3).T  # (T, 2, V)
+        toward_new = np.max(-np.einsum("td,tdv->tv", away, verts_w[:, :2, :]), axis=1)
+        toward_rec = np.max(-np.einsum("td,tdv->tv", away, rec_w), axis=1)
+        offset = offset + (toward_new - toward_rec)[:, None] * away
     held = np.zeros_like(offset)
     segs = _segments(handled)
     if segs:
@@ -321,7 +339,7 @@ def build_targets(
         if cfg.object_scale != 1.0:
             base = object_scale_base(obj)
             shape = hull(scale_object(clip, cfg.object_scale).object.mesh_vertices)
-        obj_pos, obj_quat, handled = _object_map(clip, s, origin_xy, cfg, shape)
+        obj_pos, obj_quat, handled = _object_map(clip, s, origin_xy, cfg, shape, recorded)
     hands, beta, dist = _hand_targets(
         clip, s, origin_xy, cfg, shape, obj_pos, obj_quat, hand_radius_m, recorded, base
     )
