@@ -30,11 +30,11 @@ class TaskWeights:
     """Feet kept flat, heading from the human's ankle-to-toe direction."""
     shoulders: float = 0.5
     """Shoulder positions."""
-    elbows: float = 0.8
+    elbows: float = 0.5
     """Elbow positions."""
     hands_free: float = 2.0
     """Wrist and hand points away from the object (scaled human positions)."""
-    hands_contact: float = 8.0
+    hands_contact: float = 12.0
     """Hand points on the object's surface while the human's hand is on it."""
     posture: float = 0.02
     """Pull towards the previous frame's joint angles (smoothness)."""
@@ -66,6 +66,9 @@ class RetargetConfig:
     finger; inside counts) is fully in contact: the robot's hand is laid on the surface."""
     contact_far_m: float = 0.10
     """Beyond this distance the hand follows the scaled human wrist alone (blend between)."""
+    contact_lead_frames: int = 2
+    """Frames (at 30 fps; the same duration at other rates) by which the robot's hand
+    reaches the surface before the human's and leaves it after."""
     hand_surface_margin_m: float = 0.004
     """Gap kept between the robot's hand geoms and the object's surface in contact."""
     stance_height_m: float = 0.03
@@ -75,6 +78,10 @@ class RetargetConfig:
     stance_blend_frames: int = 3
     """Frames over which a locked stance foot blends in and out of its lock (at 30 fps;
     the same duration at other frame rates)."""
+    swing_clearance_m: float = 0.03
+    """Lowest sole height of a foot out of stance, reached over two frames (at 30 fps)
+    after lift-off and left over as many before touch-down: the foot leaves the floor
+    before it travels instead of skimming it."""
     object_moving_speed_mps: float = 0.03
     """The object counts as handled (follows the robot's hands) above this speed ..."""
     object_lifted_m: float = 0.01

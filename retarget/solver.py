@@ -32,13 +32,13 @@ REFERENCE_FPS = 30.0
 class SolverConfig:
     """Settings of the batched solver."""
 
-    iterations: int = 12
+    iterations: int = 20
     """Gauss-Newton iterations over the whole clip."""
     damping: float = 1e-2
     """Levenberg-Marquardt damping added to the normal equations."""
     max_step: float = 0.4
     """Largest step of one coordinate per iteration (m or rad)."""
-    accel_weight: float = 3.0
+    accel_weight: float = 2.0
     """Cost of the second differences in time of every coordinate (per rad or m per
     frame squared at 30 fps; scaled with the clip's fps so that its motion is as smooth at
     any frame rate), solved exactly with the tasks: the clip is one banded system."""
@@ -46,7 +46,7 @@ class SolverConfig:
     """Pull of the joints towards the model's neutral pose (qpos0)."""
     floor_weight: float = 60.0
     """Penalty weight keeping collision geoms above the floor."""
-    object_weight: float = 60.0
+    object_weight: float = 80.0
     """Penalty weight keeping collision geoms outside the object."""
     object_margin_m: float = 0.002
     """Distance to the object's surface below which the object penalty acts."""

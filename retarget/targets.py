@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from hoidata.clip import HOIClip
 from hoidata.geometry import ConvexShape
@@ -149,9 +149,9 @@ def pelvis_torso_frames(clip: HOIClip) -> tuple[np.ndarray, np.ndarray]:
 
 def _foot_targets(
     clip: HOIClip, s: float, origin_xy: np.ndarray, cfg: RetargetConfig, sole_offset_m: float
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
     fps = clip.fps
-    positions, orientations = {}, {}
+    positions, orientations, weights = {}, {}, {}
     stance_all = np.zeros((clip.num_frames, 2), dtype=bool)
     for k, side in enumerate(SIDES):
         ankle, toe = clip.role_pos_w(f"{side}_ankle"), clip.role_pos_w(f"{side}_toe")
@@ -185,9 +185,28 @@ def _foot_targets(
             z[a:b] = 0.0
         xy = lock_w[:, None] * locked_xy + (1 - lock_w[:, None]) * xy
         yaw = lock_w * locked_yaw + (1 - lock_w) * yaw
+        z = np.maximum(z, _swing_floor(stance, cfg.swing_clearance_m, _frames_at(fps, 2)))
+        weights[f"{side}_foot"] = np.ones(clip.num_frames)
         positions[f"{side}_foot"] = np.column_stack([xy, z + sole_offset_m])
         orientations[f"{side}_foot"] = quat_from_yaw(yaw)
-    return positions, orientations, stance_all
+    return positions, orientations, weights, stance_all
+
+
+def _swing_floor(stance: np.ndarray, clearance_m: float, rise_frames: int) -> np.ndarray:
+    """(T,) the lowest sole height of a foot out of stance: `clearance_m`, reached over
+    `rise_frames` after lift-off and left over as many before touch-down (0 in stance,
+    and everywhere for a foot that is never in stance). A foot leaves the floor before it
+    travels instead of skimming it."""
+    t_count = len(stance)
+    if not stance.any() or clearance_m <= 0:
+        return np.zeros(t_count)
+    frames = np.arange(t_count)
+    idx = frames[stance]
+    pos = np.searchsorted(idx, frames)
+    before = np.abs(frames - idx[np.clip(pos - 1, 0, len(idx) - 1)])
+    after = np.abs(idx[np.clip(pos, 0, len(idx) - 1)] - frames)
+    gap = np.minimum(before, after)  # frames to the nearest stance frame
+    return clearance_m * np.clip(gap / max(rise_frames, 1), 0.0, 1.0)
 
 
 def _object_map(
@@ -296,6 +315,12 @@ def _hand_targets(
         dw = dist[:, k]
         b = np.clip((cfg.contact_far_m - dw) / (cfg.contact_far_m - cfg.contact_near_m), 0.0, 1.0)
         beta[:, k] = b * b * (3 - 2 * b)  # smoothstep
+    # Lead and lag: the robot's hand reaches the surface a little before the human's does
+    # and leaves it a little after, so that a smoothed motion is in contact in every frame
+    # the human is.
+    n_lead = _frames_at(clip.fps, cfg.contact_lead_frames)
+    if n_lead > 0:
+        beta = maximum_filter1d(beta, size=2 * n_lead + 1, axis=0, mode="nearest")
     return out, beta, dist
 
 
@@ -324,11 +349,10 @@ def build_targets(
             )
             weights[f"{side}_{role}"] = np.ones(t)
 
-    foot_pos, foot_ori, stance = _foot_targets(clip, s, origin_xy, cfg, sole_offset_m)
+    foot_pos, foot_ori, foot_w, stance = _foot_targets(clip, s, origin_xy, cfg, sole_offset_m)
     positions.update(foot_pos)
     orientations.update(foot_ori)
-    for name in foot_pos:
-        weights[name] = np.ones(t)
+    weights.update(foot_w)
 
     shape = recorded = obj_pos = obj_quat = base = None
     handled = np.zeros(t, dtype=bool)
