@@ -71,6 +71,48 @@ def parse_omomo_name(stem: str) -> tuple[str | None, str | None]:
 
 
 def _load_tensor(path: Path) -> np.ndarray:
+    """The (T, 591) table of a `.pt` file as float64: read without torch where the file is
+    a plain zip archive of tensors (`hoidata.torchfile`), else by `torch.load` with
+    `weights_only=True`. Either way nothing but plain tensors is ever unpickled."""
+    from hoidata.torchfile import RefusedTorchFile, UnsupportedTorchFile, read_torch_file
+
+    if not path.is_file():
+        raise ClipError("file not found", path=path)
+    try:
+        data = read_torch_file(path)
+    except RefusedTorchFile as exc:
+        raise ClipError(
+            f"refused to load: the file holds more than tensors (global {exc}); "
+            "only plain tensors are read, never arbitrary pickled objects",
+            path=path,
+        ) from None
+    except UnsupportedTorchFile:
+        data = _load_with_torch(path)
+    if isinstance(data, dict):
+        tensors = [v for v in data.values() if isinstance(v, np.ndarray) and v.ndim == 2]
+        if len(tensors) != 1:
+            raise ClipError(
+                f"expected one (T, {OMOMO_NUM_COLUMNS}) tensor, got a dict with keys {sorted(map(str, data))}",
+                path=path,
+            )
+        data = tensors[0]
+    if not isinstance(data, np.ndarray):
+        raise ClipError(
+            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {type(data).__name__}",
+            path=path,
+        )
+    if data.ndim != 2 or data.shape[1] != OMOMO_NUM_COLUMNS:
+        raise ClipError(
+            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {tuple(data.shape)}",
+            path=path,
+        )
+    if data.dtype.kind not in "fiu":
+        raise ClipError(f"expected a numeric tensor, got dtype {data.dtype}", path=path)
+    return data.astype(np.float64)
+
+
+def _load_with_torch(path: Path):
+    """`torch.load(weights_only=True)`, tensors converted to NumPy."""
     import torch
 
     try:
@@ -88,25 +130,15 @@ def _load_tensor(path: Path) -> np.ndarray:
             "only plain tensors are read, never arbitrary pickled objects",
             path=path,
         ) from None
-    if isinstance(data, dict):
-        tensors = [v for v in data.values() if isinstance(v, torch.Tensor) and v.ndim == 2]
-        if len(tensors) != 1:
-            raise ClipError(
-                f"expected one (T, {OMOMO_NUM_COLUMNS}) tensor, got a dict with keys {sorted(map(str, data))}",
-                path=path,
-            )
-        data = tensors[0]
-    if not isinstance(data, torch.Tensor):
-        raise ClipError(
-            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {type(data).__name__}",
-            path=path,
-        )
-    if data.ndim != 2 or data.shape[1] != OMOMO_NUM_COLUMNS:
-        raise ClipError(
-            f"expected a tensor of shape (T, {OMOMO_NUM_COLUMNS}), got {tuple(data.shape)}",
-            path=path,
-        )
-    return data.detach().to(torch.float64).numpy()
+
+    def convert(value):
+        if isinstance(value, torch.Tensor):
+            return value.detach().to(torch.float64).numpy()
+        if isinstance(value, dict):
+            return {k: convert(v) for k, v in value.items()}
+        return value
+
+    return convert(data)
 
 
 def read_omomo(

@@ -23,56 +23,10 @@ from hoidata.kinematics import Kinematics, KinematicTree
 from hoidata.rotations import quat_to_mat
 from hoidata.scene import Scene
 from retarget import _kernels as _k
+from retarget.config import SolverConfig  # noqa: F401  (its home was here)
 
 REFERENCE_FPS = 30.0
 """The frame rate at which `SolverConfig.accel_weight` applies as given."""
-
-
-@dataclasses.dataclass(frozen=True)
-class SolverConfig:
-    """Settings of the batched solver."""
-
-    iterations: int = 20
-    """Gauss-Newton iterations over the whole clip."""
-    damping: float = 1e-2
-    """Levenberg-Marquardt damping added to the normal equations."""
-    max_step: float = 0.4
-    """Largest step of one coordinate per iteration (m or rad)."""
-    accel_weight: float = 2.0
-    """Cost of the second differences in time of every coordinate (per rad or m per
-    frame squared at 30 fps; scaled with the clip's fps so that its motion is as smooth at
-    any frame rate), solved exactly with the tasks: the clip is one banded system."""
-    neutral_weight: float = 0.02
-    """Pull of the joints towards the model's neutral pose (qpos0)."""
-    floor_weight: float = 60.0
-    """Penalty weight keeping collision geoms above the floor."""
-    object_weight: float = 80.0
-    """Penalty weight keeping collision geoms outside the object."""
-    object_margin_m: float = 0.002
-    """Distance to the object's surface below which the object penalty acts."""
-    self_weight: float = 60.0
-    """Penalty weight keeping the robot's collision geoms apart."""
-    self_margin_m: float = 0.004
-    """Distance between two robot geoms below which the self penalty acts."""
-    penalty_band_m: float = 0.02
-    """Geoms this much farther than a margin from the object or each other already enter
-    the normal equations with a zero residual: they resist moving towards the surface, so
-    that a step cannot jump deep inside, and the active set does not chatter."""
-    band_weight_fraction: float = 0.01
-    """Weight of those zero-residual rows relative to the penalty's."""
-    exact_object_distance: bool = True
-    """Exact closest points on the object's hull for the penalty (the default); False:
-    the hull's face planes, exact inside and a lower bound outside that is faster but
-    overstates how close an arm is to an edge, so that arms wrapped around a large box
-    are held off it and the hands cannot reach its sides."""
-    penalty_start: int = 3
-    """Iterations on the tasks alone before the penalties join, so that they act on a
-    pose that is already close."""
-    penalty_ramp: int = 3
-    """Iterations over which the penalties' weights then ramp up (geometrically, from
-    1/100 of their weight): the hands reach the object's surface while the arms are
-    gently pushed out of it, instead of the full penalty locking the arms where they
-    first touched it."""
 
 
 @dataclasses.dataclass(frozen=True)

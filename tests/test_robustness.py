@@ -1,0 +1,171 @@
+"""The robustness suite: every quality target of the report on the shared clip and its
+variants (mirrored, subject 15 % taller and shorter, object track offset, 1.5x slower,
+the box scaled to 0.5 and 1.2), with ONE configuration (the defaults) for all of them.
+
+Contact is measured per hand, on the robot hands' collision geoms against the object's
+collision shape, in every frame where the human's hand (any of its joints) is on the
+object. Stance slip is checked under the report's definition (central differences) and
+under an independent one written here (forward differences, the foot's lowest point
+computed from the capsules, no mj_geomDistance)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from retarget.config import RetargetConfig
+from retarget.quality import (
+    FOOT_BODIES,
+    FOOT_SITES,
+    QUALITY_TARGETS,
+    check_targets,
+    compute_quality,
+    human_hand_object_distance,
+)
+from retarget.variants import (
+    ROBUSTNESS_OBJECT_SCALES,
+    mirror_name,
+    mirrored,
+    rescaled_subject,
+    robustness_variants,
+)
+
+pytestmark = pytest.mark.slow
+
+#: The issue's stance-slip limit for the suite (the report's own target is 3 cm/s).
+SLIP_LIMIT_MPS = 0.02
+
+
+def _cases(clip):
+    cases = [(c.name, c, 1.0) for c in robustness_variants(clip)]
+    cases += [(f"{clip.name}_box{k:g}", clip, k) for k in ROBUSTNESS_OBJECT_SCALES]
+    return cases
+
+
+@pytest.fixture(scope="module")
+def suite(omomo_clip):
+    from retarget.pipeline import retarget_clip
+
+    out = {}
+    for name, clip, scale in _cases(omomo_clip):
+        result = retarget_clip(clip, RetargetConfig(object_scale=scale))
+        report = compute_quality(
+            result.scene,
+            result.motion,
+            human_hand_dist_m=human_hand_object_distance(clip),
+            keypoint_error_m=result.keypoint_error_m,
+        )
+        out[name] = (clip, result, report)
+    return out
+
+
+def test_the_suite_has_every_variant(suite):
+    names = " ".join(suite)
+    for tag in ("mirror", "taller15", "shorter15", "offset", "slow150", "box0.5", "box1.2"):
+        assert tag in names
+
+
+def test_every_quality_target_on_every_variant(suite):
+    missed = {
+        name: [metric for metric, ok in check_targets(report).items() if not ok]
+        for name, (_, _, report) in suite.items()
+    }
+    assert all(not m for m in missed.values()), missed
+    for name, (_, _, report) in suite.items():
+        # Every target applies (an object, contact frames, feet on the floor).
+        assert set(check_targets(report)) == set(QUALITY_TARGETS), name
+        assert report.joint_limit_violation_frames == 0, name
+        assert report.both_feet_airborne_share <= 0.03, name  # the human never jumps
+
+
+def test_contact_kept_by_each_hand(suite):
+    for name, (_, _, report) in suite.items():
+        assert report.contact_frames > 100, name
+        assert report.contact_kept_left >= 0.98, name
+        assert report.contact_kept_right >= 0.98, name
+
+
+def test_stance_slip_under_two_definitions(suite):
+    for name, (_, result, report) in suite.items():
+        assert report.stance_slip_mps <= SLIP_LIMIT_MPS, name
+        assert _forward_difference_slip(result) <= SLIP_LIMIT_MPS, name
+
+
+def _forward_difference_slip(result) -> float:
+    """Stance slip written independently of retarget.quality: a foot is near the floor
+    in frame t when the lowest point of its ankle-roll body's capsules is within 1 cm of
+    z = 0; its speed from t to t + 1 is the forward difference of the foot site's x, y;
+    mean over the near-floor frames per foot, then over the feet."""
+    model = result.scene.model
+    data = mujoco.MjData(model)
+    sites = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in FOOT_SITES]
+    geoms = []
+    for body_name in FOOT_BODIES:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name)
+        geoms.append([g for g in result.scene.robot_geom_ids if model.geom_bodyid[g] == body])
+    qpos = result.motion.qpos
+    t_count = len(qpos)
+    low = np.empty((t_count, 2))
+    site = np.empty((t_count, 2, 2))
+    for t in range(t_count):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model, data)
+        for f in range(2):
+            z = []
+            for g in geoms[f]:
+                assert model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
+                half = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g][1]
+                z.append(data.geom_xpos[g][2] - abs(half[2]) - model.geom_size[g][0])
+            low[t, f] = min(z)
+            site[t, f] = data.site_xpos[sites[f]][:2]
+    speed = np.linalg.norm(np.diff(site, axis=0), axis=-1) * result.motion.fps  # (T-1, 2)
+    near = low[:-1] <= 0.01
+    return float(np.mean([speed[near[:, f], f].mean() for f in range(2)]))
+
+
+def test_the_box_scale_is_held_by_the_hands(suite):
+    """The scaled motions carry the scaled mesh, and the hands sit on its surface."""
+    base = suite[_cases_name(suite, "")]
+    for k in ROBUSTNESS_OBJECT_SCALES:
+        _, result, _ = suite[_cases_name(suite, f"_box{k:g}")]
+        ratio = np.ptp(result.motion.object_mesh_vertices, axis=0) / np.ptp(
+            base[1].motion.object_mesh_vertices, axis=0
+        )
+        np.testing.assert_allclose(ratio, k, rtol=1e-9)
+
+
+def _cases_name(suite, suffix: str) -> str:
+    return next(n for n in suite if n.endswith("largebox_003" + suffix))
+
+
+# -- the variants themselves (fast) -------------------------------------------------------
+def test_mirror_swaps_labels_and_reflects(omomo_clip):
+    m = mirrored(omomo_clip)
+    assert mirror_name("L_Wrist") == "R_Wrist" and mirror_name("Pelvis") == "Pelvis"
+    # The mirrored left wrist is the reflection of the original right wrist: same height,
+    # and its distance to the pelvis is preserved.
+    lw = m.role_pos_w("left_wrist")
+    rw = omomo_clip.role_pos_w("right_wrist")
+    np.testing.assert_allclose(lw[:, 2], rw[:, 2], atol=1e-12)
+    d0 = np.linalg.norm(rw - omomo_clip.role_pos_w("pelvis"), axis=-1)
+    d1 = np.linalg.norm(lw - m.role_pos_w("pelvis"), axis=-1)
+    np.testing.assert_allclose(d0, d1, atol=1e-9)
+    # Labels swapped, not only positions: the body is still a body whose forward
+    # (left x up, from the hips) faces the object it carries, as in the original.
+    for clip in (omomo_clip, m):
+        left = clip.role_pos_w("left_hip") - clip.role_pos_w("right_hip")
+        forward = np.cross(left, [0.0, 0.0, 1.0])
+        to_object = clip.object.pos_w - clip.role_pos_w("pelvis")
+        assert np.mean(np.sum(forward * to_object, axis=-1) > 0) > 0.9
+    # The hands touch the mirrored object exactly as they touched the original.
+    np.testing.assert_allclose(
+        human_hand_object_distance(m)[:, ::-1], human_hand_object_distance(omomo_clip), atol=1e-9
+    )
+
+
+def test_rescaled_subject_scales_height_and_keeps_the_object_size(omomo_clip):
+    tall = rescaled_subject(omomo_clip, 1.15)
+    assert tall.subject_height_m == pytest.approx(1.15 * omomo_clip.subject_height_m)
+    np.testing.assert_array_equal(tall.object.mesh_vertices, omomo_clip.object.mesh_vertices)
+    assert tall.estimated_height_m() == pytest.approx(1.15 * omomo_clip.estimated_height_m())
