@@ -121,3 +121,98 @@ def integrate(q, dq):
         for j in range(7, q.shape[1]):
             out[t, j] += dq[t, j - 1]
     return out
+
+
+@njit(**_JIT)
+def _closest_on_triangle(p, a, b, c, out):
+    """Closest point on triangle (a, b, c) to p, written to out (Ericson, Real-Time
+    Collision Detection 5.1.5)."""
+    ab0, ab1, ab2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    ac0, ac1, ac2 = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    ap0, ap1, ap2 = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+    if d1 <= 0.0 and d2 <= 0.0:
+        out[0], out[1], out[2] = a[0], a[1], a[2]
+        return
+    bp0, bp1, bp2 = p[0] - b[0], p[1] - b[1], p[2] - b[2]
+    d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
+    d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
+    if d3 >= 0.0 and d4 <= d3:
+        out[0], out[1], out[2] = b[0], b[1], b[2]
+        return
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        out[0], out[1], out[2] = a[0] + v * ab0, a[1] + v * ab1, a[2] + v * ab2
+        return
+    cp0, cp1, cp2 = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+    d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
+    d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
+    if d6 >= 0.0 and d5 <= d6:
+        out[0], out[1], out[2] = c[0], c[1], c[2]
+        return
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        out[0], out[1], out[2] = a[0] + w * ac0, a[1] + w * ac1, a[2] + w * ac2
+        return
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        out[0] = b[0] + w * (c[0] - b[0])
+        out[1] = b[1] + w * (c[1] - b[1])
+        out[2] = b[2] + w * (c[2] - b[2])
+        return
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    out[0] = a[0] + ab0 * v + ac0 * w
+    out[1] = a[1] + ab1 * v + ac1 * w
+    out[2] = a[2] + ab2 * v + ac2 * w
+
+
+@njit(**_JIT)
+def hull_closest_points(q, tris, normals, offsets):
+    """(closest (N, 3), signed distance (N,), normal (N, 3)) of points q (N, 3) against a
+    convex hull given by its outward triangles (F, 3, 3) and face planes. Inside (every
+    plane distance <= 0) the nearest plane is exact; outside, the closest point lies on
+    a face whose plane the point is in front of, so only those faces are searched."""
+    n, f = q.shape[0], tris.shape[0]
+    closest = np.empty((n, 3))
+    dist = np.empty(n)
+    normal = np.empty((n, 3))
+    cp = np.empty(3)
+    for i in range(n):
+        p = q[i]
+        best_plane, best_face = -1e300, 0
+        for k in range(f):
+            d = normals[k, 0] * p[0] + normals[k, 1] * p[1] + normals[k, 2] * p[2] + offsets[k]
+            if d > best_plane:
+                best_plane, best_face = d, k
+        if best_plane <= 0.0:
+            for j in range(3):
+                closest[i, j] = p[j] - best_plane * normals[best_face, j]
+                normal[i, j] = normals[best_face, j]
+            dist[i] = best_plane
+            continue
+        best = 1e300
+        for k in range(f):
+            d = normals[k, 0] * p[0] + normals[k, 1] * p[1] + normals[k, 2] * p[2] + offsets[k]
+            if d <= 0.0 or d * d >= best:
+                continue  # behind this face, or its plane is already farther than the best
+            _closest_on_triangle(p, tris[k, 0], tris[k, 1], tris[k, 2], cp)
+            e0, e1, e2 = p[0] - cp[0], p[1] - cp[1], p[2] - cp[2]
+            d2 = e0 * e0 + e1 * e1 + e2 * e2
+            if d2 < best:
+                best = d2
+                closest[i, 0], closest[i, 1], closest[i, 2] = cp[0], cp[1], cp[2]
+        r = np.sqrt(best)
+        dist[i] = r
+        if r > 1e-9:
+            for j in range(3):
+                normal[i, j] = (p[j] - closest[i, j]) / r
+        else:
+            for j in range(3):
+                normal[i, j] = normals[best_face, j]
+    return closest, dist, normal

@@ -54,6 +54,30 @@ class ConvexShape:
 
         The normal is the unit direction from the surface point to an outside query point,
         and the face normal for points inside or on the surface."""
+        from hoidata._kernels import hull_closest_points
+
+        p = np.asarray(points, dtype=np.float64)
+        batch = p.shape[:-1]
+        q = np.ascontiguousarray(p.reshape(-1, 3))
+        closest, dist, normal = hull_closest_points(
+            q, self._tris_c, self._normals_c, self._offsets_c
+        )
+        return closest.reshape(*batch, 3), dist.reshape(batch), normal.reshape(*batch, 3)
+
+    @property
+    def _tris_c(self) -> np.ndarray:
+        return _contiguous(self, "triangles")
+
+    @property
+    def _normals_c(self) -> np.ndarray:
+        return _contiguous(self, "plane_normals")
+
+    @property
+    def _offsets_c(self) -> np.ndarray:
+        return _contiguous(self, "plane_offsets")
+
+    def closest_points_numpy(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`closest_points` in NumPy (the reference the compiled kernel is tested against)."""
         p = np.asarray(points, dtype=np.float64)
         batch = p.shape[:-1]
         q = p.reshape(-1, 3)
@@ -95,6 +119,10 @@ class ConvexShape:
         closest = np.where(inside[:, None], inside_closest, closest)
         signed = np.where(inside, planes[rows, face], unsigned)
         return closest, signed, normal
+
+
+def _contiguous(shape: ConvexShape, name: str) -> np.ndarray:
+    return np.ascontiguousarray(getattr(shape, name), dtype=np.float64)
 
 
 #: Faces of largest plane distance searched for an outside point's closest point.

@@ -4,10 +4,12 @@ atomically, keep going past bad clips, and summarize."""
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import glob
 import json
 import multiprocessing as mp
+import os
 import traceback
 from pathlib import Path
 
@@ -73,10 +75,12 @@ def _from_folder(folder: Path) -> list[Path]:
     return out
 
 
-def output_paths(out_dir: Path, clip_path: Path) -> tuple[Path, Path]:
+def output_paths(out_dir: Path, clip_path: Path, tag: str = "") -> tuple[Path, Path]:
+    """(motion, quality report) of a clip; `tag` is appended to the clip's name (e.g.
+    '_scale0.5' for one object scale of several)."""
     return (
-        out_dir / f"{clip_path.stem}{MOTION_SUFFIX}",
-        out_dir / f"{clip_path.stem}{QUALITY_SUFFIX}",
+        out_dir / f"{clip_path.stem}{tag}{MOTION_SUFFIX}",
+        out_dir / f"{clip_path.stem}{tag}{QUALITY_SUFFIX}",
     )
 
 
@@ -89,15 +93,17 @@ class BatchJob:
     clip_options: ClipOptions
     retarget: RetargetConfig
     robot: RobotSource
+    tag: str = ""
+    """Appended to the clip's name in the output file names (`--object-scale`)."""
 
 
 def run_one(job: BatchJob, progress=None) -> ClipOutcome:
     """Retarget one clip and write its motion and quality report; never raises."""
     from retarget.pipeline import retarget_clip
-    from retarget.quality import compute_quality, human_wrist_object_distance
+    from retarget.quality import compute_quality, human_hand_object_distance
 
     src = str(job.clip_path)
-    name = job.clip_path.stem
+    name = job.clip_path.stem + job.tag
     try:
         if job.clip_path.suffix.lower() not in CLIP_SUFFIXES:
             raise ConfigError(
@@ -105,18 +111,20 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             )
         clip = load_clip(job.clip_path, job.clip_options)
         result = retarget_clip(clip, job.retarget, robot=job.robot, progress=progress)
-        wrist_dist = (
-            human_wrist_object_distance(clip)
+        # The human's contact is measured on the object as recorded, also when the
+        # robot holds a scaled copy of it.
+        hand_dist = (
+            human_hand_object_distance(clip)
             if clip.object is not None and clip.object.has_mesh
             else None
         )
         report = compute_quality(
             result.scene,
             result.motion,
-            human_wrist_dist_m=wrist_dist,
+            human_hand_dist_m=hand_dist,
             keypoint_error_m=result.keypoint_error_m,
         )
-        motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+        motion_path, quality_path = output_paths(job.out_dir, job.clip_path, job.tag)
         result.motion.save(motion_path)
         quality = report.to_dict()
         with atomic_open(quality_path) as fh:
@@ -149,6 +157,34 @@ def read_existing_quality(path: Path) -> dict | None:
     return quality
 
 
+#: Environment variables that size the BLAS/OpenMP thread pools (read at numpy import).
+_BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """One BLAS thread per worker for the batch: this process's pools are limited now
+    (threadpoolctl), and worker processes inherit the variables that size theirs before
+    they import numpy. A clip's small banded solves gain nothing from more threads, and
+    OpenBLAS threads spinning on a busy machine made a batch 1.7x slower. A variable the
+    user set is kept. Per-object work (meshes, hulls, compiled scenes) is cached per
+    process (`retarget.cache`, `hoidata.mesh`), so each worker does it once per batch."""
+    from threadpoolctl import threadpool_limits
+
+    saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+    for k in _BLAS_THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    try:
+        with threadpool_limits(limits=int(os.environ["OPENBLAS_NUM_THREADS"])):
+            yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_batch(
     jobs: list[BatchJob],
     *,
@@ -163,7 +199,7 @@ def run_batch(
     todo: list[tuple[int, BatchJob]] = []
     claimed: dict[Path, Path] = {}
     for k, job in enumerate(jobs):
-        motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+        motion_path, quality_path = output_paths(job.out_dir, job.clip_path, job.tag)
         first = claimed.setdefault(motion_path, job.clip_path)
         if first != job.clip_path:
             outcomes[k] = ClipOutcome(
@@ -179,7 +215,7 @@ def run_batch(
             if quality is not None:
                 outcomes[k] = ClipOutcome(
                     str(job.clip_path),
-                    job.clip_path.stem,
+                    job.clip_path.stem + job.tag,
                     "skipped",
                     quality=quality,
                     motion_path=str(motion_path),
@@ -193,7 +229,7 @@ def run_batch(
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, disable=not show_progress, transient=False) as bar:
+    with _one_blas_thread(), Progress(*columns, disable=not show_progress, transient=False) as bar:
         clips_task = bar.add_task("clips", total=len(jobs), completed=len(outcomes))
         if workers <= 1:
             frame_task = bar.add_task("frames", total=1, visible=False)

@@ -184,12 +184,7 @@ def prepare(
     obj = scale_object(clip, cfg.object_scale).object
     with_object = obj is not None and obj.has_mesh
     tick = time.perf_counter()
-    scene, hand_radius = build_ik_scene(
-        robot,
-        frame_map,
-        obj.mesh_vertices if with_object else None,
-        obj.mesh_faces if with_object else None,
-    )
+    scene, hand_radius = ik_scene(robot, frame_map, obj.mesh_vertices if with_object else None)
     timings = {"scene_s": time.perf_counter() - tick}
     tick = time.perf_counter()
     targets = build_targets(
@@ -201,6 +196,25 @@ def prepare(
     )
     timings["targets_s"] = time.perf_counter() - tick
     return scene, targets, timings
+
+
+def ik_scene(
+    robot: RobotSource, frame_map: RobotFrameMap, object_vertices: np.ndarray | None
+) -> tuple[Scene, float]:
+    """`build_ik_scene` once per robot and object in a process (a batch compiles each
+    object's scene once). MuJoCo collides a mesh by its convex hull, so the scene gets the
+    hull's triangles (a few hundred) instead of the full mesh (27k faces for OMOMO's
+    large box): the same collision shape, compiled in a fraction of the time."""
+    from retarget.cache import array_key, cached
+
+    def build() -> tuple[Scene, float]:
+        if object_vertices is None:
+            return build_ik_scene(robot, frame_map, None, None)
+        tris = convex_shape(object_vertices).triangles.reshape(-1, 3)
+        verts, faces = np.unique(tris, axis=0, return_inverse=True)
+        return build_ik_scene(robot, frame_map, verts, faces.reshape(-1, 3).astype(np.int32))
+
+    return cached("ik_scene", (repr(robot), repr(frame_map), array_key(object_vertices)), build)
 
 
 def retarget_clip(

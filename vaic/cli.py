@@ -61,6 +61,9 @@ class RetargetCommand:
     """Entry point of the menagerie robot."""
     no_progress: bool = False
     """Hide the progress bars."""
+    object_scale: tuple[float, ...] = ()
+    """Object scales to retarget each clip for (e.g. 0.5 0.8 1.2): one motion per scale,
+    OUT/<clip>_scale<k>.npz, with the hands on the scaled object's surface."""
     config: RetargetConfig = dataclasses.field(default_factory=RetargetConfig)
     """Retargeting settings."""
 
@@ -129,7 +132,24 @@ def run_retarget(cmd: RetargetCommand) -> int:
     robot = RobotSource(
         menagerie_name=cmd.robot, menagerie_entry=cmd.robot_entry, xml=cmd.robot_xml
     )
-    jobs = [BatchJob(p, cmd.out, options, config, robot) for p in clips]
+    for k in cmd.object_scale:
+        if not 0.05 <= k <= 20:
+            raise VaicError(f"--object-scale: each scale must lie in [0.05, 20], got {k:g}")
+    if cmd.object_scale:
+        jobs = [
+            BatchJob(
+                p,
+                cmd.out,
+                options,
+                dataclasses.replace(config, object_scale=k),
+                robot,
+                tag=f"_scale{k:g}",
+            )  # fmt: skip
+            for p in clips
+            for k in cmd.object_scale
+        ]
+    else:
+        jobs = [BatchJob(p, cmd.out, options, config, robot) for p in clips]
     outcomes = run_batch(
         jobs,
         workers=cmd.workers,
