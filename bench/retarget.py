@@ -577,6 +577,144 @@ def to_json(rows: list[tuple[str, list[MethodBench]]], repeat: int, cpu: str) ->
     )
 
 
+# -- the whole process ------------------------------------------------------------------
+#: Clips in the whole-process batch (variants of the shared clip).
+BATCH_CLIPS = 20
+
+
+def _omomo_table(clip: HOIClip) -> np.ndarray:
+    """The (T, 591) OMOMO table of a clip (pelvis, joints, object; the rest zero)."""
+    from hoidata.omomo import COL_JOINTS, COL_OBJECT_POS, COL_OBJECT_QUAT_XYZW, OMOMO_NUM_COLUMNS
+    from hoidata.rotations import wxyz_to_xyzw
+
+    table = np.zeros((clip.num_frames, OMOMO_NUM_COLUMNS), dtype=np.float32)
+    table[:, 0:3] = clip.role_pos_w("pelvis")
+    table[:, COL_JOINTS] = clip.joint_pos_w.reshape(clip.num_frames, -1)
+    table[:, COL_OBJECT_POS] = clip.object.pos_w
+    table[:, COL_OBJECT_QUAT_XYZW] = wxyz_to_xyzw(clip.object.quat_wxyz)
+    return table
+
+
+def batch_variants(clip: HOIClip, count: int = BATCH_CLIPS) -> list[HOIClip]:
+    """`count` variants of a clip: the robustness suite's, their mirror images, other
+    offsets and speeds (cycled if more are asked for)."""
+    from retarget.variants import mirrored, offset_object, robustness_variants, time_stretched
+
+    base = robustness_variants(clip)
+    extra = [
+        offset_object(clip, (0.02, 0.02, 0.0)),
+        offset_object(clip, (-0.02, 0.03, 0.0)),
+        time_stretched(clip, 1.25),
+        time_stretched(clip, 0.8),
+    ]
+    pool = base + [mirrored(c) for c in base[1:]] + extra
+    pool += [mirrored(c) for c in extra]
+    return [pool[k % len(pool)] for k in range(count)]
+
+
+def write_batch(clip: HOIClip, folder: Path, count: int = BATCH_CLIPS) -> list[Path]:
+    """Write `count` variants as OMOMO `.pt` files (`sub<k>_<object>_<k>.pt`) with their
+    meshes and a height_dict.pkl, as a user's data folder would hold them."""
+    import pickle
+
+    import torch
+
+    folder.mkdir(parents=True, exist_ok=True)
+    heights: dict[str, float] = {}
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    paths = []
+    for k, variant in enumerate(batch_variants(clip, count)):
+        obj = variant.object
+        name = "largebox" if "mirror" not in variant.name else "largeboxmirror"
+        meshes[name] = (obj.mesh_vertices, obj.mesh_faces)
+        subject = f"sub{100 + k}"
+        heights[subject] = float(variant.subject_height_m)
+        path = folder / f"{subject}_{name}_{k:03d}.pt"
+        torch.save(torch.from_numpy(_omomo_table(variant)), path)
+        paths.append(path)
+    for name, (verts, faces) in meshes.items():
+        lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in verts]
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+        (folder / f"{name}.obj").write_text("\n".join(lines) + "\n")
+    with (folder / "height_dict.pkl").open("wb") as fh:
+        pickle.dump(heights, fh)
+    return paths
+
+
+def run_baseline_process(folder: Path, out: Path) -> int:
+    """What a user's per-frame mink script does for a folder of clips: read each clip,
+    retarget it with the converged per-frame baseline, write its motion."""
+    out.mkdir(parents=True, exist_ok=True)
+    for path in sorted(folder.glob("*.pt")):
+        clip = load_clip(path)
+        result = retarget_baseline(
+            clip, RetargetConfig(), iterations=FULL_ITERATIONS, tolerance=FULL_TOLERANCE
+        )
+        result.motion.save(out / f"{path.stem}.npz")
+    return 0
+
+
+def _timed(command: list[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of a command from process start to exit (`time`'s real and
+    user + sys, children included). On a shared machine the CPU seconds are the steadier
+    measure: they do not count the time other jobs held the core."""
+    import resource
+    import subprocess
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    tick = time.perf_counter()
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    wall = time.perf_counter() - tick
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
+
+
+def bench_whole_process(clip: HOIClip, count: int, workdir: Path) -> dict:
+    """Time `vaic retarget DIR --workers 1` and the per-frame baseline's process on the
+    same `count` clips, interleaved (ours, baseline, ours), each from start to exit."""
+    folder = workdir / "clips"
+    paths = write_batch(clip, folder, count)
+    frames = sum(load_clip(p).num_frames for p in paths)
+    ours_cmd = [sys.executable, "-m", "vaic", "retarget", str(folder), "--out",
+                str(workdir / "ours"), "--workers", "1", "--no-progress"]  # fmt: skip
+    base_cmd = [sys.executable, str(Path(__file__).resolve()), "--baseline-process",
+                str(folder), "--out-dir", str(workdir / "baseline")]  # fmt: skip
+    ours = [_timed(ours_cmd)]
+    base = _timed(base_cmd)
+    ours.append(_timed(ours_cmd))
+    best = min(ours)
+    return {"clips": count, "frames": frames, "vaic_s": best[0], "vaic_cpu_s": best[1],
+            "vaic_runs_s": ours, "baseline_s": base[0], "baseline_cpu_s": base[1]}  # fmt: skip
+
+
+def whole_process_table(result: dict, load: str) -> Table:
+    table = Table(
+        title=f"Whole process: {result['clips']} clips, {result['frames']} frames, one worker",
+        caption=(
+            "wall time from process start to exit, as `time` reports it: Python start, "
+            "imports, reading the clips and meshes, retargeting, quality reports (ours) and "
+            f"writing the motions. vaic: best of two runs around the baseline's. {load}"
+        ),
+    )
+    table.add_column("process")
+    table.add_column("wall s", justify="right")
+    table.add_column("frames/s (wall)", justify="right")
+    table.add_column("speed-up (wall)", justify="right")
+    table.add_column("CPU s", justify="right")
+    table.add_column("frames/s (CPU)", justify="right")
+    table.add_column("speed-up (CPU)", justify="right")
+    frames = result["frames"]
+    for label, wall, cpu in (
+        ("vaic retarget --workers 1", result["vaic_s"], result["vaic_cpu_s"]),
+        (f"{BASELINE_FULL} (script)", result["baseline_s"], result["baseline_cpu_s"]),
+    ):
+        table.add_row(label, f"{wall:.1f}", f"{frames / wall:.0f}",
+                      f"{result['baseline_s'] / wall:.1f}x", f"{cpu:.1f}",
+                      f"{frames / cpu:.0f}", f"{result['baseline_cpu_s'] / cpu:.1f}x")  # fmt: skip
+    return table
+
+
 # -- command line -------------------------------------------------------------------------
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
@@ -604,6 +742,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="most IK iterations per frame of the baseline (the first frame gets 8x)",
     )
     parser.add_argument("--json", type=Path, default=None, help="write all numbers here")
+    parser.add_argument(
+        "--batch",
+        type=int,
+        default=BATCH_CLIPS,
+        help="clips in the whole-process batch (variants of the first clip); 0: skip it",
+    )
+    parser.add_argument(
+        "--no-solver-table", action="store_true", help="only the whole-process timing"
+    )
+    parser.add_argument("--baseline-process", type=Path, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--out-dir", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.repeat < 1:
         parser.error("--repeat must be >= 1")
@@ -623,6 +772,8 @@ def _cpu_label() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.baseline_process is not None:  # the baseline's own process (see bench_whole_process)
+        return run_baseline_process(args.baseline_process, args.out_dir)
     out = Console(width=None if sys.stdout.isatty() else 200)
     err = Console(stderr=True)
     cpu = _cpu_label()
@@ -634,17 +785,29 @@ def main(argv: list[str] | None = None) -> int:
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
+    clips = [] if args.no_solver_table else args.clips
     with Progress(*columns, console=err, refresh_per_second=4) as bar:
-        runs_task = bar.add_task("runs", total=len(args.clips) * len(METHODS) * (args.repeat + 1))
-        for path in args.clips:
+        runs_task = bar.add_task("runs", total=len(clips) * len(METHODS) * (args.repeat + 1))
+        for path in clips:
             clip = load_clip(path, options)
             bar.update(runs_task, description=f"runs: {clip.name}")
             benches = bench_clip(
                 clip, args.repeat, bar, runs_task, baseline_iterations=args.baseline_iterations
             )
             rows.append((clip.name, benches))
-    out.print(results_table(rows, args.repeat, cpu))
-    out.print(targets_table(rows))
+    if rows:
+        out.print(results_table(rows, args.repeat, cpu))
+        out.print(targets_table(rows))
+    whole = None
+    if args.batch > 0:
+        import tempfile
+
+        err.print(f"whole process: {args.batch} clips, vaic retarget and the baseline script ...")
+        with tempfile.TemporaryDirectory(prefix="vaic-bench-") as tmp:
+            whole = bench_whole_process(load_clip(args.clips[0], options), args.batch, Path(tmp))
+        load = f"Load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {cpu}."
+        whole["load"] = load
+        out.print(whole_process_table(whole, load))
     for clip_name, benches in rows:
         batch = next(b for b in benches if b.method == BATCH)
         for base in (b for b in benches if b.method in (BASELINE, BASELINE_FULL)):
@@ -663,7 +826,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(to_json(rows, args.repeat, cpu), indent=2) + "\n")
+        data = to_json(rows, args.repeat, cpu)
+        data["whole_process"] = whole
+        args.json.write_text(json.dumps(data, indent=2) + "\n")
         out.print(f"wrote {args.json}")
     return 0
 

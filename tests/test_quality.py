@@ -185,11 +185,42 @@ def test_contact_kept_with_the_box_at_the_hands_or_far_away(scene, rest):
     assert "contact_kept" not in check_targets(report)
 
 
-def test_only_frames_with_both_wrists_near_count_as_contact(scene, rest):
-    human = np.array([[0.0, 0.0], [0.05, 0.2], [0.1, 0.1], [-0.01, 0.02]])
-    motion = make_motion(scene, standing(rest, 4), object_pos=FAR)
+def test_contact_is_counted_per_hand_one_handed_holds_included(scene, rest):
+    # Wrist distances: frame 1 is a one-handed hold (left), frame 4 no contact at all.
+    human = np.array([[0.0, 0.0], [0.05, 0.2], [0.1, 0.1], [-0.01, 0.02], [0.3, 0.3]])
+    motion = make_motion(scene, standing(rest, 5), object_pos=FAR)
     report = compute_quality(scene, motion, human_wrist_dist_m=human)
-    assert report.contact_frames == 3
+    assert report.contact_frames == 4
+    assert report.contact_kept == 0.0
+    assert report.contact_kept_left == 0.0 and report.contact_kept_right == 0.0
+    # The box at the hands: every (hand, frame) the human holds is kept.
+    at_hands = make_motion(scene, standing(rest, 5), object_pos=rest["palms"].mean(axis=0))
+    report = compute_quality(scene, at_hands, human_wrist_dist_m=human)
+    assert report.contact_kept == 1.0
+
+
+def test_hand_distances_use_the_tighter_hand_threshold(scene, rest):
+    # From the whole hand (finger joints reach the surface): on the object within 2 cm.
+    hand = np.array([[0.015, 0.5], [0.03, 0.5]])
+    motion = make_motion(scene, standing(rest, 2), object_pos=FAR)
+    report = compute_quality(scene, motion, human_hand_dist_m=hand)
+    assert report.contact_frames == 1
+    assert math.isnan(report.contact_kept_right) and report.contact_kept_left == 0.0
+    assert math.isnan(QualityReport.from_dict(report.to_dict()).contact_kept_right)
+    with pytest.raises(ValueError, match="not both"):
+        compute_quality(scene, motion, human_hand_dist_m=hand, human_wrist_dist_m=hand)
+
+
+def test_hand_joints_of_smplh(omomo_clip):
+    from retarget.hands import hand_joint_indices, human_hand_object_distance
+
+    left = [omomo_clip.joint_names[k] for k in hand_joint_indices(omomo_clip, "left")]
+    assert "L_Wrist" in left and "L_Thumb3" in left and len(left) == 16
+    assert all(n.startswith("L_") for n in left)
+    dist = human_hand_object_distance(omomo_clip)
+    # The fingers reach the box while it is carried: closer than the wrist joint.
+    wrist = human_wrist_object_distance(omomo_clip)
+    assert (dist <= wrist + 1e-12).all() and (dist <= 0.02).sum(axis=0).min() > 100
 
 
 def test_motion_with_an_object_needs_a_scene_with_one(scene, rest):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from retarget.quality import compute_quality, human_wrist_object_distance
+from retarget.quality import compute_quality, human_hand_object_distance
 
 pytestmark = pytest.mark.slow
 
@@ -21,7 +21,7 @@ def report(omomo_clip, omomo_retarget):
     return compute_quality(
         omomo_retarget.scene,
         omomo_retarget.motion,
-        human_wrist_dist_m=human_wrist_object_distance(omomo_clip),
+        human_hand_dist_m=human_hand_object_distance(omomo_clip),
         keypoint_error_m=omomo_retarget.keypoint_error_m,
     )
 
@@ -33,7 +33,7 @@ def test_ground_penetration(report):
 
 def test_feet_do_not_drag_or_float(report):
     assert report.foot_drag_share <= 0.02
-    assert report.stance_slip_mps <= 0.03
+    assert report.stance_slip_mps <= 0.02  # the limit (the report's target: 3 cm/s)
     assert report.both_feet_airborne_share <= 0.02  # the human never jumps in this clip
 
 
@@ -48,6 +48,7 @@ def test_self_penetration(report):
 def test_contact_kept(report):
     assert report.contact_frames > 100
     assert report.contact_kept >= 0.98
+    assert report.contact_kept_left >= 0.98 and report.contact_kept_right >= 0.98
 
 
 def test_jerk_below_holosoma(report):
