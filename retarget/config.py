@@ -124,10 +124,10 @@ class RetargetConfig:
     stance_blend_frames: int = 3
     """Frames over which a locked stance foot blends in and out of its lock (at 30 fps;
     the same duration at other frame rates)."""
-    swing_clearance_m: float = 0.03
-    """Lowest sole height of a foot out of stance, reached over two frames (at 30 fps)
-    after lift-off and left over as many before touch-down: the foot leaves the floor
-    before it travels instead of skimming it."""
+    swing_clearance_m: float = 0.04
+    """Lowest sole height of a foot out of stance while the other foot stands, reached
+    over three frames (at 30 fps) after lift-off and left over as many before touch-down:
+    the foot leaves the floor before it travels instead of skimming it."""
     object_moving_speed_mps: float = 0.03
     """The object counts as handled (follows the robot's hands) above this speed ..."""
     object_lifted_m: float = 0.01

@@ -153,6 +153,7 @@ def _foot_targets(
     fps = clip.fps
     positions, orientations, weights = {}, {}, {}
     stance_all = np.zeros((clip.num_frames, 2), dtype=bool)
+    feet = []
     for k, side in enumerate(SIDES):
         ankle, toe = clip.role_pos_w(f"{side}_ankle"), clip.role_pos_w(f"{side}_toe")
         clearance = np.minimum(
@@ -164,6 +165,8 @@ def _foot_targets(
         stance = (clearance < cfg.stance_height_m) & (speed < cfg.stance_speed_mps)
         stance = _drop_short(stance, _frames_at(fps, 3))
         stance_all[:, k] = stance
+        feet.append((side, ankle, toe, clearance, center, stance))
+    for k, (side, ankle, toe, clearance, center, stance) in enumerate(feet):
         xy = origin_xy + s * (center[:, :2] - origin_xy)
         fwd = toe[:, :2] - ankle[:, :2]
         yaw = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
@@ -185,7 +188,9 @@ def _foot_targets(
             z[a:b] = 0.0
         xy = lock_w[:, None] * locked_xy + (1 - lock_w[:, None]) * xy
         yaw = lock_w * locked_yaw + (1 - lock_w) * yaw
-        z = np.maximum(z, _swing_floor(stance, cfg.swing_clearance_m, _frames_at(fps, 2)))
+        # The swing floor only where the other foot stands: it never makes both float.
+        floor = _swing_floor(stance, cfg.swing_clearance_m, _frames_at(fps, 2))
+        z = np.maximum(z, np.where(stance_all[:, 1 - k], floor, 0.0))
         weights[f"{side}_foot"] = np.ones(clip.num_frames)
         positions[f"{side}_foot"] = np.column_stack([xy, z + sole_offset_m])
         orientations[f"{side}_foot"] = quat_from_yaw(yaw)
@@ -196,7 +201,8 @@ def _swing_floor(stance: np.ndarray, clearance_m: float, rise_frames: int) -> np
     """(T,) the lowest sole height of a foot out of stance: `clearance_m`, reached over
     `rise_frames` after lift-off and left over as many before touch-down (0 in stance,
     and everywhere for a foot that is never in stance). A foot leaves the floor before it
-    travels instead of skimming it."""
+    travels instead of skimming it. Applied only in frames where the other foot is in
+    stance."""
     t_count = len(stance)
     if not stance.any() or clearance_m <= 0:
         return np.zeros(t_count)

@@ -209,11 +209,20 @@ def test_stance_timing_does_not_depend_on_the_frame_rate(omomo_clip):
     from retarget.targets import build_targets
 
     kw = dict(robot_height_m=1.33, sole_offset_m=0.03, hand_radius_m=0.03)
-    slow = build_targets(omomo_clip, RetargetConfig(), **kw)
-    fast = build_targets(_upsampled(omomo_clip, 4), RetargetConfig(), **kw)
+    # Without the swing floor, whose 4 cm ramp over two 30 fps frames is coarser than
+    # the comparison (it is checked for its duration below).
+    flat = RetargetConfig(swing_clearance_m=0.0)
+    slow = build_targets(omomo_clip, flat, **kw)
+    fast = build_targets(_upsampled(omomo_clip, 4), flat, **kw)
     for side in ("left_foot", "right_foot"):
         gap = np.linalg.norm(slow.positions[side] - fast.positions[side][::4], axis=-1)
         assert np.percentile(gap, 99) < 0.01, side
+    # The swing floor lifts the feet for as long (in seconds) at either rate.
+    slow = build_targets(omomo_clip, RetargetConfig(), **kw)
+    fast = build_targets(_upsampled(omomo_clip, 4), RetargetConfig(), **kw)
+    for side in ("left_foot", "right_foot"):
+        lifted = [np.mean(t.positions[side][:, 2] > 0.03 + 0.02) for t in (slow, fast)]
+        assert abs(lifted[0] - lifted[1]) < 0.03, side
 
 
 def _g1_tree():
