@@ -183,11 +183,13 @@ def hull_closest_points(q, tris, normals, offsets):
     dist = np.empty(n)
     normal = np.empty((n, 3))
     cp = np.empty(3)
+    plane = np.empty(f)
     for i in range(n):
         p = q[i]
         best_plane, best_face = -1e300, 0
         for k in range(f):
             d = normals[k, 0] * p[0] + normals[k, 1] * p[1] + normals[k, 2] * p[2] + offsets[k]
+            plane[k] = d
             if d > best_plane:
                 best_plane, best_face = d, k
         if best_plane <= 0.0:
@@ -197,8 +199,10 @@ def hull_closest_points(q, tris, normals, offsets):
             dist[i] = best_plane
             continue
         best = 1e300
-        for k in range(f):
-            d = normals[k, 0] * p[0] + normals[k, 1] * p[1] + normals[k, 2] * p[2] + offsets[k]
+        for j in range(f + 1):
+            # The face of largest plane distance first: its closest point bounds the rest.
+            k = best_face if j == 0 else j - 1
+            d = plane[k]
             if d <= 0.0 or d * d >= best:
                 continue  # behind this face, or its plane is already farther than the best
             _closest_on_triangle(p, tris[k, 0], tris[k, 1], tris[k, 2], cp)
