@@ -69,7 +69,7 @@ from retarget.quality import (  # noqa: E402
     QualityReport,
     check_targets,
     compute_quality,
-    human_wrist_object_distance,
+    human_hand_object_distance,
 )
 from retarget.robot_map import SIDES, RobotFrameMap  # noqa: E402
 from retarget.targets import Targets  # noqa: E402
@@ -315,9 +315,9 @@ def bench_clip(
 ) -> list[MethodBench]:
     """One warm-up round, then `repeat` rounds; each round runs every method once, so that
     a change in the machine's load during the benchmark hits all methods alike."""
-    wrist_dist = None
+    hand_dist = None
     if clip.object is not None and clip.object.has_mesh:
-        wrist_dist = human_wrist_object_distance(clip)
+        hand_dist = human_hand_object_distance(clip)
     step_task = bar.add_task("", total=1)
     runs: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
     first_call: dict[str, float] = {}
@@ -351,7 +351,7 @@ def bench_clip(
         report = compute_quality(
             result.scene,
             result.motion,
-            human_wrist_dist_m=wrist_dist,
+            human_hand_dist_m=hand_dist,
             keypoint_error_m=result.keypoint_error_m,
         )
         extra: dict[str, float] = {"first_call_s": first_call[method]}
