@@ -96,15 +96,17 @@ def _from_folder(folder: Path) -> list[Path]:
     return out
 
 
-def output_paths(out_dir: Path, clip_path: Path) -> tuple[Path, Path]:
+def output_paths(out_dir: Path, clip_path: Path, tag: str = "") -> tuple[Path, Path]:
+    """(motion, quality report) of a clip; `tag` is appended to the clip's name (e.g.
+    '_scale0.5' for one object scale of several)."""
     return (
-        out_dir / f"{clip_path.stem}{MOTION_SUFFIX}",
-        out_dir / f"{clip_path.stem}{QUALITY_SUFFIX}",
+        out_dir / f"{clip_path.stem}{tag}{MOTION_SUFFIX}",
+        out_dir / f"{clip_path.stem}{tag}{QUALITY_SUFFIX}",
     )
 
 
-def manifest_path(out_dir: Path, clip_path: Path) -> Path:
-    return out_dir / f"{clip_path.stem}{MANIFEST_SUFFIX}"
+def manifest_path(out_dir: Path, clip_path: Path, tag: str = "") -> Path:
+    return out_dir / f"{clip_path.stem}{tag}{MANIFEST_SUFFIX}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,15 +118,17 @@ class BatchJob:
     clip_options: ClipOptions
     retarget: RetargetConfig
     robot: RobotSource
+    tag: str = ""
+    """Appended to the clip's name in the output file names (`--object-scale`)."""
 
 
 def run_one(job: BatchJob, progress=None) -> ClipOutcome:
     """Retarget one clip and write its motion and quality report; never raises."""
     from retarget.pipeline import retarget_clip
-    from retarget.quality import compute_quality, human_wrist_object_distance
+    from retarget.quality import compute_quality, human_hand_object_distance
 
     src = str(job.clip_path)
-    name = job.clip_path.stem
+    name = job.clip_path.stem + job.tag
     try:
         if job.clip_path.suffix.lower() not in CLIP_SUFFIXES:
             raise ConfigError(
@@ -132,15 +136,17 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             )
         clip = load_clip(job.clip_path, job.clip_options)
         result = retarget_clip(clip, job.retarget, robot=job.robot, progress=progress)
-        wrist_dist = (
-            human_wrist_object_distance(clip)
+        # The human's contact is measured on the object as recorded, also when the
+        # robot holds a scaled copy of it.
+        hand_dist = (
+            human_hand_object_distance(clip)
             if clip.object is not None and clip.object.has_mesh
             else None
         )
         report = compute_quality(
             result.scene,
             result.motion,
-            human_wrist_dist_m=wrist_dist,
+            human_hand_dist_m=hand_dist,
             keypoint_error_m=result.keypoint_error_m,
         )
         quality = report.to_dict()
@@ -206,8 +212,8 @@ def _temp_beside(target: Path, suffix: str = "") -> Path:
 def commit_unit(job: BatchJob, motion, quality: dict) -> Path:
     """Write the clip's motion and quality report as one unit (module doc); returns the
     motion's path."""
-    motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
-    manifest = manifest_path(job.out_dir, job.clip_path)
+    motion_path, quality_path = output_paths(job.out_dir, job.clip_path, job.tag)
+    manifest = manifest_path(job.out_dir, job.clip_path, job.tag)
     ensure_writable_dir(job.out_dir)
     temps: list[Path] = []
     try:
@@ -258,9 +264,9 @@ def _umask() -> int:
 def verify_unit(job: BatchJob) -> dict | None:
     """The quality report of a clip whose committed unit matches its source, its settings
     and its files (then `--skip-existing` skips it), else None."""
-    motion_path, quality_path = output_paths(job.out_dir, job.clip_path)
+    motion_path, quality_path = output_paths(job.out_dir, job.clip_path, job.tag)
     try:
-        record = json.loads(manifest_path(job.out_dir, job.clip_path).read_text())
+        record = json.loads(manifest_path(job.out_dir, job.clip_path, job.tag).read_text())
         if record.get("format") != MANIFEST_FORMAT or not job.clip_path.is_file():
             return None
         if record.get("source_sha256") != _sha256(job.clip_path):
@@ -282,8 +288,8 @@ def leftover_temp_files(jobs: list[BatchJob]) -> list[Path]:
     by_dir: dict[Path, set[str]] = {}
     for job in jobs:
         names = by_dir.setdefault(job.out_dir, set())
-        names.update(p.name for p in output_paths(job.out_dir, job.clip_path))
-        names.add(manifest_path(job.out_dir, job.clip_path).name)
+        names.update(p.name for p in output_paths(job.out_dir, job.clip_path, job.tag))
+        names.add(manifest_path(job.out_dir, job.clip_path, job.tag).name)
     for folder, names in by_dir.items():
         if not folder.is_dir():
             continue
@@ -393,6 +399,34 @@ def _stop_workers(pool: cf.ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
+#: Environment variables that size the BLAS/OpenMP thread pools (read at numpy import).
+_BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """One BLAS thread per worker for the batch: this process's pools are limited now
+    (threadpoolctl), and worker processes inherit the variables that size theirs before
+    they import numpy. A clip's small banded solves gain nothing from more threads, and
+    OpenBLAS threads spinning on a busy machine made a batch 1.7x slower. A variable the
+    user set is kept. Per-object work (meshes, hulls, compiled scenes) is cached per
+    process (`retarget.cache`, `hoidata.mesh`), so each worker does it once per batch."""
+    from threadpoolctl import threadpool_limits
+
+    saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+    for k in _BLAS_THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    try:
+        with threadpool_limits(limits=int(os.environ["OPENBLAS_NUM_THREADS"])):
+            yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_batch(
     jobs: list[BatchJob],
     *,
@@ -411,7 +445,7 @@ def run_batch(
     todo: list[tuple[int, BatchJob]] = []
     claimed: dict[Path, Path] = {}
     for k, job in enumerate(jobs):
-        motion_path, _ = output_paths(job.out_dir, job.clip_path)
+        motion_path, _ = output_paths(job.out_dir, job.clip_path, job.tag)
         first = claimed.setdefault(motion_path, job.clip_path)
         if first != job.clip_path:
             outcomes[k] = ClipOutcome(
@@ -427,7 +461,7 @@ def run_batch(
             if quality is not None:
                 outcomes[k] = ClipOutcome(
                     str(job.clip_path),
-                    job.clip_path.stem,
+                    job.clip_path.stem + job.tag,
                     "skipped",
                     quality=quality,
                     motion_path=str(motion_path),
@@ -443,6 +477,7 @@ def run_batch(
     )
     stopped: BatchStopped | None = None
     with (
+        _one_blas_thread(),
         Progress(*columns, disable=not show_progress, transient=False) as bar,
         _stop_on_signals(),
     ):

@@ -6,10 +6,56 @@ from __future__ import annotations
 import dataclasses
 
 from hoidata.errors import ConfigError
-from retarget.solver import SolverConfig
 
 IK_SOLVERS: tuple[str, ...] = ("daqp", "quadprog", "osqp", "proxqp")
 METHODS: tuple[str, ...] = ("batch", "mink")
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverConfig:
+    """Settings of the batched solver."""
+
+    iterations: int = 20
+    """Gauss-Newton iterations over the whole clip."""
+    damping: float = 1e-2
+    """Levenberg-Marquardt damping added to the normal equations."""
+    max_step: float = 0.4
+    """Largest step of one coordinate per iteration (m or rad)."""
+    accel_weight: float = 2.0
+    """Cost of the second differences in time of every coordinate (per rad or m per
+    frame squared at 30 fps; scaled with the clip's fps so that its motion is as smooth at
+    any frame rate), solved exactly with the tasks: the clip is one banded system."""
+    neutral_weight: float = 0.02
+    """Pull of the joints towards the model's neutral pose (qpos0)."""
+    floor_weight: float = 60.0
+    """Penalty weight keeping collision geoms above the floor."""
+    object_weight: float = 80.0
+    """Penalty weight keeping collision geoms outside the object."""
+    object_margin_m: float = 0.002
+    """Distance to the object's surface below which the object penalty acts."""
+    self_weight: float = 60.0
+    """Penalty weight keeping the robot's collision geoms apart."""
+    self_margin_m: float = 0.004
+    """Distance between two robot geoms below which the self penalty acts."""
+    penalty_band_m: float = 0.02
+    """Geoms this much farther than a margin from the object or each other already enter
+    the normal equations with a zero residual: they resist moving towards the surface, so
+    that a step cannot jump deep inside, and the active set does not chatter."""
+    band_weight_fraction: float = 0.01
+    """Weight of those zero-residual rows relative to the penalty's."""
+    exact_object_distance: bool = True
+    """Exact closest points on the object's hull for the penalty (the default); False:
+    the hull's face planes, exact inside and a lower bound outside that is faster but
+    overstates how close an arm is to an edge, so that arms wrapped around a large box
+    are held off it and the hands cannot reach its sides."""
+    penalty_start: int = 3
+    """Iterations on the tasks alone before the penalties join, so that they act on a
+    pose that is already close."""
+    penalty_ramp: int = 3
+    """Iterations over which the penalties' weights then ramp up (geometrically, from
+    1/100 of their weight): the hands reach the object's surface while the arms are
+    gently pushed out of it, instead of the full penalty locking the arms where they
+    first touched it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,11 +76,11 @@ class TaskWeights:
     """Feet kept flat, heading from the human's ankle-to-toe direction."""
     shoulders: float = 0.5
     """Shoulder positions."""
-    elbows: float = 0.8
+    elbows: float = 0.5
     """Elbow positions."""
     hands_free: float = 2.0
     """Wrist and hand points away from the object (scaled human positions)."""
-    hands_contact: float = 8.0
+    hands_contact: float = 12.0
     """Hand points on the object's surface while the human's hand is on it."""
     posture: float = 0.02
     """Pull towards the previous frame's joint angles (smoothness)."""
@@ -61,10 +107,14 @@ class RetargetConfig:
     """A frame stops iterating when the joint-space step is below this (rad)."""
     ik_damping: float = 1e-3
     """Levenberg-Marquardt damping of the IK least squares."""
-    contact_near_m: float = 0.06
-    """A human wrist this close to the object's surface is fully in contact."""
-    contact_far_m: float = 0.15
+    contact_near_m: float = 0.02
+    """A human hand this close to the object's surface (its nearest joint: wrist, hand or
+    finger; inside counts) is fully in contact: the robot's hand is laid on the surface."""
+    contact_far_m: float = 0.10
     """Beyond this distance the hand follows the scaled human wrist alone (blend between)."""
+    contact_lead_frames: int = 2
+    """Frames (at 30 fps; the same duration at other rates) by which the robot's hand
+    reaches the surface before the human's and leaves it after."""
     hand_surface_margin_m: float = 0.004
     """Gap kept between the robot's hand geoms and the object's surface in contact."""
     stance_height_m: float = 0.03
@@ -74,10 +124,18 @@ class RetargetConfig:
     stance_blend_frames: int = 3
     """Frames over which a locked stance foot blends in and out of its lock (at 30 fps;
     the same duration at other frame rates)."""
+    swing_clearance_m: float = 0.04
+    """Lowest sole height of a foot out of stance while the other foot stands, reached
+    over three frames (at 30 fps) after lift-off and left over as many before touch-down:
+    the foot leaves the floor before it travels instead of skimming it."""
     object_moving_speed_mps: float = 0.03
     """The object counts as handled (follows the robot's hands) above this speed ..."""
     object_lifted_m: float = 0.01
     """... or when its lowest point is this far above the floor."""
+    object_scale: float = 1.0
+    """Scale of the object the robot handles, about the centre of its base (the point
+    under its bounding box's centre where it rests in the first frame): the robot's
+    hands are placed on the scaled object's surface (box-scale augmentation)."""
     floor_clearance_m: float = 0.0
     """No robot collision geom goes below this height (z) after the floor pass."""
     weights: TaskWeights = dataclasses.field(default_factory=TaskWeights)
@@ -96,6 +154,8 @@ class RetargetConfig:
             )
         if self.scale is not None and not (0.05 < self.scale < 20):
             raise ConfigError(f"scale must lie in (0.05, 20), got {self.scale}")
+        if not (0.05 <= self.object_scale <= 20):
+            raise ConfigError(f"object_scale must lie in [0.05, 20], got {self.object_scale}")
         if self.ik_iterations < 1:
             raise ConfigError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
         if not 0 <= self.contact_near_m < self.contact_far_m:

@@ -23,49 +23,10 @@ from hoidata.kinematics import Kinematics, KinematicTree
 from hoidata.rotations import quat_to_mat
 from hoidata.scene import Scene
 from retarget import _kernels as _k
+from retarget.config import SolverConfig  # noqa: F401  (its home was here)
 
 REFERENCE_FPS = 30.0
 """The frame rate at which `SolverConfig.accel_weight` applies as given."""
-
-
-@dataclasses.dataclass(frozen=True)
-class SolverConfig:
-    """Settings of the batched solver."""
-
-    iterations: int = 12
-    """Gauss-Newton iterations over the whole clip."""
-    damping: float = 1e-2
-    """Levenberg-Marquardt damping added to the normal equations."""
-    max_step: float = 0.4
-    """Largest step of one coordinate per iteration (m or rad)."""
-    accel_weight: float = 3.0
-    """Cost of the second differences in time of every coordinate (per rad or m per
-    frame squared at 30 fps; scaled with the clip's fps so that its motion is as smooth at
-    any frame rate), solved exactly with the tasks: the clip is one banded system."""
-    neutral_weight: float = 0.02
-    """Pull of the joints towards the model's neutral pose (qpos0)."""
-    floor_weight: float = 60.0
-    """Penalty weight keeping collision geoms above the floor."""
-    object_weight: float = 60.0
-    """Penalty weight keeping collision geoms outside the object."""
-    object_margin_m: float = 0.002
-    """Distance to the object's surface below which the object penalty acts."""
-    self_weight: float = 60.0
-    """Penalty weight keeping the robot's collision geoms apart."""
-    self_margin_m: float = 0.004
-    """Distance between two robot geoms below which the self penalty acts."""
-    penalty_band_m: float = 0.02
-    """Geoms this much farther than a margin from the object or each other already enter
-    the normal equations with a zero residual: they resist moving towards the surface, so
-    that a step cannot jump deep inside, and the active set does not chatter."""
-    band_weight_fraction: float = 0.1
-    """Weight of those zero-residual rows relative to the penalty's."""
-    exact_object_distance: bool = False
-    """Exact closest points on the object's hull for the penalty (slower); by default the
-    hull's face planes, exact inside and a close lower bound outside."""
-    penalty_start: int = 3
-    """Iterations on the tasks alone before the penalties join (they then ramp up over as
-    many iterations again), so that they act on a pose that is already close."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,7 +261,8 @@ class BatchSolver:
                 _k.accumulate_orientation_tasks(
                     hess, grad, kin.joint_axis_w, chain, chain_len, ori_body, err, ori_weight
                 )
-            ramp = min(1.0, max(0.0, (it - cfg.penalty_start + 1) / max(cfg.penalty_start, 1)))
+            frac = (it - cfg.penalty_start + 1) / max(cfg.penalty_ramp, 1)
+            ramp = 0.0 if frac <= 0 else min(1.0, 0.01 ** (1.0 - min(frac, 1.0)))
             if ramp > 0:
                 self._penalties(
                     kin,

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from hoidata.clip import HOIClip
 from hoidata.geometry import ConvexShape
@@ -32,8 +32,16 @@ from hoidata.rotations import (
     quat_to_mat,
 )
 from retarget.config import RetargetConfig
+from retarget.hands import human_hand_object_distance
 
 SIDES = ("left", "right")
+
+
+def hull(vertices: np.ndarray) -> ConvexShape:
+    """The convex hull of a mesh (built once per distinct mesh in a process)."""
+    from retarget.cache import convex_shape
+
+    return convex_shape(vertices)
 
 
 @dataclasses.dataclass
@@ -54,11 +62,35 @@ class Targets:
     hand_contact_weight: np.ndarray
     """(T, 2) blend of each hand (left, right) towards its surface target, 0 to 1."""
     human_wrist_dist_m: np.ndarray | None
-    """(T, 2) the human's wrist distances to the object's surface."""
+    """(T, 2) the human's hand distances to the recorded object's surface (nearest
+    hand joint)."""
     stance: np.ndarray
     """(T, 2) human foot stance flags (left, right)."""
     handled: np.ndarray
     """(T,) frames in which the object is handled (moving or lifted)."""
+
+
+def object_scale_base(obj) -> np.ndarray:
+    """(3,) the point an object is scaled about, in its own frame: below the centre of its
+    mesh's bounding box, on the plane of its lowest vertex as it lies in the first frame."""
+    v = np.asarray(obj.mesh_vertices, dtype=np.float64)
+    center = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    down_o = quat_to_mat(obj.quat_wxyz[0]).T @ np.array([0.0, 0.0, -1.0])
+    return center + down_o * float(np.max((v - center) @ down_o))
+
+
+def scale_object(clip: HOIClip, factor: float) -> HOIClip:
+    """The clip with its object's mesh scaled by `factor` about the centre of its base: the
+    point below the centre of its bounding box, on the plane of its lowest vertex as it
+    lies in the first frame, in the object's frame. An object resting on the floor stays
+    on it; the human's motion is unchanged."""
+    obj = clip.object
+    if factor == 1.0 or obj is None or not obj.has_mesh:
+        return clip
+    v = np.asarray(obj.mesh_vertices, dtype=np.float64)
+    base = object_scale_base(obj)
+    scaled = obj.with_mesh(base + factor * (v - base), obj.mesh_faces, obj.mesh_path)
+    return clip.replace(objects=(scaled, *clip.objects[1:]))
 
 
 def human_scale(clip: HOIClip, robot_height_m: float, config: RetargetConfig) -> float:
@@ -117,10 +149,11 @@ def pelvis_torso_frames(clip: HOIClip) -> tuple[np.ndarray, np.ndarray]:
 
 def _foot_targets(
     clip: HOIClip, s: float, origin_xy: np.ndarray, cfg: RetargetConfig, sole_offset_m: float
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
     fps = clip.fps
-    positions, orientations = {}, {}
+    positions, orientations, weights = {}, {}, {}
     stance_all = np.zeros((clip.num_frames, 2), dtype=bool)
+    feet = []
     for k, side in enumerate(SIDES):
         ankle, toe = clip.role_pos_w(f"{side}_ankle"), clip.role_pos_w(f"{side}_toe")
         clearance = np.minimum(
@@ -132,6 +165,8 @@ def _foot_targets(
         stance = (clearance < cfg.stance_height_m) & (speed < cfg.stance_speed_mps)
         stance = _drop_short(stance, _frames_at(fps, 3))
         stance_all[:, k] = stance
+        feet.append((side, ankle, toe, clearance, center, stance))
+    for k, (side, ankle, toe, clearance, center, stance) in enumerate(feet):
         xy = origin_xy + s * (center[:, :2] - origin_xy)
         fwd = toe[:, :2] - ankle[:, :2]
         yaw = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
@@ -153,18 +188,51 @@ def _foot_targets(
             z[a:b] = 0.0
         xy = lock_w[:, None] * locked_xy + (1 - lock_w[:, None]) * xy
         yaw = lock_w * locked_yaw + (1 - lock_w) * yaw
+        # The swing floor only where the other foot stands: it never makes both float.
+        floor = _swing_floor(stance, cfg.swing_clearance_m, _frames_at(fps, 2))
+        z = np.maximum(z, np.where(stance_all[:, 1 - k], floor, 0.0))
+        weights[f"{side}_foot"] = np.ones(clip.num_frames)
         positions[f"{side}_foot"] = np.column_stack([xy, z + sole_offset_m])
         orientations[f"{side}_foot"] = quat_from_yaw(yaw)
-    return positions, orientations, stance_all
+    return positions, orientations, weights, stance_all
+
+
+def _swing_floor(stance: np.ndarray, clearance_m: float, rise_frames: int) -> np.ndarray:
+    """(T,) the lowest sole height of a foot out of stance: `clearance_m`, reached over
+    `rise_frames` after lift-off and left over as many before touch-down (0 in stance,
+    and everywhere for a foot that is never in stance). A foot leaves the floor before it
+    travels instead of skimming it. Applied only in frames where the other foot is in
+    stance."""
+    t_count = len(stance)
+    if not stance.any() or clearance_m <= 0:
+        return np.zeros(t_count)
+    frames = np.arange(t_count)
+    idx = frames[stance]
+    pos = np.searchsorted(idx, frames)
+    before = np.abs(frames - idx[np.clip(pos - 1, 0, len(idx) - 1)])
+    after = np.abs(idx[np.clip(pos, 0, len(idx) - 1)] - frames)
+    gap = np.minimum(before, after)  # frames to the nearest stance frame
+    return clearance_m * np.clip(gap / max(rise_frames, 1), 0.0, 1.0)
 
 
 def _object_map(
-    clip: HOIClip, s: float, origin_xy: np.ndarray, cfg: RetargetConfig, shape: ConvexShape
+    clip: HOIClip,
+    s: float,
+    origin_xy: np.ndarray,
+    cfg: RetargetConfig,
+    shape: ConvexShape,
+    recorded_shape: ConvexShape | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(object_pos_w (T, 3), object_quat_w (T, 4), handled (T,)) in the robot's world."""
+    """(object_pos_w (T, 3), object_quat_w (T, 4), handled (T,)) in the robot's world.
+
+    `shape` is the object the robot holds; when it is a scaled copy of `recorded_shape`,
+    it is moved away from (or towards) the pelvis by as much as its side facing the
+    pelvis grew (or shrank), so that the body keeps its distance to the object."""
     obj = clip.object
     pos, quat = obj.pos_w, obj.quat_wxyz
-    verts_w_z = (quat_to_mat(quat) @ shape.triangles.reshape(-1, 3).T)[:, 2, :]  # (T, V)
+    rot = quat_to_mat(quat)
+    verts_w = rot @ shape.triangles.reshape(-1, 3).T  # (T, 3, V)
+    verts_w_z = verts_w[:, 2, :]  # (T, V)
     lowest = pos[:, 2] + verts_w_z.min(axis=1)
     lift = np.maximum(lowest, 0.0)
     speed = np.linalg.norm(np.gradient(pos, axis=0), axis=1) * clip.fps
@@ -172,6 +240,13 @@ def _object_map(
     handled = _drop_short(handled, _frames_at(clip.fps, 3))
     pelvis_xy = clip.role_pos_w("pelvis")[:, :2]
     offset = (1.0 - s) * (pos[:, :2] - pelvis_xy)
+    if recorded_shape is not None and recorded_shape is not shape:
+        away = pos[:, :2] - pelvis_xy
+        away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-9)
+        rec_w = rot[:, :2, :] @ recorded_shape.triangles.reshape(-1, 3).T  # (T, 2, V)
+        toward_new = np.max(-np.einsum("td,tdv->tv", away, verts_w[:, :2, :]), axis=1)
+        toward_rec = np.max(-np.einsum("td,tdv->tv", away, rec_w), axis=1)
+        offset = offset + (toward_new - toward_rec)[:, None] * away
     held = np.zeros_like(offset)
     segs = _segments(handled)
     if segs:
@@ -199,12 +274,24 @@ def _hand_targets(
     obj_pos_r: np.ndarray | None,
     obj_quat_r: np.ndarray | None,
     hand_radius_m: float,
+    recorded_shape: ConvexShape | None = None,
+    scale_base_o: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
-    """Targets 'wrist', 'hand_a' (capsule start) and 'hand_b' (capsule end) per side."""
+    """Targets 'wrist', 'hand_a' (capsule start) and 'hand_b' (capsule end) per side.
+
+    How much a hand is in contact comes from the human's whole hand (its nearest joint:
+    wrist, hand or finger) against the object as recorded (`recorded_shape`), so that it
+    depends neither on where the wrist joint sits in a subject's hand nor on a scaled
+    object. The surface targets lie on `shape` (the object the robot holds), nearest the
+    human's wrist and hand joints; for a scaled object those are first scaled with it
+    about `scale_base_o` (a hand on a side stays on that side)."""
     out: dict[str, np.ndarray] = {}
     t = clip.num_frames
     beta = np.zeros((t, 2))
-    dist = None if shape is None else np.zeros((t, 2))
+    dist = None
+    if shape is not None:
+        recorded = shape if recorded_shape is None else recorded_shape
+        dist = human_hand_object_distance(clip, recorded)
     for k, side in enumerate(SIDES):
         wrist = clip.role_pos_w(f"{side}_wrist")
         elbow = clip.role_pos_w(f"{side}_elbow")
@@ -221,16 +308,25 @@ def _hand_targets(
         inv = quat_conj(obj.quat_wxyz)
         wrist_o = quat_apply(inv, wrist - obj.pos_w)
         hand_o = quat_apply(inv, hand - obj.pos_w)
-        sw, dw, nw = shape.closest_points(wrist_o)
+        if scale_base_o is not None:
+            wrist_o = scale_base_o + cfg.object_scale * (wrist_o - scale_base_o)
+            hand_o = scale_base_o + cfg.object_scale * (hand_o - scale_base_o)
+        sw, _, nw = shape.closest_points(wrist_o)
         sh, _, nh = shape.closest_points(hand_o)
         off = hand_radius_m + cfg.hand_surface_margin_m
         a_o = sw + nw * off
         b_o = sh + nh * off
         out[f"{side}_hand_a"] = obj_pos_r + quat_apply(obj_quat_r, a_o)
         out[f"{side}_hand_b"] = obj_pos_r + quat_apply(obj_quat_r, b_o)
-        dist[:, k] = dw
+        dw = dist[:, k]
         b = np.clip((cfg.contact_far_m - dw) / (cfg.contact_far_m - cfg.contact_near_m), 0.0, 1.0)
         beta[:, k] = b * b * (3 - 2 * b)  # smoothstep
+    # Lead and lag: the robot's hand reaches the surface a little before the human's does
+    # and leaves it a little after, so that a smoothed motion is in contact in every frame
+    # the human is.
+    n_lead = _frames_at(clip.fps, cfg.contact_lead_frames)
+    if n_lead > 0:
+        beta = maximum_filter1d(beta, size=2 * n_lead + 1, axis=0, mode="nearest")
     return out, beta, dist
 
 
@@ -259,20 +355,23 @@ def build_targets(
             )
             weights[f"{side}_{role}"] = np.ones(t)
 
-    foot_pos, foot_ori, stance = _foot_targets(clip, s, origin_xy, cfg, sole_offset_m)
+    foot_pos, foot_ori, foot_w, stance = _foot_targets(clip, s, origin_xy, cfg, sole_offset_m)
     positions.update(foot_pos)
     orientations.update(foot_ori)
-    for name in foot_pos:
-        weights[name] = np.ones(t)
+    weights.update(foot_w)
 
-    shape = obj_pos = obj_quat = None
+    shape = recorded = obj_pos = obj_quat = base = None
     handled = np.zeros(t, dtype=bool)
     obj = clip.object
     if obj is not None and obj.has_mesh:
-        shape = ConvexShape.from_vertices(obj.mesh_vertices)
-        obj_pos, obj_quat, handled = _object_map(clip, s, origin_xy, cfg, shape)
+        recorded = hull(obj.mesh_vertices)
+        shape = recorded
+        if cfg.object_scale != 1.0:
+            base = object_scale_base(obj)
+            shape = hull(scale_object(clip, cfg.object_scale).object.mesh_vertices)
+        obj_pos, obj_quat, handled = _object_map(clip, s, origin_xy, cfg, shape, recorded)
     hands, beta, dist = _hand_targets(
-        clip, s, origin_xy, cfg, shape, obj_pos, obj_quat, hand_radius_m
+        clip, s, origin_xy, cfg, shape, obj_pos, obj_quat, hand_radius_m, recorded, base
     )
     for k, side in enumerate(SIDES):
         positions[f"{side}_wrist"] = hands[f"{side}_wrist"]
