@@ -7,10 +7,13 @@ The raw phase is 1 in frames where an effector of the object's kind touches the 
 (default) or `hands='both'` (both hands) decides; for feet either foot counts. It is then debounced so that no phase (run of equal values) is shorter
 than `min_duration_s` (default 0.3 s), i.e. `ceil(min_duration_s * fps)` frames.
 
-Debounce rule (deterministic): while some run is shorter than the minimum, take the
-shortest one (the earliest among equally short ones) and flip its value, which merges
-it into its neighbour(s). Every flip removes at least one run, so it ends; long runs
-are only ever extended. A clip shorter than the minimum stays one run.
+Debounce rule (deterministic): while some interior run (one with a neighbour on both
+sides) is shorter than the minimum, take the shortest one (the earliest among equally
+short ones) and flip its value, which merges it into its neighbours. Every flip removes
+runs, so it ends; long runs are only ever extended. The first and the last run are cut
+by the clip's ends, so their length says nothing about flicker: they are kept (a robot
+that reaches the object 0.2 s into a clip approaches for those 0.2 s, c = 0, instead of
+being told it is in contact from the first frame).
 """
 
 from __future__ import annotations
@@ -69,13 +72,13 @@ def debounce(mask: np.ndarray, min_frames: int) -> np.ndarray:
     out = np.asarray(mask).astype(bool).ravel().copy()
     while True:
         r = runs(out)
-        if len(r) <= 1:
+        if len(r) <= 2:  # no interior run
             return out
-        lengths = [stop - start for _, start, stop in r]
-        k = int(np.argmin(lengths))  # the first of the shortest
+        lengths = [stop - start for _, start, stop in r[1:-1]]
+        k = int(np.argmin(lengths))  # the first of the shortest interior runs
         if lengths[k] >= min_frames:
             return out
-        _, start, stop = r[k]
+        _, start, stop = r[k + 1]
         out[start:stop] = ~out[start:stop]
 
 

@@ -140,9 +140,11 @@ def test_debounce_examples():
     assert debounce(m, 15).all()
     m = np.array([0] * 20 + [1] * 4 + [0] * 2 + [1] * 30, bool)
     assert runs(debounce(m, 5)) == [(0, 0, 20), (1, 20, 56)]
-    m = np.array([1, 1, 0, 0, 0, 0, 0, 0], bool)  # a short first run joins its neighbour
-    assert not debounce(m, 3).any()
-    assert debounce(np.array([0, 1, 0], bool), 5).tolist() == [True, True, True]
+    m = np.array([1, 1, 0, 0, 0, 0, 0, 0], bool)  # a short first run is cut by the clip: kept
+    assert debounce(m, 3).tolist() == m.tolist()
+    assert debounce(np.array([0, 1, 0], bool), 5).tolist() == [False, False, False]
+    m = np.array([0] * 3 + [1] * 20 + [0] * 2 + [1] * 10 + [0] * 4, bool)
+    assert runs(debounce(m, 5)) == [(0, 0, 3), (1, 3, 35), (0, 35, 39)]
     with pytest.raises(ConfigError):
         debounce(m, 0)
 
@@ -158,8 +160,10 @@ def test_debounce_leaves_no_short_run_and_keeps_long_runs():
         out = debounce(mask, min_frames)
         assert out.shape == mask.shape and out.dtype == bool
         r = runs(out)
-        if len(r) > 1:
-            assert min(stop - start for _, start, stop in r) >= min_frames, (trial, r)
+        if len(r) > 2:  # interior runs are at least min_frames long
+            assert min(stop - start for _, start, stop in r[1:-1]) >= min_frames, (trial, r)
+        r_in = runs(mask)  # the first and the last run keep their values where they start
+        assert out[0] == bool(r_in[0][0]) and out[-1] == bool(r_in[-1][0]), trial
         for value, start, stop in runs(mask):
             if stop - start >= min_frames:
                 assert np.all(out[start:stop] == bool(value)), trial

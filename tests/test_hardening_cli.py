@@ -53,7 +53,8 @@ def test_subcommand_help_has_no_broken_looking_text():
         assert proc.returncode == 0, proc.stderr
         texts[name] = text = proc.stdout
         assert "--no-no-" not in text and "(default: )" not in text, name
-        assert "(required)" in text, name
+        # positionals say whether they are needed (`vaic view` takes none with --db)
+        assert ("(optional with --db)" if name == "view" else "(required)") in text, name
     assert "--no-progress" in texts["retarget"] and "--skip-existing" in texts["retarget"]
 
 

@@ -81,7 +81,7 @@ class RetargetCommand:
     """Entry point of the menagerie robot."""
     no_progress: bool = False
     """Hide the progress bars."""
-    object_scale: tuple[float, ...] = ()
+    object_scale: tuple[float, ...] | None = None
     """Object scales to retarget each clip for (e.g. 0.5 0.8 1.2): one motion per scale,
     OUT/<clip>_scale<k>.npz, with the hands on the scaled object's surface."""
     config: RetargetConfig = dataclasses.field(default_factory=_retarget_config)
@@ -163,7 +163,7 @@ def run_retarget(cmd: RetargetCommand) -> int:
     robot = RobotSource(
         menagerie_name=cmd.robot, menagerie_entry=cmd.robot_entry, xml=cmd.robot_xml
     )
-    for k in cmd.object_scale:
+    for k in cmd.object_scale or ():
         if not 0.05 <= k <= 20:
             raise VaicError(f"--object-scale: each scale must lie in [0.05, 20], got {k:g}")
     if cmd.object_scale:

@@ -79,7 +79,7 @@ class EvalCommand:
     max_jobs: int | None = None
     """worker: stop after this many jobs (default: run until interrupted)."""
     exit_when_empty: bool = False
-    """worker: stop when the queue is empty."""
+    """worker: stop when the queue is drained (nothing queued, nothing running)."""
     heartbeat_s: float = 2.0
     """worker: seconds between heartbeats of a running job."""
     stale_s: float = 30.0

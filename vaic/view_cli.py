@@ -24,7 +24,11 @@ class ViewCommand:
     second track, downloads and HTML export). Serves on 127.0.0.1 by default; blocks
     until Ctrl-C. Only files under the given paths are ever read."""
 
-    paths: Annotated[tuple[str, ...], tyro.conf.Positional, tyro.conf.arg(metavar="PATH...")] = ()
+    paths: Annotated[
+        tuple[str, ...],
+        tyro.conf.Positional,
+        tyro.conf.arg(metavar="PATH...", help_behavior_hint="(optional with --db)"),
+    ] = ()
     """Motion files written by `vaic retarget`, folders of them (searched recursively;
     `<clip>.quality.json`, `<clip>.commands.npz` and `<clip>.contacts.npz` are found by
     name), or globs; or `vaic eval run` output folders (results.json inside): their

@@ -49,7 +49,8 @@ class WorkerConfig:
     max_jobs: int | None = None
     """Stop after this many jobs (all slots together); None: run until stopped."""
     exit_when_empty: bool = False
-    """Stop when a claim finds the queue empty."""
+    """Stop when the queue is drained: a claim finds nothing queued and no job is running
+    (a running job may still stop heartbeating and be requeued)."""
 
     def __post_init__(self) -> None:
         if self.concurrency < 1:
@@ -247,7 +248,9 @@ class Worker:
             if claim is None:
                 with self._lock:
                     self.done -= 1
-                if self.cfg.exit_when_empty:
+                if self.cfg.exit_when_empty and not self._retry(
+                    "count", q.count_jobs, self.engine, "running"
+                ):
                     return
                 self._stop.wait(self.cfg.poll_s)
                 continue
