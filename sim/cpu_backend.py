@@ -10,7 +10,10 @@ env one ctrl write and one `mj_step(model, data, nstep=decimation)` (on `num_thr
 threads if asked): the PD law runs in
 MuJoCo's position actuators at every substep (see `sim.scene`), so no Python runs per
 physics substep. Body states are recomputed lazily (`mj_kinematics`, `mj_comPos`,
-`mj_comVel`) on the first body accessor after a step, so they match `qpos` / `qvel`.
+`mj_comVel`) on the first body accessor after a step, so they match `qpos` / `qvel`, and
+only for the envs that changed since (a reset of K envs recomputes K). The whole state lives
+in one preallocated (N, width) float64 buffer (`_buf`, named views into it); `state()` makes
+one float32 copy of it and hands out views of that copy (one conversion per call).
 
 MuJoCo is deterministic on one thread: two backends with the same scene, seed, resets and
 actions hold bit-identical states. The seed drives `self.rng` (for randomized resets and
@@ -79,11 +82,41 @@ class CpuBackend(BackendBase):
         self._jq = self.scene.joint_qpos_adr
         self._act = self.scene.action_joint_ids
         self._act_q = self._jq[self._act]
-        self._qpos = np.zeros((num_envs, m.nq))
-        self._qvel = np.zeros((num_envs, m.nv))
-        self._targets = np.zeros((num_envs, len(self._jq)))
-        self._bodies_fresh = False
-        self._contacts_fresh = False
+        nb, nj = m.nbody - 1, len(self._jq)
+        # one buffer of the whole state, float64, env axis first; the fields are views
+        widths = {
+            "qpos": (m.nq,),
+            "qvel": (m.nv,),
+            "joint_pos": (nj,),
+            "joint_vel": (nj,),
+            "joint_targets": (nj,),
+            "joint_torque": (nj,),
+            "body_pos_w": (nb, 3),
+            "body_quat_w": (nb, 4),
+            "cvel": (nb, 6),
+            "body_lin_vel_w": (nb, 3),
+            "contact_force_w": (nb, 3),
+            "time_s": (),
+        }
+        self._slots: dict[str, tuple[slice, tuple[int, ...]]] = {}
+        start = 0
+        for name, shape in widths.items():
+            size = int(np.prod(shape)) if shape else 1
+            self._slots[name] = (slice(start, start + size), shape)
+            start += size
+        self._buf = np.zeros((num_envs, start))
+        self._qpos = self._view("qpos")
+        self._qvel = self._view("qvel")
+        self._targets = self._view("joint_targets")
+        self._xpos = self._view("body_pos_w")
+        self._xquat = self._view("body_quat_w")
+        self._cvel = self._view("cvel")
+        self._cfrc = self._view("contact_force_w")
+        self._subtree_com = np.zeros((num_envs, nb, 3))
+        self._ncon = np.zeros(num_envs, dtype=np.int64)
+        # envs whose body states / contact forces are older than their qpos / qvel
+        self._bodies_stale = np.ones(num_envs, dtype=bool)
+        self._contacts_stale = np.ones(num_envs, dtype=bool)
         self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
         self._root = m.body_rootid[1:]
         if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
@@ -108,6 +141,21 @@ class CpuBackend(BackendBase):
 
             self.set_dynamics(sample_params(randomization, self.model_info, self.rng, num_envs))
         self.reset()
+
+    def _view(self, name: str, buf: np.ndarray | None = None):
+        """Field `name` of the state buffer `buf` (default `_buf`, numpy or torch), (N, ...)."""
+        buf = self._buf if buf is None else buf
+        sl, shape = self._slots[name]
+        return buf[:, sl].reshape((buf.shape[0], *shape))
+
+    def _mark_stale(self, ids=None) -> None:
+        """Body states and contact forces of envs `ids` (None: all) must be recomputed."""
+        if ids is None:
+            self._bodies_stale[:] = True
+            self._contacts_stale[:] = True
+        else:
+            self._bodies_stale[ids] = True
+            self._contacts_stale[ids] = True
 
     def close(self) -> None:
         """Stop the thread pool (if any)."""
@@ -157,7 +205,7 @@ class CpuBackend(BackendBase):
             apply_params(models[i], params, int(i))
         self.models = models
         self.params = params
-        self._bodies_fresh = self._contacts_fresh = False
+        self._mark_stale(ids)
 
     def apply_push(
         self, env_ids: Sequence[int] | np.ndarray | None, delta_lin_vel_w: np.ndarray
@@ -176,7 +224,7 @@ class CpuBackend(BackendBase):
             d = self.datas[i]
             d.qvel[a : a + 3] += dv[k]
             self._qvel[i] = d.qvel
-        self._bodies_fresh = self._contacts_fresh = False
+        self._mark_stale(ids)
 
     # -- reset and step -------------------------------------------------------------
 
@@ -218,7 +266,7 @@ class CpuBackend(BackendBase):
             mujoco.mj_forward(mi, d)
             self._qpos[i] = d.qpos
             self._qvel[i] = d.qvel
-        self._bodies_fresh = self._contacts_fresh = False
+        self._mark_stale(ids)
 
     def step(self, actions: np.ndarray) -> None:
         """One policy step (decimation physics substeps) with `actions` (N, A): joint
@@ -250,7 +298,7 @@ class CpuBackend(BackendBase):
         else:
             for _ in self._pool.map(self._advance_envs, self._chunks):
                 pass
-        self._bodies_fresh = self._contacts_fresh = False
+        self._mark_stale()
 
     def _advance_envs(self, ids: np.ndarray) -> None:
         models, n, datas = self.models, self.decimation, self.datas
@@ -296,24 +344,27 @@ class CpuBackend(BackendBase):
         return np.array([d.time for d in self.datas])
 
     def _refresh_bodies(self) -> None:
-        if self._bodies_fresh:
+        ids = np.flatnonzero(self._bodies_stale)
+        if not ids.size:
             return
-        m = self.model
-        nb = m.nbody - 1
-        self._xpos = np.empty((self.num_envs, nb, 3))
-        self._xquat = np.empty((self.num_envs, nb, 4))
-        self._cvel = np.empty((self.num_envs, nb, 6))
-        self._subtree_com = np.empty((self.num_envs, nb, 3))
-        for i, d in enumerate(self.datas):
-            mi = self.models[i]
-            mujoco.mj_kinematics(mi, d)
-            mujoco.mj_comPos(mi, d)
-            mujoco.mj_comVel(mi, d)
-            self._xpos[i] = d.xpos[1:]
-            self._xquat[i] = d.xquat[1:]
-            self._cvel[i] = d.cvel[1:]
-            self._subtree_com[i] = d.subtree_com[self._root]
-        self._bodies_fresh = True
+        xpos, xquat, cvel, com, root = (
+            self._xpos,
+            self._xquat,
+            self._cvel,
+            self._subtree_com,
+            self._root,
+        )
+        kin, com_pos, com_vel = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel
+        for i in ids.tolist():
+            d, mi = self.datas[i], self.models[i]
+            kin(mi, d)
+            com_pos(mi, d)
+            com_vel(mi, d)
+            xpos[i] = d.xpos[1:]
+            xquat[i] = d.xquat[1:]
+            cvel[i] = d.cvel[1:]
+            com[i] = d.subtree_com[root]
+        self._bodies_stale[ids] = False
 
     @property
     def body_pos_w(self) -> np.ndarray:
@@ -341,17 +392,17 @@ class CpuBackend(BackendBase):
         return self._cvel[..., 3:] + np.cross(w, self._xpos - self._subtree_com)
 
     def _refresh_contacts(self) -> None:
-        if self._contacts_fresh:
-            return
         self._refresh_bodies()
-        m = self.model
-        self._cfrc = np.empty((self.num_envs, m.nbody - 1, 3))
-        self._ncon = np.empty(self.num_envs, dtype=np.int64)
-        for i, d in enumerate(self.datas):
-            mujoco.mj_rnePostConstraint(self.models[i], d)
-            self._cfrc[i] = d.cfrc_ext[1:, 3:]
-            self._ncon[i] = d.ncon
-        self._contacts_fresh = True
+        ids = np.flatnonzero(self._contacts_stale)
+        if not ids.size:
+            return
+        cfrc, ncon, post = self._cfrc, self._ncon, mujoco.mj_rnePostConstraint
+        for i in ids.tolist():
+            d = self.datas[i]
+            post(self.models[i], d)
+            cfrc[i] = d.cfrc_ext[1:, 3:]
+            ncon[i] = d.ncon
+        self._contacts_stale[ids] = False
 
     @property
     def contact_force_w(self) -> np.ndarray:
@@ -376,25 +427,38 @@ class CpuBackend(BackendBase):
         env, rendered in the env's own model."""
         return CpuDepthCamera(self, cfg, seed)
 
+    def _fill(self) -> np.ndarray:
+        """Bring every field of the state buffer up to date; the buffer (N, width)."""
+        self._refresh_contacts()
+        v = self._view
+        v("joint_pos")[:] = self._qpos[:, self._jq]
+        v("joint_vel")[:] = self._qvel[:, self.scene.joint_dof_adr]
+        torque, time_s = v("joint_torque"), self._buf[:, self._slots["time_s"][0]]
+        for i, d in enumerate(self.datas):
+            torque[i] = d.actuator_force
+            time_s[i] = d.time
+        w = self._cvel[..., :3]
+        v("body_lin_vel_w")[:] = self._cvel[..., 3:] + np.cross(w, self._xpos - self._subtree_com)
+        return self._buf
+
     def state(self, dtype: torch.dtype = torch.float32) -> SimState:
-        """The batched state as torch tensors on the CPU (`sim.state.SimState`)."""
-
-        def t(a: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.ascontiguousarray(a)).to(dtype)
-
+        """The batched state as torch tensors on the CPU (`sim.state.SimState`): views of
+        one fresh `dtype` copy of the state buffer (later steps do not change it)."""
+        t = torch.from_numpy(self._fill()).to(dtype, copy=True)
+        v = self._view
         return SimState(
-            qpos=t(self._qpos),
-            qvel=t(self._qvel),
-            joint_pos=t(self._qpos[:, self._jq]),
-            joint_vel=t(self._qvel[:, self.scene.joint_dof_adr]),
-            joint_targets=t(self._targets),
-            joint_torque=t(self.joint_torque),
-            body_pos_w=t(self.body_pos_w),
-            body_quat_w=t(self.body_quat_w),
-            body_lin_vel_w=t(self.body_lin_vel_w),
-            body_ang_vel_w=t(self.body_ang_vel_w),
-            contact_force_w=t(self.contact_force_w),
-            time_s=t(self.time_s),
+            qpos=v("qpos", t),
+            qvel=v("qvel", t),
+            joint_pos=v("joint_pos", t),
+            joint_vel=v("joint_vel", t),
+            joint_targets=v("joint_targets", t),
+            joint_torque=v("joint_torque", t),
+            body_pos_w=v("body_pos_w", t),
+            body_quat_w=v("body_quat_w", t),
+            body_lin_vel_w=v("body_lin_vel_w", t),
+            body_ang_vel_w=v("cvel", t)[..., :3],
+            contact_force_w=v("contact_force_w", t),
+            time_s=t[:, self._slots["time_s"][0]].reshape(-1),
         )
 
 
