@@ -464,6 +464,34 @@ def compute_rewards(
     return total, weighted
 
 
+def compute_rewards_stacked(
+    terms: dict[str, Tensor], weights: RewardWeights
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """`compute_rewards` in a few torch ops: the terms stacked (T, N), weighted by one
+    multiply, summed by one reduction (the same values up to float rounding of the sum).
+    The weighted dict's values are rows of one (T, N) tensor."""
+    names = tuple(terms)
+    w = _weight_vector(weights, names)
+    values = torch.stack([terms[k] for k in names])
+    weighted = values * w.to(dtype=values.dtype, device=values.device)[:, None]
+    return weighted.sum(0), dict(zip(names, weighted.unbind(0), strict=True))
+
+
+_WEIGHT_VECTORS: dict[tuple, Tensor] = {}
+
+
+def _weight_vector(weights: RewardWeights, names: tuple[str, ...]) -> Tensor:
+    key = (weights, names)
+    if key not in _WEIGHT_VECTORS:
+        bad = [k for k in names if k not in REWARD_TERMS]
+        if bad or not names:
+            raise ConfigError(
+                f"unknown reward terms {bad} (or none given); valid terms: {', '.join(REWARD_TERMS)}"
+            )
+        _WEIGHT_VECTORS[key] = torch.tensor([float(getattr(weights, k)) for k in names])
+    return _WEIGHT_VECTORS[key]
+
+
 def reward_table(weights: RewardWeights, params: RewardParams) -> dict[str, dict]:
     """{term: {"weight", "paper_weight", "section", "params"}} for `vaic sim config`."""
     used = {

@@ -38,12 +38,13 @@ from torch import Tensor
 from commands.stream import POLICY_FPS
 from hoidata.errors import ConfigError
 from hoidata.objects.library import ObjectAsset, build_object, load_object
-from hoidata.rotations_torch import quat_apply, quat_apply_inverse, quat_to_matrix
+from hoidata.rotations_torch import quat_apply_inverse
 from sim import observations as obs_terms
 from sim import rewards as rw
 from sim import terminations as term
 from sim.backend import Backend
 from sim.depth import DepthCameraConfig
+from sim.frames import RootFrame, rot6d_of, tilt_from_gravity
 from sim.randomization import (
     GRAVITY_M_S2,
     ActionDelay,
@@ -59,6 +60,41 @@ from sim.terrain import TerrainConfig, terrain_height_torch
 
 #: The effector bodies of contact observations and rewards (`commands.contacts.EFFECTORS`).
 EFFECTOR_BODIES = (*HAND_BODIES, *FOOT_BODIES)
+
+
+@dataclasses.dataclass(frozen=True)
+class _StepFrames:
+    """What every term of one `SimState` reads, computed once (`TrackingEnv._frames`)."""
+
+    state: object
+    """The `SimState` these are of."""
+    root: RootFrame
+    body_pos_w: Tensor
+    body_lin_vel_w: Tensor
+    body_ang_vel_w: Tensor
+    obj: RootFrame | None
+    """The object's frame (None without an object)."""
+
+
+def _heading_points_w(root_pos_w: Tensor, heading_xy: Tensor, points_b: Tensor) -> Tensor:
+    """`observations.heading_points_w` with the root's heading direction given."""
+    fwd = heading_xy / torch.linalg.vector_norm(heading_xy, dim=-1, keepdim=True).clamp(min=1e-9)
+    c, s = fwd[:, 0:1], fwd[:, 1:2]
+    px, py = points_b[None, :, 0], points_b[None, :, 1]
+    return torch.stack(
+        [root_pos_w[:, 0:1] + c * px - s * py, root_pos_w[:, 1:2] + s * px + c * py], -1
+    )
+
+
+def _lin_vel(root_lin_vel_w: Tensor, heading_xy: Tensor, cmd: Tensor, sigma: float) -> Tensor:
+    """`rewards.lin_vel` with the root's heading direction given (its x axis' world xy)."""
+    h = heading_xy / torch.sqrt(
+        torch.clamp((heading_xy * heading_xy).sum(-1, keepdim=True), min=1e-24)
+    )
+    c, s = h[:, 0], h[:, 1]
+    vx, vy = root_lin_vel_w[:, 0], root_lin_vel_w[:, 1]
+    err = torch.stack([c * vx + s * vy, -s * vx + c * vy], dim=-1) - cmd
+    return rw.kernel((err * err).sum(-1), sigma)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -377,6 +413,8 @@ class TrackingEnv:
         self._scan_b = obs_terms.height_scan_points_b(*cfg.height_scan_m).to(dev)
         self._future = torch.tensor(cfg.future_steps, device=dev)
         self._last_terminations: dict[str, Tensor] = {}
+        self._frames_cache: _StepFrames | None = None
+        self._ref_frames_cache: tuple[dict, tuple[RootFrame, RootFrame | None]] | None = None
         if asset is not None:
             tpl = asset.template()[: cfg.template_points]
             self._template_o = torch.tensor(tpl, dtype=torch.float32, device=dev)
@@ -409,7 +447,9 @@ class TrackingEnv:
         self._hist = torch.zeros((n, cfg.history_steps, self._proprio_dim), device=dev)
         self._student_hist = torch.zeros_like(self._hist)
         self._air_time = torch.zeros((n, 2), device=dev)
-        self._episode_sums: dict[str, Tensor] = {}
+        self._episode_sum: Tensor | None = None
+        """(T, N) each reward term's (weighted) sum over the running episodes."""
+        self._episode_names: tuple[str, ...] = ()
         dims = obs_terms.ObsDims(
             num_joints=j,
             num_actions=a,
@@ -518,12 +558,19 @@ class TrackingEnv:
         reward, weighted = self._rewards(state, ref, actions, terminated)
         self.last_actions = torch.roll(self.last_actions, 1, dims=1)
         self.last_actions[:, 0] = actions
-        for k, v in weighted.items():
-            self._episode_sums[k] = self._episode_sums.get(k, torch.zeros_like(v)) + v
+        names = tuple(weighted)
+        stacked = torch.stack(list(weighted.values()))  # (T, N)
+        if self._episode_sum is None:
+            self._episode_names = names
+            self._episode_sum = torch.zeros_like(stacked)
+        self._episode_sum += stacked
         done = terminated | time_outs
-        log = {f"/reward/{k}": v.mean() for k, v in weighted.items()}
-        for k, v in self._last_terminations.items():
-            log[f"/termination/{k}"] = v.float().mean()
+        means = stacked.mean(1).unbind(0)
+        log = {f"/reward/{k}": v for k, v in zip(names, means, strict=True)}
+        reasons = self._last_terminations
+        fractions = torch.stack(list(reasons.values())).float().mean(1).unbind(0)
+        for k, v in zip(reasons, fractions, strict=True):
+            log[f"/termination/{k}"] = v
         extras: dict = {
             "time_outs": time_outs,
             "log": log,
@@ -533,7 +580,8 @@ class TrackingEnv:
         }
         done_ids = torch.nonzero(done).reshape(-1)
         if done_ids.numel():
-            ep = {f"/episode_reward/{k}": v[done_ids].mean() for k, v in self._episode_sums.items()}
+            sums = self._episode_sum[:, done_ids].mean(1).unbind(0)
+            ep = {f"/episode_reward/{k}": v for k, v in zip(self._episode_names, sums, strict=True)}
             ep["/episode_length"] = self.episode_length_buf[done_ids].float().mean()
             extras["episode"] = ep | log
             extras["episode_length"] = ep["/episode_length"]
@@ -675,8 +723,8 @@ class TrackingEnv:
         self.motion[ids] = motion
         self.frame[ids] = frame
         self.episode_length_buf[ids] = 0
-        for v in self._episode_sums.values():
-            v[ids] = 0.0
+        if self._episode_sum is not None:
+            self._episode_sum[:, ids] = 0.0
         ref = self._ref(frame, motion)
         qpos, qvel = self.reference_state(ref)
         self.backend.reset(
@@ -705,38 +753,59 @@ class TrackingEnv:
     def _state(self):
         return self.backend.state()
 
-    def _object_pose(self, s) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        o = self._object_body
-        dev = self.device
-        return (
-            s.body_pos_w[:, o].to(dev),
-            s.body_quat_w[:, o].to(dev),
-            s.body_lin_vel_w[:, o].to(dev),
-            s.body_ang_vel_w[:, o].to(dev),
-        )
-
     def _has_object(self, ref: dict[str, Tensor]) -> bool:
         return self._object_body is not None and "object_pos_w" in ref
 
     # -- terminations ------------------------------------------------------------------
 
-    def _terminated(self, s, ref: dict[str, Tensor]) -> Tensor:
+    def _frames(self, s) -> _StepFrames:
+        """The quantities of state `s` every term reads (computed once per state)."""
+        if self._frames_cache is not None and self._frames_cache.state is s:
+            return self._frames_cache
         dev = self.device
-        root_pos, root_quat = s.body_pos_w[:, 0].to(dev), s.body_quat_w[:, 0].to(dev)
-        out = term.fell(
-            root_pos,
-            root_quat,
-            ref["root_pos_w"],
-            ref["root_quat_w"],
-            self.cfg.fall_height_error_m,
-            self.cfg.fall_tilt_rad,
+        body_pos = s.body_pos_w.to(dev)
+        body_quat = s.body_quat_w.to(dev)
+        root = RootFrame.of(body_pos[:, 0], body_quat[:, 0])
+        obj = None
+        if self._object_body is not None:
+            o = self._object_body
+            obj = RootFrame.of(body_pos[:, o], body_quat[:, o])
+        f = _StepFrames(
+            state=s,
+            root=root,
+            body_pos_w=body_pos,
+            body_lin_vel_w=s.body_lin_vel_w.to(dev),
+            body_ang_vel_w=s.body_ang_vel_w.to(dev),
+            obj=obj,
         )
+        self._frames_cache = f
+        return f
+
+    def _ref_frames(self, ref: dict[str, Tensor]) -> tuple[RootFrame, RootFrame | None]:
+        """The reference root (and object) frames of `ref` (cached on the dict)."""
+        cached = self._ref_frames_cache
+        if cached is not None and cached[0] is ref:
+            return cached[1]
+        obj = None
+        if "object_pos_w" in ref:
+            obj = RootFrame.of(ref["object_pos_w"], ref["object_quat_w"])
+        frames = (RootFrame.of(ref["root_pos_w"], ref["root_quat_w"]), obj)
+        self._ref_frames_cache = (ref, frames)
+        return frames
+
+    def _terminated(self, s, ref: dict[str, Tensor]) -> Tensor:
+        f = self._frames(s)
+        root = f.root
+        ref_root, _ = self._ref_frames(ref)
+        # term.fell on the shared rotation matrices (tests/test_frames.py)
+        dz = torch.abs(root.pos_w[:, 2] - ref_root.pos_w[:, 2])
+        tilt = tilt_from_gravity(root.gravity, ref_root.gravity)
+        out = (dz > self.cfg.fall_height_error_m) | (tilt > self.cfg.fall_tilt_rad)
         terms = {"fell": out, "object_lost": torch.zeros_like(out)}
         if self._has_object(ref):
             # c_t = 1 while any effector of the object's kind holds it (hands or feet)
-            op, _, _, _ = self._object_pose(s)
-            obj_b = quat_apply_inverse(root_quat, op - root_pos)
-            ref_b = quat_apply_inverse(ref["root_quat_w"], ref["object_pos_w"] - ref["root_pos_w"])
+            obj_b = root.points(f.obj.pos_w[:, None])[:, 0]
+            ref_b = ref_root.points(ref["object_pos_w"][:, None])[:, 0]
             terms["object_lost"] = term.object_lost(
                 obj_b, ref_b, ref["contact_phase"], self.cfg.object_lost_m
             )
@@ -745,19 +814,14 @@ class TrackingEnv:
 
     # -- rewards -----------------------------------------------------------------------
 
-    def _contact_targets_w(self, op: Tensor, oq: Tensor, ref: dict[str, Tensor]) -> Tensor:
-        """(N, E, 3) the reference effector positions carried onto the actual object."""
-        return obs_terms.object_fixed_points_w(
-            op, oq, ref["object_pos_w"], ref["object_quat_w"], ref["effector_pos_w"]
-        )
-
     def _rewards(self, s, ref, actions: Tensor, terminated: Tensor):
         dev, p = self.device, self.cfg.reward_params
-        root_pos, root_quat = s.body_pos_w[:, 0].to(dev), s.body_quat_w[:, 0].to(dev)
-        root_lin = s.body_lin_vel_w[:, 0].to(dev)
-        root_ang = s.body_ang_vel_w[:, 0].to(dev)
+        f = self._frames(s)
+        root, body_pos = f.root, f.body_pos_w
+        root_pos, root_quat = root.pos_w, root.quat_w
+        root_lin = f.body_lin_vel_w[:, 0]
+        root_ang = f.body_ang_vel_w[:, 0]
         q, qd = s.joint_pos.to(dev), s.joint_vel.to(dev)
-        body_pos = s.body_pos_w.to(dev)
         forces = s.contact_force_w.to(dev)
         foot_force = forces[:, self._feet]
         foot_contact = foot_force[..., 2] > p.foot_contact_force_n
@@ -766,26 +830,28 @@ class TrackingEnv:
         cmd = ref["command_v"]
 
         rp, rq = ref["root_pos_w"], ref["root_quat_w"]
+        ref_root, ref_obj = self._ref_frames(ref)
         # every tracked body in its own root frame, one rotation each (matrices: one matmul)
-        rot = quat_to_matrix(root_quat)
-        rot_ref = quat_to_matrix(rq)
-        body_b = (body_pos[:, self._body_sim] - root_pos[:, None]) @ rot
-        ref_b = (ref["body_pos_w"][:, self._body_ref] - rp[:, None]) @ rot_ref
+        body_b = root.points(body_pos[:, self._body_sim])
+        ref_b = ref_root.points(ref["body_pos_w"][:, self._body_ref])
         nu = self._n_upper
         tau_pd = self._kp * (s.joint_targets.to(dev) - q) - self._kd * qd
         terms = {
-            "lin_vel": rw.lin_vel(root_lin, root_quat, cmd[:, :2], p.sigma_lin_vel),
+            "lin_vel": _lin_vel(root_lin, root.heading_xy, cmd[:, :2], p.sigma_lin_vel),
             "yaw_vel": rw.yaw_vel(root_ang, cmd[:, 2], p.sigma_yaw_vel),
         }
         if self._has_object(ref):
-            op, oq, _, _ = self._object_pose(s)
-            terms["object_pos"] = rw.object_pos(op, ref["object_pos_w"], p.sigma_pos)
-            terms["object_ori"] = rw.object_ori(oq, ref["object_quat_w"], p.sigma_ori)
+            obj = f.obj
+            terms["object_pos"] = rw.object_pos(obj.pos_w, ref["object_pos_w"], p.sigma_pos)
+            terms["object_ori"] = rw.object_ori(obj.quat_w, ref["object_quat_w"], p.sigma_ori)
+            # the reference contact points carried onto the actual object
+            local = ref_obj.points(ref["effector_pos_w"])
+            targets = local @ obj.rot.transpose(-1, -2) + obj.pos_w[:, None]
             terms["phase_contact"] = rw.phase_contact(
                 ref["contact_phase"],
                 ref["effector_contact"],
                 body_pos[:, self._effectors],
-                self._contact_targets_w(op, oq, ref),
+                targets,
                 forces[:, self._effectors],
                 p.sigma_contact_pos,
                 p.contact_force_n,
@@ -806,7 +872,7 @@ class TrackingEnv:
                 p.sigma_air_time,
                 p.air_time_command_mps,
             ),
-            "feet_slip": rw.feet_slip(s.body_lin_vel_w[:, self._feet].to(dev), foot_contact),
+            "feet_slip": rw.feet_slip(f.body_lin_vel_w[:, self._feet], foot_contact),
             "feet_contact": rw.feet_contact(
                 foot_contact, ref["foot_contact"], p.sigma_feet_contact
             ),
@@ -819,12 +885,7 @@ class TrackingEnv:
             "survival": rw.survival(terminated),
         }
         self._air_time = rw.update_air_time(self._air_time, foot_contact, self.step_dt_s)
-        return rw.compute_rewards(terms, self.cfg.rewards)
-
-    def _object_points_w(self, object_pos_w: Tensor, object_quat_w: Tensor) -> Tensor:
-        """(N, P, 3) the template points of each env's (scaled) object, world."""
-        q = object_quat_w[:, None, :].expand(-1, self._template_o.shape[0], -1)
-        return quat_apply(q, self._template_env) + object_pos_w[:, None, :]
+        return rw.compute_rewards_stacked(terms, self.cfg.rewards)
 
     # -- observations ------------------------------------------------------------------
 
@@ -836,13 +897,14 @@ class TrackingEnv:
         reference at the current frames, when the caller has it."""
         cfg, dev = self.cfg, self.device
         n = self.num_envs
-        root_pos, root_quat = s.body_pos_w[:, 0].to(dev), s.body_quat_w[:, 0].to(dev)
-        root_lin = s.body_lin_vel_w[:, 0].to(dev)
-        root_ang = s.body_ang_vel_w[:, 0].to(dev)
+        f = self._frames(s)
+        root = f.root
+        root_pos, rot = root.pos_w, root.rot
         joint_pos, joint_vel = s.joint_pos.to(dev), s.joint_vel.to(dev)
         joint_pos = joint_pos + self._joint_offset
         noise = self._noise
-        proprio = obs_terms.proprioception(joint_pos, joint_vel, root_quat, self._default_joint_pos)
+        # obs_terms.proprioception on the shared rotation (tests/test_frames.py)
+        proprio = torch.cat([joint_pos - self._default_joint_pos, joint_vel, root.gravity], -1)
         noisy = obs_terms.gaussian_noise(proprio, noise["student", "proprio_history"], self._gen)
         if advance:
             self._hist = torch.roll(self._hist, 1, dims=1)
@@ -855,64 +917,68 @@ class TrackingEnv:
         ref = self._ref(self.frame) if ref is None else ref
         fut = self._ref(self.frame[:, None] + self._future[None], fields=self._FUTURE_FIELDS)
         phase = self.frame.float() / (self.lib.lengths[self.motion] - 1).clamp(min=1).float()
-        root_vel_b = obs_terms.root_velocity_b(root_quat, root_lin, root_ang)
-        rot = quat_to_matrix(root_quat)  # root -> world; row vectors v_w @ rot are v_b
-
-        def to_root(points_w: Tensor) -> Tensor:  # (N, K, 3) world points -> (N, 3K) root
-            return ((points_w - root_pos[:, None]) @ rot).reshape(n, -1)
-
-        def axes_root(v_w: Tensor) -> Tensor:  # (N, K, 3) world vectors -> (N, 3K) root axes
-            return (v_w @ rot).reshape(n, -1)
-
         robot = self._robot_bodies
+        # the root's and every robot body's [linear, angular] velocity in the root frame
+        vel_b = root.axes(
+            torch.stack([f.body_lin_vel_w[:, robot], f.body_ang_vel_w[:, robot]], 2)  # (N, B, 2, 3)
+        )
+        root_vel_b = root.axes(torch.stack([f.body_lin_vel_w[:, 0], f.body_ang_vel_w[:, 0]], 1))
+        root_vel_b = root_vel_b.reshape(n, 6)
         k, e = len(cfg.future_steps), len(EFFECTOR_BODIES)
+        # the future reference roots in the current root frame (obs_terms.future_reference)
+        fut_rot = (
+            rot.transpose(-1, -2)[:, None] @ RootFrame.of(fut["root_pos_w"], fut["root_quat_w"]).rot
+        )  # (N, K, 3, 3)
+        reference = torch.cat(
+            [
+                root.points(fut["root_pos_w"]),
+                rot6d_of(fut_rot),
+                root.axes(fut["root_lin_vel_w"]),
+                fut["joint_pos"],
+            ],
+            -1,
+        ).reshape(n, -1)
         if self._has_object(ref):
-            op, oq, ov, ow = self._object_pose(s)
-            obj = obs_terms.object_state_b(root_pos, root_quat, op, oq, ov, ow)
-            points = to_root(self._object_points_w(op, oq))
-            # future reference contacts carried onto the object as it is now
-            q_now = oq[:, None, :].expand(-1, k, -1).reshape(n * k, 4)
-            p_now = op[:, None, :].expand(-1, k, -1).reshape(n * k, 3)
-            targets = obs_terms.object_fixed_points_w(
-                p_now,
-                q_now,
-                fut["object_pos_w"].reshape(n * k, 3),
-                fut["object_quat_w"].reshape(n * k, 4),
-                fut["effector_pos_w"].reshape(n * k, e, 3),
-            ).reshape(n, k * e, 3)
+            o = f.obj
+            # obs_terms.object_state_b: R_b = R_root^T R_obj
+            rel = rot.transpose(-1, -2) @ o.rot
+            pos_b = root.points(o.pos_w[:, None])[:, 0]
+            obj_vel_b = root.axes(
+                torch.stack(
+                    [
+                        f.body_lin_vel_w[:, self._object_body],
+                        f.body_ang_vel_w[:, self._object_body],
+                    ],
+                    1,
+                )
+            ).reshape(n, 6)
+            obj = torch.cat([pos_b, rot6d_of(rel), obj_vel_b], -1)
+            rel_t = rel.transpose(-1, -2)
+            points = (self._template_env @ rel_t + pos_b[:, None]).reshape(n, -1)
+            # future reference contacts carried onto the object as it is now, in the root frame
+            fut_obj_rot = RootFrame.of(fut["object_pos_w"], fut["object_quat_w"]).rot
+            local = (fut["effector_pos_w"] - fut["object_pos_w"][:, :, None]) @ fut_obj_rot
+            targets_b = local.reshape(n, k * e, 3) @ rel_t + pos_b[:, None]
         else:
             obj = torch.zeros((n, 15), device=dev)
             points = torch.zeros((n, 3 * self._template_o.shape[0]), device=dev)
-            targets = fut["effector_pos_w"].reshape(n, k * e, 3)
-        scan_xy = obs_terms.heading_points_w(root_pos, root_quat, self._scan_b)
+            targets_b = root.points(fut["effector_pos_w"].reshape(n, k * e, 3))
+        scan_xy = _heading_points_w(root_pos, root.heading_xy, self._scan_b)
         scan = root_pos[:, 2:3] - terrain_height_torch(self.terrain, scan_xy)
         forces = s.contact_force_w[:, self._effectors].to(dev)
         values = {
             "teacher": {
                 "proprio_history": self._hist.reshape(n, -1),
                 "root_velocity": root_vel_b,
-                "body_velocity": torch.cat(
-                    [
-                        s.body_lin_vel_w[:, robot].to(dev) @ rot,
-                        s.body_ang_vel_w[:, robot].to(dev) @ rot,
-                    ],
-                    -1,
-                ).reshape(n, -1),
-                "reference": obs_terms.future_reference(
-                    root_pos,
-                    root_quat,
-                    fut["root_pos_w"],
-                    fut["root_quat_w"],
-                    fut["root_lin_vel_w"],
-                    fut["joint_pos"],
-                ),
+                "body_velocity": vel_b.reshape(n, -1),
+                "reference": reference,
                 "motion_phase": phase[:, None],
                 "object_state": obs_terms.gaussian_noise(
                     obj, noise["teacher", "object_state"], self._gen
                 ),
                 "object_points": points,
                 "contact_positions": obs_terms.gaussian_noise(
-                    to_root(targets),
+                    targets_b.reshape(n, -1),
                     noise["teacher", "contact_positions"],
                     self._gen,
                 ),
@@ -920,8 +986,8 @@ class TrackingEnv:
                 "contact_phase": ref["contact_phase"][:, None],
                 "applied_actions": self._applied,
                 "joint_torques": s.joint_torque.to(dev),
-                "effector_forces": axes_root(forces),
-                "push_velocity": axes_root(self._push_dv[:, None]),
+                "effector_forces": root.axes(forces).reshape(n, -1),
+                "push_velocity": root.axes(self._push_dv),
                 "height_scan": scan,
                 "dynamics": self._dynamics,
             },
