@@ -493,6 +493,13 @@ class TrackingEnv:
         return self.episode_length_buf
 
     @property
+    def episode_sums(self) -> dict[str, Tensor]:
+        """{reward term: (N,) its weighted sum over each env's running episode} (views)."""
+        if self._episode_sum is None:
+            return {}
+        return dict(zip(self._episode_names, self._episode_sum.unbind(0), strict=True))
+
+    @property
     def obs_shapes(self) -> dict[str, tuple[int, ...]]:
         """Shape of each observation group, env axis first."""
         return {k: tuple(v.shape) for k, v in self.obs.items()}

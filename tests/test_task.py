@@ -407,7 +407,7 @@ def test_fall_on_the_last_frame_and_episode_sums_after_reset(task_cfg, reference
         for _ in range(3):
             e.step(torch.zeros(2, 23))
         e.reset()  # a reset ends the episodes: their reward sums restart
-        assert all((v == 0).all() for v in e._episode_sums.values())
+        assert e.episode_sums and all((v == 0).all() for v in e.episode_sums.values())
         e.frame[:] = reference.num_frames - 2  # one step reaches the clip's end
         qpos = e.backend.qpos
         qpos[0, 2] -= 0.4  # env 0 falls on the last frame
