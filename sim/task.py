@@ -647,6 +647,20 @@ class TrackingEnv:
         "object_quat_w",
     )
 
+    #: The reference fields a reset reads (`reference_state`).
+    _RESET_FIELDS = (
+        "joint_pos",
+        "joint_vel",
+        "root_pos_w",
+        "root_quat_w",
+        "root_lin_vel_w",
+        "root_ang_vel_w",
+        "object_pos_w",
+        "object_quat_w",
+        "object_lin_vel_w",
+        "object_ang_vel_w",
+    )
+
     def _ref(
         self, frame: Tensor, motion: Tensor | None = None, fields: tuple[str, ...] | None = None
     ) -> dict[str, Tensor]:
@@ -666,7 +680,7 @@ class TrackingEnv:
             "root_quat_w": lambda: lib.body_quat_w[g, 0],
             "root_lin_vel_w": lambda: lib.body_lin_vel_w[g, 0],
             "root_ang_vel_w": lambda: lib.body_ang_vel_w[g, 0],
-            "effector_pos_w": lambda: lib.body_pos_w[g][..., self._ref_effectors, :],
+            "effector_pos_w": lambda: lib.body_pos_w[g[..., None], self._ref_effectors],
             "command_v": lambda: lib.command_v[g],
             "contact_phase": lambda: lib.contact_phase[g],
             "foot_contact": lambda: lib.foot_contact[g],
@@ -732,7 +746,7 @@ class TrackingEnv:
         self.episode_length_buf[ids] = 0
         if self._episode_sum is not None:
             self._episode_sum[:, ids] = 0.0
-        ref = self._ref(frame, motion)
+        ref = self._ref(frame, motion, fields=self._RESET_FIELDS)
         qpos, qvel = self.reference_state(ref)
         self.backend.reset(
             self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel)
