@@ -266,7 +266,8 @@ class CpuBackend(BackendBase):
             mujoco.mj_forward(mi, d)
             self._qpos[i] = d.qpos
             self._qvel[i] = d.qvel
-        self._mark_stale(ids)
+            self._take_bodies(i, d)  # mj_forward computed them (what _refresh_bodies would)
+        self._contacts_stale[ids] = True
 
     def step(self, actions: np.ndarray) -> None:
         """One policy step (decimation physics substeps) with `actions` (N, A): joint
@@ -365,6 +366,14 @@ class CpuBackend(BackendBase):
             cvel[i] = d.cvel[1:]
             com[i] = d.subtree_com[root]
         self._bodies_stale[ids] = False
+
+    def _take_bodies(self, i: int, d: mujoco.MjData) -> None:
+        """Env `i`'s body states from its data, fresh after `mj_forward`."""
+        self._xpos[i] = d.xpos[1:]
+        self._xquat[i] = d.xquat[1:]
+        self._cvel[i] = d.cvel[1:]
+        self._subtree_com[i] = d.subtree_com[self._root]
+        self._bodies_stale[i] = False
 
     @property
     def body_pos_w(self) -> np.ndarray:
