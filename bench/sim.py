@@ -29,7 +29,8 @@ Rows, for each number of envs N (docs/sim.md, "Benchmark"):
 The backend rows run `--steps` policy steps, best of `--repeat` (ours and the bare loop
 interleaved); the depth and task rows
 (slow) run max(`--task-steps`, ceil(320 / N)) steps after a 3-step warm-up, best of
-`--task-repeat` (default 1). Everything runs on one thread (BLAS and torch included) unless
+`--task-repeat` (default 1); each `TrackingEnv.step, no depth` run is followed by the bare
+replay of that run (best of `--repeat`), and the rows report the pair of the fastest task run. Everything runs on one thread (BLAS and torch included) unless
 stated. Steps/s are environment (policy) steps per second, N x steps / stepping seconds.
 The exit status is 0 when `CpuBackend.step` reaches >= 70% of the bare loop for every N
 (the issue's target).
@@ -318,18 +319,24 @@ def bench_task(
                 cfg = TaskConfig(motions=(motion,), cache_dir=Path(tmp), depth=cam)
                 env = TrackingEnv(cfg, num_envs, seed=0)
                 run_task(env, WARMUP_STEPS, seed=1)
-                best, rec = math.inf, None
+                scene = env.backend.scene
+                datas = [mujoco.MjData(scene.model) for _ in range(num_envs)]
+                best, pairs = math.inf, []
                 for r in range(task_repeat):
-                    s, got = run_task(env, k, seed=2 + r, record=(what == TASK and rec is None))
-                    best, rec = min(best, s), rec or got
+                    s, rec = run_task(env, k, seed=2 + r, record=(what == TASK))
+                    best = min(best, s)
+                    if what == TASK:
+                        # the bare replay of this very run right after it: a pair measured
+                        # under the same load (other processes' load drifts between runs)
+                        if not pairs:
+                            run_task_bare(scene, datas, rec)  # warm-up
+                        bare = min(run_task_bare(scene, datas, rec) for _ in range(repeat))
+                        same = np.array_equal(rec["final_qpos"], np.stack([d.qpos for d in datas]))
+                        pairs.append((s, bare, same))
                 measured[what] = best
                 if what == TASK:
-                    scene = env.backend.scene
-                    datas = [mujoco.MjData(scene.model) for _ in range(num_envs)]
-                    run_task_bare(scene, datas, rec)  # warm-up
-                    bare = min(run_task_bare(scene, datas, rec) for _ in range(repeat))
-                    same = np.array_equal(rec["final_qpos"], np.stack([d.qpos for d in datas]))
-                    measured[TASK_BARE] = bare
+                    # the pair of the fastest task run (the least disturbed one)
+                    measured[what], measured[TASK_BARE], same = min(pairs)
                 env.close()
             n_steps = num_envs * k
             limit = n_steps / measured[TASK_BARE]
