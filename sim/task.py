@@ -38,6 +38,7 @@ from torch import Tensor
 from commands.stream import POLICY_FPS
 from hoidata.errors import ConfigError
 from hoidata.objects.library import ObjectAsset, build_object, load_object
+from hoidata.objects.template import template_from_pose_torch
 from hoidata.rotations_torch import quat_apply_inverse
 from sim import observations as obs_terms
 from sim import rewards as rw
@@ -975,7 +976,7 @@ class TrackingEnv:
             ).reshape(n, 6)
             obj = torch.cat([pos_b, rot6d_of(rel), obj_vel_b], -1)
             rel_t = rel.transpose(-1, -2)
-            points = (self._template_env @ rel_t + pos_b[:, None]).reshape(n, -1)
+            points = template_from_pose_torch(pos_b, rel, self._template_env).reshape(n, -1)
             # future reference contacts carried onto the object as it is now, in the root frame
             fut_obj_rot = RootFrame.of(fut["object_pos_w"], fut["object_quat_w"]).rot
             local = (fut["effector_pos_w"] - fut["object_pos_w"][:, :, None]) @ fut_obj_rot

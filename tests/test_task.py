@@ -637,3 +637,19 @@ def test_rsl_rl_on_policy_runner_drives_the_env(task_cfg, reference):
         assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
     finally:
         e.close()
+
+
+def test_teacher_object_points_are_the_student_template_transform(env):
+    """The teacher's `object_points` is T(s_obj, P) of the clean `object_state` group,
+    through the same function the student applies to its s_obj_hat (hoidata's template)."""
+    from hoidata.objects.template import template_from_object_state_torch
+
+    obs = env.get_observations()
+    lay = env.observation_layout["teacher"]
+    points = obs["teacher"][:, lay["object_points"]].reshape(env.num_envs, -1, 3)
+    s_obj = obs["object_state"]
+    assert env.cfg.randomization is None  # the nominal P is what each env simulates
+    template = obs["student"][:, env.observation_layout["student"]["object_template"]]
+    template = template.reshape(env.num_envs, -1, 3)
+    want = template_from_object_state_torch(s_obj[:, :3], s_obj[:, 3:9], template)
+    torch.testing.assert_close(points, want, atol=1e-5, rtol=1e-5)

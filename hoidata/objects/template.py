@@ -497,12 +497,20 @@ def template_from_object_state_torch(
     (..., 3) and 6D orientation (..., 6) in f (the Object Adapter's prediction s_obj_hat
     or the task's clean s_obj). `template` (N, 3) or (..., N, 3), object frame. Returns
     (..., N, 3) in f; differentiable in every input (the student trains through it)."""
-    import torch
 
     _check_shape_t(obj_pos_f, 3, "obj_pos_f")
     if template.ndim < 2 or template.shape[-1] != 3:
         raise MeshError(
             f"expected shape (N, 3) or (B, N, 3), got {tuple(template.shape)}", field="template"
         )
-    rot = rot6d_to_matrix_torch(obj_rot6d_f)
-    return torch.einsum("...ij,...nj->...ni", rot, template) + obj_pos_f[..., None, :]
+    return template_from_pose_torch(obj_pos_f, rot6d_to_matrix_torch(obj_rot6d_f), template)
+
+
+def template_from_pose_torch(
+    obj_pos_f: torch.Tensor, obj_rot_f: torch.Tensor, template: torch.Tensor
+) -> torch.Tensor:
+    """T(s_obj, P) = R P + t for the object's pose in a frame f as position (..., 3) and
+    rotation matrix (..., 3, 3): the one transform behind `template_from_object_state_torch`
+    (the student's s_obj_hat) and the teacher's `object_points` observation (the task's
+    clean s_obj). `template` (N, 3) or (..., N, 3), object frame; returns (..., N, 3)."""
+    return template @ obj_rot_f.transpose(-1, -2) + obj_pos_f[..., None, :]
