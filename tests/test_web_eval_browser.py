@@ -41,26 +41,12 @@ measures both precisely, before and after."""
 
 
 def _teacher_object_slice(motion_path: Path) -> slice:
-    """Where the task's teacher observation holds the object state (found by value, with
-    the teacher's object noise off)."""
-    import torch
-
-    from sim import observations as obs_terms
+    """Where the task's teacher observation holds the object state (the env's layout)."""
     from sim.task import TaskConfig, TrackingEnv
 
-    env = TrackingEnv(TaskConfig(motions=(motion_path,), teacher_object_noise=0.0), 1, seed=0)
+    env = TrackingEnv(TaskConfig(motions=(motion_path,)), 1, seed=0)
     try:
-        obs = env.reset()
-        s = env.state
-        op, oq, ov, ow = env._object_pose(s)
-        root_p = s.body_pos_w[:, 0].to(env.device)
-        root_q = s.body_quat_w[:, 0].to(env.device)
-        want = obs_terms.object_state_b(root_p, root_q, op, oq, ov, ow)[0].float()
-        teacher = obs["teacher"][0].float()
-        for i in range(teacher.shape[0] - 15 + 1):
-            if torch.allclose(teacher[i : i + 15], want, atol=1e-5):
-                return slice(i, i + 15)
-        raise AssertionError("the object state is not in the teacher observation")
+        return env.observation_layout["teacher"]["object_state"]
     finally:
         env.close()
 
@@ -71,7 +57,6 @@ def _student_policy(path: Path, motion_path: Path) -> Path:
     from policy.files import save_onnx_policy
 
     sl = _teacher_object_slice(motion_path)
-    teacher_dim = 1008
 
     class Student(torch.nn.Module):
         def __init__(self):
