@@ -192,17 +192,11 @@ def _readonly_engine(url: str):
     """An engine that cannot write: SQLite opened with mode=ro, PostgreSQL sessions in
     read-only transactions."""
     from sqlalchemy import create_engine, event
-    from sqlalchemy.engine import make_url
-    from sqlalchemy.exc import ArgumentError
 
+    from eval.service.db import parse_db_url
     from hoidata.errors import ConfigError
 
-    try:
-        parsed = make_url(url)
-    except ArgumentError:
-        raise ConfigError(
-            f"--db {url!r}: not a database URL (sqlite:///FILE or postgresql+psycopg://...)"
-        ) from None
+    parsed = parse_db_url(url)
     backend = parsed.get_backend_name()
     if backend == "sqlite":
         db = parsed.database

@@ -81,15 +81,20 @@ def is_sqlite(engine_or_url) -> bool:
     return url.get_backend_name() == "sqlite"
 
 
-def make_engine(url: str) -> Engine:
-    """An engine for `url`: sqlite:///FILE (WAL journal, 30 s busy timeout, foreign keys)
-    or postgresql+psycopg://... (pre-pinged pool). A bad URL is a ConfigError naming it."""
+def parse_db_url(url: str):
+    """`url` as SQLAlchemy's URL; a string that is not one is a ConfigError naming it."""
     try:
-        parsed = make_url(url)
+        return make_url(url)
     except ArgumentError:
         raise ConfigError(
             f"--db {url!r}: not a database URL (sqlite:///FILE or postgresql+psycopg://...)"
         ) from None
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for `url`: sqlite:///FILE (WAL journal, 30 s busy timeout, foreign keys)
+    or postgresql+psycopg://... (pre-pinged pool). A bad URL is a ConfigError naming it."""
+    parsed = parse_db_url(url)
     backend = parsed.get_backend_name()
     if backend == "sqlite":
         if not parsed.database or parsed.database == ":memory:":
