@@ -47,6 +47,13 @@ ROBOT_CONTACT_M = 0.01
 JERK_FPS = 30.0
 #: A joint-limit violation counts for the frame count above this, radians.
 LIMIT_TOLERANCE_RAD = 1e-6
+#: Mass of the object the hands carry for the torque metrics, kg: the centre of the
+#: VAIC paper's box-mass randomization range (1-2 kg, tab:domain_rand); OMOMO records
+#: no masses.
+OBJECT_MASS_KG = 1.5
+#: The hands carry the object's weight when its collision shape is this far above the
+#: floor (the retargeter's `object_lifted_m`), metres.
+OBJECT_LIFTED_M = 0.01
 
 #: Robot bodies whose collision geoms make the feet, and the foot sites, per side.
 FOOT_BODIES: tuple[str, str] = ("left_ankle_roll_link", "right_ankle_roll_link")
@@ -119,6 +126,24 @@ class QualityReport:
     """`contact_kept` of the left hand alone (NaN: the human's left hand never touches)."""
     contact_kept_right: float | None = None
     """`contact_kept` of the right hand alone."""
+    torque_limit_ratio_max: float | None = None
+    """Largest |joint torque| / motor limit over joints and frames, by inverse dynamics
+    with pinocchio (`retarget.physics`; > 1: a motor would saturate). None: not computed."""
+    torque_over_limit_share: float | None = None
+    """Share of frames (0..1) in which some joint's |torque| exceeds its motor limit."""
+    torque_limit_ratio_per_joint: dict[str, float] | None = None
+    """Joint name -> peak |torque| / motor limit over the frames."""
+    torque_over_limit_share_per_joint: dict[str, float] | None = None
+    """Joint name -> share of frames (0..1) in which its |torque| exceeds its limit."""
+    zmp_outside_support_share: float | None = None
+    """Among the frames with a foot on the floor, the share (0..1) whose zero-moment point
+    (from the whole-body dynamics) lies more than 1 cm outside the support polygon of the
+    soles on the floor, or that would need the floor to pull (NaN: no such frames)."""
+    zmp_outside_support_max_m: float | None = None
+    """Largest distance of the ZMP outside the support polygon (metres, >= 0; NaN: none)."""
+    object_load_kg: float | None = None
+    """Object mass assumed at the robot's hands while they hold it off the floor (kg);
+    None without an object."""
 
     def to_dict(self) -> dict[str, Any]:
         """The report as JSON-safe Python values (NaN and inf become None)."""
@@ -130,6 +155,10 @@ class QualityReport:
                 out[f.name] = value if math.isfinite(value) else None
             elif isinstance(value, int | np.integer) and not isinstance(value, bool):
                 out[f.name] = int(value)
+            elif isinstance(value, dict):
+                out[f.name] = {
+                    k: (float(x) if math.isfinite(float(x)) else None) for k, x in value.items()
+                }
             else:
                 out[f.name] = value
         return out
@@ -150,6 +179,12 @@ class QualityReport:
             value = data[name]
             if name in _INT_FIELDS:
                 kwargs[name] = None if value is None else int(value)
+            elif name in _DICT_FIELDS:
+                kwargs[name] = (
+                    None
+                    if value is None
+                    else {k: (math.nan if x is None else float(x)) for k, x in value.items()}
+                )
             elif value is None:
                 kwargs[name] = math.nan if name in _ALWAYS_COMPUTED else None
             else:
@@ -163,6 +198,7 @@ class QualityReport:
 
 
 _INT_FIELDS = frozenset({"num_frames", "contact_frames", "joint_limit_violation_frames"})
+_DICT_FIELDS = frozenset({"torque_limit_ratio_per_joint", "torque_over_limit_share_per_joint"})
 _ALWAYS_COMPUTED = frozenset(
     {
         "fps",
@@ -235,6 +271,20 @@ def _hand_geoms(scene: Scene, side: str) -> np.ndarray:
     return geoms
 
 
+def _sole_points(
+    model: mujoco.MjModel, geoms: np.ndarray, xpos: np.ndarray, xmat: np.ndarray
+) -> np.ndarray:
+    """(T, G, 2, 3) the lowest points under the two ends of each capsule's axis (a sphere:
+    its centre twice), world frame, from the geoms' (T, G, 3) positions and (T, G, 9)
+    orientations: the end points moved down by the radius."""
+    capsule = model.geom_type[geoms] == int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+    half = np.where(capsule, model.geom_size[geoms, 1], 0.0)
+    axis = xmat.reshape(*xmat.shape[:2], 3, 3)[..., :, 2] * half[:, None]
+    out = np.stack([xpos - axis, xpos + axis], axis=2)
+    out[..., 2] -= model.geom_size[geoms, 0][:, None]
+    return out
+
+
 def _horizontal_speed(pos_w: np.ndarray, fps: float) -> np.ndarray:
     """(T, ...) horizontal speed of (T, ..., 3) positions by finite differences (central
     inside, one-sided at the ends)."""
@@ -276,6 +326,8 @@ def compute_quality(
     human_hand_dist_m: np.ndarray | None = None,
     human_wrist_dist_m: np.ndarray | None = None,
     keypoint_error_m: np.ndarray | None = None,
+    physics: bool = True,
+    object_mass_kg: float = OBJECT_MASS_KG,
 ) -> QualityReport:
     """Measure a motion in `scene` (the robot it was made for, with its object's mesh).
 
@@ -283,7 +335,9 @@ def compute_quality(
     (`human_hand_object_distance`), for contact kept: a hand is on the object within
     HUMAN_HAND_CONTACT_M. human_wrist_dist_m: the same from the wrist joints alone
     (`human_wrist_object_distance`, HUMAN_CONTACT_M), where the clip has no hand joints;
-    give one of the two. keypoint_error_m: (T, K) tracking distances from the retargeter."""
+    give one of the two. keypoint_error_m: (T, K) tracking distances from the retargeter.
+    physics: also the torque and ZMP metrics (`retarget.physics`, pinocchio), with
+    `object_mass_kg` at the hands while they hold the object off the floor."""
     model = scene.model
     t_frames = motion.num_frames
     if motion.qpos.shape[1] != model.nq:
@@ -344,6 +398,13 @@ def compute_quality(
     self_depth = np.zeros(t_frames)
     site_pos = np.empty((t_frames, len(foot_sites), 3))
 
+    sole_geoms = np.concatenate([scene.robot_geom_ids[cols] for cols in foot_cols])
+    sole_xpos = np.empty((t_frames, len(sole_geoms), 3))
+    sole_xmat = np.empty((t_frames, len(sole_geoms), 9))
+    hand_geoms = [_hand_geoms(scene, s) for s in SIDES] if physics and with_object else []
+    hand_pts = np.zeros((t_frames, 2, 3))
+    obj_floor = np.zeros(t_frames)
+
     data = scene.new_data()
     if scene.object_mocap_id is not None and not with_object:
         scene.set_object_pose(data, _FAR_AWAY_M, np.array([1.0, 0.0, 0.0, 0.0]))
@@ -366,6 +427,13 @@ def compute_quality(
             if robot_pair.any():
                 self_depth[t] = max(0.0, -float(np.min(con.dist[robot_pair])))
         site_pos[t] = data.site_xpos[foot_sites]
+        if physics:
+            sole_xpos[t] = data.geom_xpos[sole_geoms]
+            sole_xmat[t] = data.geom_xmat[sole_geoms]
+            for k, geoms in enumerate(hand_geoms):
+                hand_pts[t, k] = data.geom_xpos[geoms].mean(axis=0)
+            if with_object:
+                obj_floor[t] = geom_distance(model, data, obj_geom, floor, _FLOOR_DISTMAX_M, None)
 
     # Ground.
     ground_depth = np.maximum(0.0, -floor_dist.min(axis=1))
@@ -400,6 +468,30 @@ def compute_quality(
                 float(np.mean(robot_on[human_on[:, k], k])) if human_on[:, k].any() else math.nan
                 for k in range(2)
             ]
+    phys: dict[str, Any] = {}
+    if physics:
+        from retarget.physics import plausibility
+
+        holding = np.zeros((t_frames, 2), dtype=bool)
+        if obj_dist is not None:
+            hand_obj = np.stack(
+                [obj_dist[:, np.isin(scene.robot_geom_ids, g)].min(axis=1) for g in hand_geoms],
+                axis=1,
+            )
+            lifted = obj_floor > OBJECT_LIFTED_M
+            holding = (hand_obj <= ROBOT_CONTACT_M) & lifted[:, None]
+        geom_near = [floor_dist[:, cols] <= FOOT_NEAR_FLOOR_M for cols in foot_cols]
+        sole_pts = _sole_points(model, sole_geoms, sole_xpos, sole_xmat)
+        split = np.cumsum([len(cols) for cols in foot_cols])[:-1]
+        phys = plausibility(
+            scene,
+            motion,
+            sole_points_w=np.split(sole_pts, split, axis=1),
+            sole_near=geom_near,
+            hand_points_w=hand_pts,
+            holding=holding,
+            object_mass_kg=object_mass_kg if with_object else None,
+        )
     # Joints.
     violation = joint_limit_violation(motion.joint_pos, scene.robot.joint_range)
     kp_mean = kp_max = None
@@ -428,6 +520,7 @@ def compute_quality(
         keypoint_error_max_m=kp_max,
         contact_kept_left=kept_side[0],
         contact_kept_right=kept_side[1],
+        **phys,
     )
 
 

@@ -1,6 +1,7 @@
 """PD gains, armature and limits of the G1's 29 joints, from the motors' reflected inertia.
 
-The numbers are mjlab's Unitree G1 constants (`mjlab/asset_zoo/robots/unitree_g1/
+The motor table lives in `hoidata.motors` (the quality report needs the limits too); the
+numbers are mjlab's Unitree G1 constants (`mjlab/asset_zoo/robots/unitree_g1/
 g1_constants.py`, the same values BeyondMimic uses); vaic does not depend on mjlab, the
 values are written here with that source:
 
@@ -26,50 +27,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from collections.abc import Sequence
 
 import numpy as np
 
 from hoidata.errors import ConfigError
+from hoidata.motors import (  # noqa: F401  (re-exported)
+    G1_JOINT_MOTORS,
+    MOTOR_4010,
+    MOTOR_5020,
+    MOTOR_7520_14,
+    MOTOR_7520_22,
+    Motor,
+    g1_motor,
+)
 
 NATURAL_FREQ_HZ = 10.0
 DAMPING_RATIO = 2.0
 OMEGA = 2.0 * math.pi * NATURAL_FREQ_HZ
-
-
-@dataclasses.dataclass(frozen=True)
-class Motor:
-    """A Unitree motor type (per joint: `count` motors through a linkage)."""
-
-    name: str
-    armature: float
-    """Reflected rotor inertia at the joint, kg m^2."""
-    effort_limit: float
-    """N m."""
-    velocity_limit: float
-    """rad/s."""
-
-
-MOTOR_5020 = Motor("5020", 0.003609725, 25.0, 37.0)
-MOTOR_7520_14 = Motor("7520_14", 0.010177520, 88.0, 32.0)
-MOTOR_7520_22 = Motor("7520_22", 0.025101925, 139.0, 20.0)
-MOTOR_4010 = Motor("4010", 0.00425, 5.0, 22.0)
-
-# (pattern on the joint name, motor, number of motors per joint); first match wins.
-G1_JOINT_MOTORS: tuple[tuple[str, Motor, int], ...] = (
-    (r"_hip_pitch_joint$", MOTOR_7520_14, 1),
-    (r"_hip_yaw_joint$", MOTOR_7520_14, 1),
-    (r"_hip_roll_joint$", MOTOR_7520_22, 1),
-    (r"_knee_joint$", MOTOR_7520_22, 1),
-    (r"_ankle_(pitch|roll)_joint$", MOTOR_5020, 2),
-    (r"^waist_yaw_joint$", MOTOR_7520_14, 1),
-    (r"^waist_(roll|pitch)_joint$", MOTOR_5020, 2),
-    (r"_shoulder_(pitch|roll|yaw)_joint$", MOTOR_5020, 1),
-    (r"_elbow_joint$", MOTOR_5020, 1),
-    (r"_wrist_roll_joint$", MOTOR_5020, 1),
-    (r"_wrist_(pitch|yaw)_joint$", MOTOR_4010, 1),
-)
 
 
 def pd_gains(armature: float) -> tuple[float, float]:
@@ -98,20 +73,21 @@ class JointActuation:
 
 def joint_actuation(name: str) -> JointActuation:
     """The actuation of one G1 joint by its name."""
-    for pattern, motor, count in G1_JOINT_MOTORS:
-        if re.search(pattern, name):
-            armature = motor.armature * count
-            kp, kd = pd_gains(armature)
-            return JointActuation(
-                name=name,
-                motor=motor.name if count == 1 else f"{motor.name}x{count}",
-                armature=armature,
-                stiffness=kp,
-                damping=kd,
-                effort_limit=motor.effort_limit * count,
-                velocity_limit=motor.velocity_limit,
-            )
-    raise ConfigError(f"no G1 motor known for joint '{name}'")
+    known = g1_motor(name)
+    if known is None:
+        raise ConfigError(f"no G1 motor known for joint '{name}'")
+    motor, count = known
+    armature = motor.armature * count
+    kp, kd = pd_gains(armature)
+    return JointActuation(
+        name=name,
+        motor=motor.name if count == 1 else f"{motor.name}x{count}",
+        armature=armature,
+        stiffness=kp,
+        damping=kd,
+        effort_limit=motor.effort_limit * count,
+        velocity_limit=motor.velocity_limit,
+    )
 
 
 @dataclasses.dataclass(frozen=True)

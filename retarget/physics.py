@@ -1,0 +1,325 @@
+"""Physical plausibility of a retargeted motion with pinocchio: joint torques by inverse
+dynamics against the motor limits, and the zero-moment point against the feet's support
+polygon (definitions and choices in docs/quality.md, "Physical plausibility").
+
+The pinocchio model is built from the same MJCF the retargeter and MuJoCo use
+(`pin.buildModelFromMJCF`); `tests/test_physics.py` checks its kinematics and its RNEA
+against MuJoCo (`mj_kinematics`, `mj_inverse`).
+
+Conventions: MuJoCo's free joint is qpos = [p_w, quat_wxyz], qvel = [v_w, omega_body];
+pinocchio's is q = [p_w, quat_xyzw], v = [R^T v_w, omega_body] (both in the base frame),
+with acceleration a = d/dt v = [R^T a_w - omega_body x v_body, alpha_body].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from hoidata.kinematics import mat_log
+from hoidata.rotations import quat_to_mat, wxyz_to_xyzw
+
+#: Gravity, m/s^2 (MuJoCo's and pinocchio's default, along -z).
+GRAVITY_MPS2 = 9.81
+#: Velocities and accelerations come from a cubic polynomial fitted over this span of
+#: frames around each frame (a Savitzky-Golay filter, also on the base's rotation).
+DERIVATIVE_WINDOW_S = 0.2
+#: Degree of that polynomial.
+DERIVATIVE_DEGREE = 3
+#: Length that makes a foot's moment comparable to its force when two feet share the
+#: load (the least-norm split minimises |f|^2 + |m / L|^2 per foot), metres: about half
+#: the G1's sole length.
+MOMENT_SCALE_M = 0.1
+#: The ZMP leaves the support polygon when it is farther than this outside the convex hull
+#: of the sole capsules' axis end points, metres: the G1's foot capsules' radius (0.01),
+#: by which the sole reaches beyond those points.
+ZMP_TOLERANCE_M = 0.01
+#: A joint is over its limit in a frame when |tau| exceeds the limit by this fraction.
+TORQUE_TOLERANCE = 1e-6
+
+
+@functools.lru_cache(maxsize=4)
+def pinocchio_model(xml_path: str) -> pin.Model:
+    """The robot's pinocchio model from its MJCF (cached per file)."""
+    return pin.buildModelFromMJCF(str(xml_path))
+
+
+def to_pinocchio_q(qpos: np.ndarray) -> np.ndarray:
+    """(..., nq) MuJoCo qpos (free joint quat wxyz) -> pinocchio q (quat xyzw)."""
+    q = np.array(qpos, dtype=np.float64, copy=True)
+    q[..., 3:7] = wxyz_to_xyzw(q[..., 3:7])
+    return q
+
+
+def local_polynomial_weights(
+    t_count: int, fps: float, window_s: float = DERIVATIVE_WINDOW_S, degree: int = DERIVATIVE_DEGREE
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Windows and weights of a local polynomial fit (Savitzky-Golay): per frame t the
+    indices (T, N) of its window (centred, shifted inside the clip at the ends) and the
+    weights (T, N) that give the fitted value, first and second time derivative at t.
+    N is the window's length in frames (odd, at least degree + 2, at most T)."""
+    n = int(round(window_s * fps)) | 1
+    n = max(n, degree + 2 + (degree + 2 + 1) % 2)
+    n = min(n, t_count if t_count % 2 else t_count - 1)
+    n = max(n, 1)
+    deg = min(degree, n - 1)
+    half = n // 2
+    start = np.clip(np.arange(t_count) - half, 0, max(t_count - n, 0))
+    index = start[:, None] + np.arange(n)[None, :]
+    offset = np.arange(t_count) - start  # where t sits in its window
+    dt = 1.0 / fps
+    weights = np.zeros((3, n, n))  # [derivative order, position in window, sample]
+    for p in range(n):
+        s = (np.arange(n) - p) * dt
+        vander = s[:, None] ** np.arange(deg + 1)[None, :]
+        coef = np.linalg.pinv(vander)  # (deg+1, n): sample values -> polynomial coefficients
+        for d in range(min(3, deg + 1)):
+            weights[d, p] = coef[d] * math.factorial(d)
+    w = weights[:, offset]  # (3, T, N)
+    return index, w[0], w[1], w[2]
+
+
+def motion_derivatives(qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """(T, nv) pinocchio velocities and accelerations of a (T, nq) MuJoCo qpos trajectory
+    (free joint first), from local cubic fits over DERIVATIVE_WINDOW_S: the hinges and the
+    base position directly, the base rotation in the chart log(R_t^T R) around each frame
+    (whose first and second derivatives at t are the body angular velocity and
+    acceleration)."""
+    qpos = np.asarray(qpos, dtype=np.float64)
+    t_count = qpos.shape[0]
+    nv = qpos.shape[1] - 1
+    if t_count < 3:
+        return np.zeros((t_count, nv)), np.zeros((t_count, nv))
+    index, _, w1, w2 = local_polynomial_weights(t_count, fps)
+    # Hinges and base position: plain fits.
+    window = np.concatenate([qpos[:, :3], qpos[:, 7:]], axis=1)[index]  # (T, N, 3 + J)
+    d1 = np.einsum("tn,tnk->tk", w1, window)
+    d2 = np.einsum("tn,tnk->tk", w2, window)
+    rot = quat_to_mat(qpos[:, 3:7])  # (T, 3, 3)
+    # Base rotation: rotation vectors of R_t^T R_s over each window.
+    rel = np.einsum("tji,tnjk->tnik", rot, rot[index])
+    phi = mat_log(rel)  # (T, N, 3)
+    omega_b = np.einsum("tn,tnk->tk", w1, phi)
+    alpha_b = np.einsum("tn,tnk->tk", w2, phi)
+    vel_w, acc_w = d1[:, :3], d2[:, :3]
+    vel_b = np.einsum("tji,tj->ti", rot, vel_w)
+    acc_b = np.einsum("tji,tj->ti", rot, acc_w) - np.cross(omega_b, vel_b)
+    v = np.concatenate([vel_b, omega_b, d1[:, 3:]], axis=1)
+    a = np.concatenate([acc_b, alpha_b, d2[:, 3:]], axis=1)
+    return v, a
+
+
+def point_acceleration(pos_w: np.ndarray, fps: float) -> np.ndarray:
+    """(T, 3) acceleration of a (T, 3) track by the same local cubic fit."""
+    pos_w = np.asarray(pos_w, dtype=np.float64)
+    if pos_w.shape[0] < 3:
+        return np.zeros_like(pos_w)
+    index, _, _, w2 = local_polynomial_weights(pos_w.shape[0], fps)
+    return np.einsum("tn,tnk->tk", w2, pos_w[index])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) cross-product matrices of (..., 3) vectors."""
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def _point_jacobian(jac_o: np.ndarray, origin_w: np.ndarray, point_w: np.ndarray) -> np.ndarray:
+    """(..., 6, nv) Jacobian (world axes) of the point `point_w` fixed to a frame, from the
+    frame's Jacobian at its origin: v_c = v_o + omega x (c - o). Its transpose maps a wrench
+    [f, m about c] to generalized forces."""
+    shift = -_skew(point_w - origin_w)  # v_c = v_o - (c - o)^ omega
+    out = jac_o.copy()
+    out[..., :3, :] += shift @ jac_o[..., 3:, :]
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Dynamics:
+    """Inverse dynamics of a motion. T frames, J actuated joints."""
+
+    joint_torque_nm: np.ndarray
+    """(T, J) joint torques that produce the motion with the feet's contact wrenches and
+    the object's load at the hands (N m)."""
+    zmp_w: np.ndarray
+    """(T, 3) zero-moment point of the feet's total contact wrench on the plane of the
+    lowest support point (NaN where no foot is in contact or the feet would have to
+    pull)."""
+    support_normal_force_n: np.ndarray
+    """(T,) vertical component of the feet's total contact force (N; <= 0: the motion
+    needs the floor to pull, or no foot is in contact)."""
+    base_residual: np.ndarray
+    """(T, 6) the base rows the feet's wrenches leave unbalanced (0 where a foot is in
+    contact; the whole base wrench in airborne frames), pinocchio base frame."""
+
+
+def inverse_dynamics(
+    model: pin.Model,
+    qpos: np.ndarray,
+    fps: float,
+    *,
+    foot_frames: tuple[str, str],
+    foot_points_w: np.ndarray,
+    foot_points_on: np.ndarray,
+    hand_frames: tuple[str, str] = ("left_wrist_yaw_link", "right_wrist_yaw_link"),
+    hand_points_w: np.ndarray | None = None,
+    hand_force_w: np.ndarray | None = None,
+) -> Dynamics:
+    """Joint torques and ZMP of a (T, nq) MuJoCo qpos trajectory.
+
+    foot_points_w (T, F, P, 3): sole points of each foot; foot_points_on (T, F, P): which
+    touch the ground. A foot with any point on it takes a contact wrench about the
+    centroid of those points. The base wrench the motion needs (the base rows of RNEA,
+    less the hands' load) is split between the feet in contact by least norm
+    (|f|^2 + |m / MOMENT_SCALE_M|^2 per foot). hand_points_w (T, 2, 3) and hand_force_w
+    (T, 2, 3): the force the object exerts on each hand (world, N) and where."""
+    data = model.createData()
+    q_pin = to_pinocchio_q(qpos)
+    v_all, a_all = motion_derivatives(qpos, fps)
+    t_count = q_pin.shape[0]
+    nv = model.nv
+    fids = [model.getFrameId(n) for n in (*foot_frames, *hand_frames)]
+    tau = np.empty((t_count, nv))
+    jac = np.empty((t_count, len(fids), 6, nv))
+    origin = np.empty((t_count, len(fids), 3))
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    for t in range(t_count):  # pinocchio per frame; everything else vectorized below
+        tau[t] = pin.rnea(model, data, q_pin[t], v_all[t], a_all[t])
+        pin.computeJointJacobians(model, data, q_pin[t])
+        pin.updateFramePlacements(model, data)
+        for k, fid in enumerate(fids):
+            jac[t, k] = pin.getFrameJacobian(model, data, fid, lwa)
+            origin[t, k] = data.oMf[fid].translation
+    n_feet = len(foot_frames)
+    if hand_force_w is not None:
+        jh = _point_jacobian(jac[:, n_feet:], origin[:, n_feet:], hand_points_w)
+        tau -= np.einsum("thrv,thr->tv", jh[:, :, :3], hand_force_w)
+    on = np.asarray(foot_points_on, dtype=bool)
+    foot_on = on.any(axis=2)  # (T, F)
+    count = np.maximum(on.sum(axis=2, keepdims=True), 1)
+    centre = np.sum(np.where(on[..., None], foot_points_w, 0.0), axis=2) / count  # (T, F, 3)
+    jf = _point_jacobian(jac[:, :n_feet], origin[:, :n_feet], centre)  # (T, F, 6, nv)
+    blocks = np.swapaxes(jf[..., :6], -1, -2)  # (T, F, 6 base rows, 6 wrench)
+    w_inv = np.diag([1.0, 1.0, 1.0] + [MOMENT_SCALE_M**2] * 3)
+    bw = blocks @ w_inv * foot_on[:, :, None, None]
+    gram = np.einsum("tfij,tfkj->tik", bw, blocks)
+    supported = foot_on.any(axis=1)
+    gram[~supported] = np.eye(6)
+    lam = np.linalg.solve(gram, (tau[:, :6] * supported[:, None])[..., None])[..., 0]
+    wrench = np.einsum("tfij,ti->tfj", bw, lam)  # (T, F, 6) about each centre, world axes
+    tau -= np.einsum("tfrv,tfr->tv", jf, wrench)
+    force = wrench[..., :3].sum(axis=1)
+    moment = (wrench[..., 3:] + np.cross(centre, wrench[..., :3])).sum(axis=1)  # about 0
+    pz = np.min(np.where(on, foot_points_w[..., 2], np.inf), axis=(1, 2))
+    zmp = np.full((t_count, 3), np.nan)
+    ok = supported & (force[:, 2] > 1e-6)
+    zmp[ok, 0] = (pz[ok] * force[ok, 0] - moment[ok, 1]) / force[ok, 2]
+    zmp[ok, 1] = (moment[ok, 0] + pz[ok] * force[ok, 1]) / force[ok, 2]
+    zmp[ok, 2] = pz[ok]
+    return Dynamics(tau[:, 6:], zmp, np.where(supported, force[:, 2], 0.0), tau[:, :6].copy())
+
+
+# -- support polygon ----------------------------------------------------------------------
+#: Directions over which `distance_outside_hull` takes the support function (its error on a
+#: distance d is at most d (1 - cos(pi / SUPPORT_DIRECTIONS)): 8e-5 d).
+SUPPORT_DIRECTIONS = 256
+
+
+def distance_outside_hull(points: np.ndarray, on: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """(T,) distance (>= 0; 0 inside or on it) of (T, 2) query points outside the convex
+    hull of the (T, P, 2) points where `on` (T, P) is set; NaN where none is. Vectorized
+    over frames by the support function: dist = max over unit u of u.query - max_i u.p_i
+    (exact for convex sets as the directions get dense; a point or segment hull works
+    the same)."""
+    angle = np.arange(SUPPORT_DIRECTIONS) * (2.0 * np.pi / SUPPORT_DIRECTIONS)
+    u = np.stack([np.cos(angle), np.sin(angle)], axis=1)  # (D, 2)
+    support = np.where(on[..., None], points @ u.T, -np.inf).max(axis=1)  # (T, D)
+    gap = (query @ u.T - support).max(axis=1)
+    out = np.maximum(gap, 0.0)
+    out[~on.any(axis=1)] = np.nan
+    return out
+
+
+# -- the report's metrics -----------------------------------------------------------------
+def plausibility(
+    scene,
+    motion,
+    *,
+    sole_points_w: list[np.ndarray],
+    sole_near: list[np.ndarray],
+    hand_points_w: np.ndarray,
+    holding: np.ndarray,
+    object_mass_kg: float | None,
+    foot_frames: tuple[str, str] = ("left_ankle_roll_link", "right_ankle_roll_link"),
+    hand_frames: tuple[str, str] = ("left_wrist_yaw_link", "right_wrist_yaw_link"),
+) -> dict:
+    """The report's torque and ZMP fields (`QualityReport`) of a motion in its scene.
+
+    sole_points_w[f]: (T, G, 2, 3) the lowest points under the ends of foot f's collision
+    capsules; sole_near[f]: (T, G) which of them touch the floor. hand_points_w (T, 2, 3):
+    where the object's load acts on each hand; holding (T, 2): which hands carry it. The
+    object's weight and inertia, m (g - a), are shared equally by the holding hands."""
+    from hoidata.motors import joint_effort_limits
+
+    model = pinocchio_model(str(scene.robot.xml_path))
+    t_count = motion.num_frames
+    fps = float(motion.fps)
+    n_pts = max(p.shape[1] * p.shape[2] for p in sole_points_w)
+    points = np.zeros((t_count, len(foot_frames), n_pts, 3))
+    points_on = np.zeros((t_count, len(foot_frames), n_pts), dtype=bool)
+    for f, (pts, near) in enumerate(zip(sole_points_w, sole_near, strict=True)):
+        n = pts.shape[1] * pts.shape[2]
+        points[:, f, :n] = pts.reshape(t_count, n, 3)
+        points_on[:, f, :n] = np.repeat(near, pts.shape[2], axis=1)
+    hand_force = None
+    if object_mass_kg is not None and motion.object_pos_w is not None and holding.any():
+        acc = point_acceleration(motion.object_pos_w, fps)
+        load = object_mass_kg * (np.array([0.0, 0.0, -GRAVITY_MPS2]) - acc)  # on the hands
+        count = holding.sum(axis=1, keepdims=True)
+        share = np.where(holding, 1.0 / np.maximum(count, 1), 0.0)  # (T, 2)
+        hand_force = share[:, :, None] * load[:, None, :]
+    dyn = inverse_dynamics(
+        model,
+        motion.qpos,
+        fps,
+        foot_frames=foot_frames,
+        foot_points_w=points,
+        foot_points_on=points_on,
+        hand_frames=hand_frames,
+        hand_points_w=hand_points_w,
+        hand_force_w=hand_force,
+    )
+    limit = joint_effort_limits(scene.model, scene.robot.joint_names)
+    ratio = np.abs(dyn.joint_torque_nm) / limit  # (T, J)
+    over = ratio > 1.0 + TORQUE_TOLERANCE
+    names = scene.robot.joint_names
+    supported = points_on.any(axis=(1, 2))
+    flat = points.reshape(t_count, -1, 3)[..., :2]
+    zmp_xy = np.where(np.isfinite(dyn.zmp_w[:, :2]), dyn.zmp_w[:, :2], 0.0)
+    distance = distance_outside_hull(flat, points_on.reshape(t_count, -1), zmp_xy)
+    pulls = supported & ~np.isfinite(dyn.zmp_w[:, 0])  # the floor would have to pull
+    distance[pulls] = np.nan
+    outside = pulls | (np.nan_to_num(distance) > ZMP_TOLERANCE_M)
+    finite = distance[supported & np.isfinite(distance)]
+    return {
+        "torque_limit_ratio_max": float(ratio.max()) if ratio.size else math.nan,
+        "torque_over_limit_share": float(np.mean(over.any(axis=1))) if t_count else math.nan,
+        "torque_limit_ratio_per_joint": {
+            n: float(r) for n, r in zip(names, ratio.max(axis=0), strict=True)
+        },
+        "torque_over_limit_share_per_joint": {
+            n: float(s) for n, s in zip(names, over.mean(axis=0), strict=True)
+        },
+        "zmp_outside_support_share": float(np.mean(outside[supported]))
+        if supported.any()
+        else math.nan,
+        "zmp_outside_support_max_m": float(finite.max()) if finite.size else math.nan,
+        "object_load_kg": None if object_mass_kg is None else float(object_mass_kg),
+    }
