@@ -55,6 +55,25 @@ def to_pinocchio_q(qpos: np.ndarray) -> np.ndarray:
     return q
 
 
+def pinocchio_state(
+    qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One MuJoCo state (qpos, qvel, qacc; free joint first) as pinocchio's (q, v, a)."""
+    rot = quat_to_mat(np.asarray(qpos[3:7], dtype=np.float64))
+    v = np.array(qvel, dtype=np.float64, copy=True)
+    a = np.array(qacc, dtype=np.float64, copy=True)
+    v[:3] = rot.T @ qvel[:3]
+    a[:3] = rot.T @ qacc[:3] - np.cross(v[3:6], v[:3])
+    return to_pinocchio_q(qpos), v, a
+
+
+def mujoco_generalized_force(qpos: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Pinocchio generalized forces as MuJoCo's (the free joint's force in world axes)."""
+    out = np.array(tau, dtype=np.float64, copy=True)
+    out[:3] = quat_to_mat(np.asarray(qpos[3:7], dtype=np.float64)) @ tau[:3]
+    return out
+
+
 def local_polynomial_weights(
     t_count: int, fps: float, window_s: float = DERIVATIVE_WINDOW_S, degree: int = DERIVATIVE_DEGREE
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
