@@ -148,6 +148,7 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             result.motion,
             human_hand_dist_m=hand_dist,
             keypoint_error_m=result.keypoint_error_m,
+            object_mass_kg=job.retarget.object_mass_kg,
         )
         quality = report.to_dict()
         motion_path = commit_unit(job, result.motion, {"clip": name, "source": src, **quality})

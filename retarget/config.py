@@ -9,6 +9,9 @@ from hoidata.errors import ConfigError
 
 IK_SOLVERS: tuple[str, ...] = ("daqp", "quadprog", "osqp", "proxqp")
 METHODS: tuple[str, ...] = ("batch", "mink")
+#: Object mass the torque metrics assume when none is given, kg: the centre of the VAIC
+#: paper's box-mass randomization range (1-2 kg, tab:domain_rand).
+DEFAULT_OBJECT_MASS_KG = 1.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,6 +139,10 @@ class RetargetConfig:
     """Scale of the object the robot handles, about the centre of its base (the point
     under its bounding box's centre where it rests in the first frame): the robot's
     hands are placed on the scaled object's surface (box-scale augmentation)."""
+    object_mass_kg: float = DEFAULT_OBJECT_MASS_KG
+    """Mass of the object for the quality report's joint torques: carried by the robot's
+    hands while they hold it off the floor (default: the centre of the paper's box-mass
+    randomization range, 1-2 kg; OMOMO records no masses)."""
     floor_clearance_m: float = 0.0
     """No robot collision geom goes below this height (z) after the floor pass."""
     weights: TaskWeights = dataclasses.field(default_factory=TaskWeights)
@@ -156,6 +163,8 @@ class RetargetConfig:
             raise ConfigError(f"scale must lie in (0.05, 20), got {self.scale}")
         if not (0.05 <= self.object_scale <= 20):
             raise ConfigError(f"object_scale must lie in [0.05, 20], got {self.object_scale}")
+        if not (0.0 <= self.object_mass_kg <= 1000.0):
+            raise ConfigError(f"object_mass_kg must lie in [0, 1000], got {self.object_mass_kg}")
         if self.ik_iterations < 1:
             raise ConfigError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
         if not 0 <= self.contact_near_m < self.contact_far_m:

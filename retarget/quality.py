@@ -25,6 +25,7 @@ from hoidata.motion import RobotMotion
 from hoidata.rotations import quat_apply, quat_conj
 from hoidata.scene import Scene
 from retarget.cache import convex_shape
+from retarget.config import DEFAULT_OBJECT_MASS_KG
 from retarget.hands import (  # noqa: F401
     HUMAN_HAND_CONTACT_M,
     hand_joint_indices,
@@ -50,7 +51,7 @@ LIMIT_TOLERANCE_RAD = 1e-6
 #: Mass of the object the hands carry for the torque metrics, kg: the centre of the
 #: VAIC paper's box-mass randomization range (1-2 kg, tab:domain_rand); OMOMO records
 #: no masses.
-OBJECT_MASS_KG = 1.5
+OBJECT_MASS_KG = DEFAULT_OBJECT_MASS_KG
 #: The hands carry the object's weight when its collision shape is this far above the
 #: floor (the retargeter's `object_lifted_m`), metres.
 OBJECT_LIFTED_M = 0.01
@@ -579,7 +580,17 @@ _COLUMNS: tuple[tuple[str, str, float, str], ...] = (
     ("jerk\nrad/s³", "joint_jerk_mean_radps3", 1.0, "{:.0f}"),
     ("limits\nrad", "joint_limit_violation_max_rad", 1.0, "{:.3f}"),
     ("keypt\nerr cm", "keypoint_error_mean_m", 100.0, "{:.1f}"),
+    ("torque\nratio", "torque_limit_ratio_max", 1.0, "{:.2f}"),
+    ("ZMP out\n%", "zmp_outside_support_share", 100.0, "{:.0f}"),
 )
+
+#: Physical limits the table marks (yellow) without counting them as missed targets: the
+#: retargeter is kinematic and does not yet hold them (docs/quality.md, "Physical
+#: plausibility"). A torque over its motor's limit cannot be produced at all.
+PHYSICS_LIMITS: dict[str, tuple[str, float]] = {
+    "torque_limit_ratio_max": ("<=", 1.0),
+    "zmp_outside_support_share": ("<=", 0.0),
+}
 
 
 def quality_table(
@@ -606,7 +617,8 @@ def quality_table(
             if value is None or (isinstance(value, float) and not math.isfinite(value)):
                 cells.append(Text("-", style="dim"))
                 continue
-            style = "yellow" if passed.get(field) is False else ""
+            over = field in PHYSICS_LIMITS and not _meets(float(value), *PHYSICS_LIMITS[field])
+            style = "yellow" if passed.get(field) is False or over else ""
             cells.append(Text(fmt.format(value * scale), style=style))
         missed = [_SHORT_NAMES.get(f, f) for f, ok in passed.items() if not ok]
         verdict = (

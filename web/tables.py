@@ -49,8 +49,19 @@ QUALITY_NAMES = {
     "joint_limit_violation_frames": "frames past a joint limit",
     "keypoint_error_mean_m": "mean keypoint error",
     "keypoint_error_max_m": "largest keypoint error",
+    "torque_limit_ratio_max": "peak joint torque / motor limit",
+    "torque_over_limit_share": "frames with a torque over its limit",
+    "zmp_outside_support_share": "ZMP outside the support polygon",
+    "zmp_outside_support_max_m": "ZMP's largest distance outside the support",
+    "object_load_kg": "object mass at the hands",
 }
-_QUALITY_SKIP = ("clip", "source")
+# The per-joint torque tables are in the JSON; the viewer shows their summaries above.
+_QUALITY_SKIP = (
+    "clip",
+    "source",
+    "torque_limit_ratio_per_joint",
+    "torque_over_limit_share_per_joint",
+)
 #: Unit suffixes of field names: (suffix, unit, scale, format).
 _SUFFIX_UNITS = (
     ("_radps3", "rad/s³", 1.0, "{:.0f}"),
