@@ -181,6 +181,8 @@ class QualityReport:
             if name in _INT_FIELDS:
                 kwargs[name] = None if value is None else int(value)
             elif name in _DICT_FIELDS:
+                if value is not None and not isinstance(value, dict):
+                    raise ValueError(f"{name}: expected an object (joint name -> number)")
                 kwargs[name] = (
                     None
                     if value is None

@@ -32,7 +32,7 @@ from tests.conftest import OMOMO_CLIP, OMOMO_DIR, REPO
 
 
 def _quality(frames: int) -> dict:
-    q = {f.name: 0.0 for f in dataclasses.fields(QualityReport)}
+    q = {f.name: 0.0 for f in dataclasses.fields(QualityReport) if "per_joint" not in f.name}
     return {**q, "num_frames": frames, "contact_frames": 0, "joint_limit_violation_frames": 0}
 
 
