@@ -8,7 +8,7 @@ import dataclasses
 from hoidata.errors import ConfigError
 
 IK_SOLVERS: tuple[str, ...] = ("daqp", "quadprog", "osqp", "proxqp")
-METHODS: tuple[str, ...] = ("batch", "mink")
+METHODS: tuple[str, ...] = ("batch", "mink", "placo")
 #: Object mass the torque metrics assume when none is given, kg: the centre of the VAIC
 #: paper's box-mass randomization range (1-2 kg, tab:domain_rand).
 DEFAULT_OBJECT_MASS_KG = 1.5
@@ -101,7 +101,11 @@ class RetargetConfig:
     method: str = "batch"
     """'batch': all frames in one Gauss-Newton problem with collision penalties and
     temporal smoothing (fast); 'mink': frame by frame with mink and hard collision
-    limits in each QP (slower)."""
+    limits in each QP (slower); 'placo': the mink method's tasks frame by frame with
+    placo's solver, in placo's own Python environment (see placo_python)."""
+    placo_python: str | None = None
+    """Python interpreter that can import placo (placo pins pin 3.8 and numpy < 2.4, so it
+    needs an environment of its own); default: $VAIC_PLACO_PYTHON, else this one."""
     ik_solver: str = "daqp"
     """QP solver for the mink method (daqp, quadprog, osqp, proxqp)."""
     ik_iterations: int = 12

@@ -242,6 +242,14 @@ def retarget_clip(
             qpos[t] = q
             if progress is not None:
                 progress(t + 1, t_count)
+    elif cfg.method == "placo":
+        from retarget.placo_solver import build_problem, check_placo_frames, solve_placo
+
+        check_placo_frames(scene, specs)
+        q_init = FrameIK(scene, targets, frame_map, cfg).initial_qpos()
+        qpos, _ = solve_placo(build_problem(scene, targets, specs, cfg, q_init, robot), cfg)
+        if progress is not None:
+            progress(t_count, t_count)
     else:
         qpos = solve_batch(
             scene, tree, geometry, targets, specs, frame_map, cfg, clip.fps, obj, progress
