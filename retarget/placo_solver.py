@@ -29,6 +29,11 @@ from retarget.targets import Targets
 WORKER = Path(__file__).with_name("placo_worker.py")
 #: Environment variable naming the Python interpreter that has placo.
 PLACO_PYTHON_ENV = "VAIC_PLACO_PYTHON"
+#: Weight of placo's regularization of each step (|dq|^2), in the role of the mink
+#: method's per-task Levenberg-Marquardt damping (mink FrameTask lm_damping=1.0): with the
+#: mink method's ik_damping (1e-3) alone placo's per-frame steps chatter (mean joint jerk
+#: 2395 rad/s^3 on the shared clip; 299 with this).
+PLACO_STEP_DAMPING = 1.0
 #: Longest a clip's placo solve may take, seconds.
 TIMEOUT_S = 3600.0
 
@@ -100,7 +105,7 @@ def build_problem(scene, targets: Targets, specs, cfg: RetargetConfig, q_init: n
         "first_iterations": np.array(cfg.ik_iterations * 8),
         "tolerance": np.array(cfg.ik_tolerance),
         "posture_weight": np.array(w.posture**2),
-        "damping": np.array(cfg.ik_damping),
+        "damping": np.array(cfg.ik_damping + PLACO_STEP_DAMPING),
         "qpos_init": np.asarray(q_init, dtype=np.float64),
     }
 

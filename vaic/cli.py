@@ -84,6 +84,9 @@ class RetargetCommand:
     object_scale: tuple[float, ...] | None = None
     """Object scales to retarget each clip for (e.g. 0.5 0.8 1.2): one motion per scale,
     OUT/<clip>_scale<k>.npz, with the hands on the scaled object's surface."""
+    solver: str | None = None
+    """batch (default), mink or placo: the solver, shorthand for --config.method (placo runs in
+    an interpreter of its own: --config.placo-python, docs/retargeting.md)."""
     config: RetargetConfig = dataclasses.field(default_factory=_retarget_config)
     """Retargeting settings."""
 
@@ -149,6 +152,12 @@ def run_retarget(cmd: RetargetCommand) -> int:
     if not clips:
         raise VaicError(f"no clip files found in {', '.join(cmd.paths)}")
     config = cmd.config
+    if cmd.solver is not None:
+        from retarget.config import METHODS
+
+        if cmd.solver not in METHODS:
+            raise VaicError(f"--solver: expected one of {', '.join(METHODS)}, got '{cmd.solver}'")
+        config = dataclasses.replace(config, method=cmd.solver)
     if cmd.human_height is not None:
         config = dataclasses.replace(config, human_height_m=cmd.human_height)
     options = ClipOptions(
