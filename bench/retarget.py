@@ -78,7 +78,13 @@ BATCH = "vaic batch"
 MINK = "vaic mink"
 BASELINE = "mink baseline (GMR-style)"
 BASELINE_FULL = "mink baseline, converged"
-METHODS: tuple[str, ...] = (BATCH, MINK, BASELINE, BASELINE_FULL)
+PLACO = "vaic placo"
+#: placo runs in an interpreter of its own (retarget.placo_solver); its rows are measured
+#: where VAIC_PLACO_PYTHON names one.
+PLACO_AVAILABLE = bool(os.environ.get("VAIC_PLACO_PYTHON"))
+METHODS: tuple[str, ...] = (BATCH, MINK, BASELINE, BASELINE_FULL) + (
+    (PLACO,) if PLACO_AVAILABLE else ()
+)
 #: The converged variant: GMR's rule with a 1e-6 improvement threshold and 50 iterations.
 FULL_TOLERANCE = 1e-6
 FULL_ITERATIONS = 50
@@ -277,6 +283,8 @@ def core_seconds(method: str, timings: dict[str, float]) -> float:
     the IK loop alone for the baseline."""
     if method in (BASELINE, BASELINE_FULL):
         return timings["solve_s"]
+    if method == PLACO:  # the worker's solve, without its process start and model load
+        return timings["targets_s"] + timings["placo_solve_s"] + timings["post_s"]
     return timings["targets_s"] + timings["solve_s"] + timings["post_s"]
 
 
@@ -290,6 +298,8 @@ def run_method(
         return retarget_clip(clip, RetargetConfig(method="batch"), progress=progress)
     if method == MINK:
         return retarget_clip(clip, RetargetConfig(method="mink"), progress=progress)
+    if method == PLACO:
+        return retarget_clip(clip, RetargetConfig(method="placo"), progress=progress)
     if method == BASELINE:
         return retarget_baseline(
             clip, RetargetConfig(), iterations=baseline_iterations, progress=progress
@@ -684,8 +694,15 @@ def bench_whole_process(clip: HOIClip, count: int, workdir: Path) -> dict:
     base = _timed(base_cmd)
     ours.append(_timed(ours_cmd))
     best = min(ours)
-    return {"clips": count, "frames": frames, "vaic_s": best[0], "vaic_cpu_s": best[1],
-            "vaic_runs_s": ours, "baseline_s": base[0], "baseline_cpu_s": base[1]}  # fmt: skip
+    out = {"clips": count, "frames": frames, "vaic_s": best[0], "vaic_cpu_s": best[1],
+           "vaic_runs_s": ours, "baseline_s": base[0], "baseline_cpu_s": base[1]}  # fmt: skip
+    if PLACO_AVAILABLE:  # its CPU seconds include placo's own process (a child)
+        placo_cmd = [sys.executable, "-m", "vaic", "retarget", str(folder), "--out",
+                     str(workdir / "placo"), "--workers", "1", "--no-progress",
+                     "--solver", "placo"]  # fmt: skip
+        placo = _timed(placo_cmd)
+        out["placo_s"], out["placo_cpu_s"] = placo
+    return out
 
 
 def whole_process_table(result: dict, load: str) -> Table:
@@ -705,10 +722,13 @@ def whole_process_table(result: dict, load: str) -> Table:
     table.add_column("frames/s (CPU)", justify="right")
     table.add_column("speed-up (CPU)", justify="right")
     frames = result["frames"]
-    for label, wall, cpu in (
+    processes = [
         ("vaic retarget --workers 1", result["vaic_s"], result["vaic_cpu_s"]),
         (f"{BASELINE_FULL} (script)", result["baseline_s"], result["baseline_cpu_s"]),
-    ):
+    ]
+    if "placo_s" in result:
+        processes.append(("vaic retarget --solver placo", result["placo_s"], result["placo_cpu_s"]))
+    for label, wall, cpu in processes:
         table.add_row(label, f"{wall:.1f}", f"{frames / wall:.0f}",
                       f"{result['baseline_s'] / wall:.1f}x", f"{cpu:.1f}",
                       f"{frames / cpu:.0f}", f"{result['baseline_cpu_s'] / cpu:.1f}x")  # fmt: skip

@@ -247,7 +247,9 @@ def retarget_clip(
 
         check_placo_frames(scene, specs)
         q_init = FrameIK(scene, targets, frame_map, cfg).initial_qpos()
-        qpos, _ = solve_placo(build_problem(scene, targets, specs, cfg, q_init, robot), cfg)
+        qpos, timings["placo_solve_s"] = solve_placo(
+            build_problem(scene, targets, specs, cfg, q_init, robot), cfg
+        )
         if progress is not None:
             progress(t_count, t_count)
     else:
