@@ -67,6 +67,9 @@ def test_baseline_on_30_frames(bench, short_clip):
         if field.name == "contact_kept" and value is not None and math.isnan(value):
             continue  # no contact frames in the window
         assert value is not None, field.name
+        if isinstance(value, dict):  # per joint (torques)
+            assert all(math.isfinite(v) for v in value.values()), field.name
+            continue
         assert math.isfinite(value), field.name
 
 
