@@ -356,3 +356,39 @@ def test_reports_without_the_physics_fields_still_read():
     old.update(contact_kept=None, contact_frames=None)
     report = QualityReport.from_dict(old)
     assert report.torque_limit_ratio_max is None and report.zmp_outside_support_share is None
+
+
+def test_single_support_torques_match_mujoco_jacobians(scene, g1):
+    """Standing on the left foot (the right one lifted), statically: the joint torques
+    are MuJoCo's inverse dynamics less J^T w, with the foot wrench w solved from the base
+    rows through MuJoCo's own Jacobian at the sole centroid (an independent
+    computation of the contact part)."""
+    _, info, pmodel = g1
+    names = list(scene.robot.joint_names)
+    qpos = standing(scene, 6)
+    qpos[:, 7 + names.index("right_hip_pitch_joint")] = -0.4
+    qpos[:, 7 + names.index("right_knee_joint")] = 0.8
+    pts = sole_points(scene, qpos)
+    on = np.zeros(pts.shape[:3], dtype=bool)
+    on[:, 0] = True  # the left foot only
+    dyn = inverse_dynamics(
+        pmodel,
+        qpos,
+        30.0,
+        foot_frames=("left_ankle_roll_link", "right_ankle_roll_link"),
+        foot_points_w=pts,
+        foot_points_on=on,
+    )
+    model = mujoco.MjModel.from_xml_path(str(info.xml_path))
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos[0]
+    mujoco.mj_inverse(model, data)
+    centre = pts[0, 0].mean(axis=0)
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    mujoco.mj_jac(model, data, jacp, jacr, centre, model.body("left_ankle_roll_link").id)
+    jac = np.vstack([jacp, jacr])  # (6, nv): wrench [f, m about centre] -> qfrc
+    wrench = np.linalg.solve(jac[:, :6].T, data.qfrc_inverse[:6])
+    expected = data.qfrc_inverse[6:] - (jac.T @ wrench)[6:]
+    np.testing.assert_allclose(dyn.joint_torque_nm[0], expected, atol=1e-8)
+    assert wrench[2] == pytest.approx(pin.computeTotalMass(pmodel) * GRAVITY_MPS2, rel=1e-9)
