@@ -14,6 +14,11 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 SHARED = REPO.parent / "shared"
 DEFAULT_CLIP = SHARED / "data" / "omomo" / "sub3_largebox_003.pt"
+#: The CPUs this process could run on before `setup` pinned it (for child processes that
+#: are to use several cores).
+CPUS_AT_START: set[int] | None = (
+    set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+)
 
 
 def setup(*, one_core: bool, one_blas_thread: bool = False) -> None:

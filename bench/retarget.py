@@ -78,6 +78,8 @@ BATCH = "vaic batch"
 MINK = "vaic mink"
 BASELINE = "mink baseline (GMR-style)"
 BASELINE_FULL = "mink baseline, converged"
+#: Not in the solver table: timed in the whole-process benchmark only.
+BASELINE_SAME = "mink baseline, our targets, converged"
 METHODS: tuple[str, ...] = (BATCH, MINK, BASELINE, BASELINE_FULL)
 #: The converged variant: GMR's rule with a 1e-6 improvement threshold and 50 iterations.
 FULL_TOLERANCE = 1e-6
@@ -245,6 +247,77 @@ def retarget_baseline(
     timings["post_s"] = time.perf_counter() - tick
     names = tuple(name for name, *_ in keypoints)
     return BaselineResult(motion, scene, targets, errors, names, timings, iterations=used)
+
+
+def retarget_same_targets_baseline(
+    clip: HOIClip,
+    cfg: RetargetConfig = RetargetConfig(),
+    *,
+    robot: RobotSource = RobotSource(),
+    frame_map: RobotFrameMap = RobotFrameMap(),
+    iterations: int = FULL_ITERATIONS,
+    tolerance: float = FULL_TOLERANCE,
+) -> BaselineResult:
+    """Per-frame mink IK on exactly our tasks (`retarget.ik.task_specs`: the same position
+    and orientation targets, the hands on the object's surface, the same per-frame
+    weights), joint limits only (no collision limits, no smoothing), each frame iterated to
+    convergence (GMR's rule at `tolerance` on the summed task error, at most `iterations`
+    steps) and warm-started from the previous one: the problem ours solves, frame by
+    frame, without the parts a per-frame IK cannot do (time smoothing) or does slowly
+    (collision limits, which `vaic mink` has)."""
+    from hoidata.kinematics import KinematicTree
+    from hoidata.rotations import mat_to_quat
+    from retarget.ik import FrameIK
+
+    scene, targets, timings = prepare(clip, cfg, robot=robot, frame_map=frame_map)
+    ik = FrameIK(scene, targets, frame_map, cfg)
+    ik.limits = ik._joint_limit_only
+    t_count = clip.num_frames
+    qpos = np.empty((t_count, scene.model.nq))
+    used = np.zeros(t_count, dtype=int)
+    q = ik.initial_qpos()
+    tick = time.perf_counter()
+    tasks = [*ik.tasks, ik.posture]
+    for t in range(t_count):
+        if targets.object_pos_w is not None:
+            scene.set_object_pose(
+                ik.configuration.data, targets.object_pos_w[t], targets.object_quat_w[t]
+            )
+        ik.configuration.update(q)
+        ik.posture.set_target(q)
+        ik._set_targets(t)
+        error = _task_error(ik.tasks, ik.configuration)
+        for k in range(iterations * 8 if t == 0 else iterations):
+            ik.configuration.integrate_inplace(ik._step(tasks, ik.limits), 1.0)
+            used[t] = k + 1
+            new_error = _task_error(ik.tasks, ik.configuration)
+            if error - new_error < tolerance:
+                break
+            error = new_error
+        q = ik.configuration.q.copy()
+        qpos[t] = q
+    timings["solve_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    tree = KinematicTree.from_model(scene.model, scene.robot.body_names)
+    kin = tree.forward(qpos)
+    motion = build_motion(
+        clip,
+        scene,
+        targets,
+        qpos,
+        kin.xpos,
+        mat_to_quat(kin.xmat),
+        settings={
+            "method": BASELINE_SAME,
+            "retarget": dataclasses.asdict(cfg),
+            "iterations": iterations,
+            "tolerance": tolerance,
+            "scale": targets.scale,
+            "fps": clip.fps,
+        },
+    )
+    timings["post_s"] = time.perf_counter() - tick
+    return BaselineResult(motion, scene, targets, np.zeros((t_count, 0)), (), timings, used)
 
 
 # -- the benchmark ------------------------------------------------------------------------
@@ -641,20 +714,29 @@ def write_batch(clip: HOIClip, folder: Path, count: int = BATCH_CLIPS) -> list[P
     return paths
 
 
-def run_baseline_process(folder: Path, out: Path) -> int:
+#: The per-frame baselines a whole-process run can time (--baseline-process KIND).
+BASELINE_KINDS = {"keypoints": BASELINE_FULL, "targets": BASELINE_SAME}
+
+
+def run_baseline_process(folder: Path, out: Path, kind: str = "keypoints") -> int:
     """What a user's per-frame mink script does for a folder of clips: read each clip,
-    retarget it with the converged per-frame baseline, write its motion."""
+    retarget it with a converged per-frame baseline ('keypoints': `retarget_baseline`,
+    GMR's keypoints; 'targets': `retarget_same_targets_baseline`, our tasks), write its
+    motion."""
     out.mkdir(parents=True, exist_ok=True)
     for path in sorted(folder.glob("*.pt")):
         clip = load_clip(path)
-        result = retarget_baseline(
-            clip, RetargetConfig(), iterations=FULL_ITERATIONS, tolerance=FULL_TOLERANCE
-        )
+        if kind == "targets":
+            result = retarget_same_targets_baseline(clip, RetargetConfig())
+        else:
+            result = retarget_baseline(
+                clip, RetargetConfig(), iterations=FULL_ITERATIONS, tolerance=FULL_TOLERANCE
+            )
         result.motion.save(out / f"{path.stem}.npz")
     return 0
 
 
-def _timed(command: list[str]) -> tuple[float, float]:
+def _timed(command: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
     """(wall, CPU) seconds of a command from process start to exit (`time`'s real and
     user + sys, children included). On a shared machine the CPU seconds are the steadier
     measure: they do not count the time other jobs held the core."""
@@ -663,41 +745,95 @@ def _timed(command: list[str]) -> tuple[float, float]:
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     tick = time.perf_counter()
-    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     wall = time.perf_counter() - tick
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return wall, cpu
 
 
-def bench_whole_process(clip: HOIClip, count: int, workdir: Path) -> dict:
-    """Time `vaic retarget DIR --workers 1` and the per-frame baseline's process on the
-    same `count` clips, interleaved (ours, baseline, ours), each from start to exit."""
+def _unpinned_env() -> dict[str, str]:
+    """The environment of a user's shell for `--workers N`: no BLAS thread variables set
+    by this benchmark (`vaic retarget` pins one BLAS thread per worker itself)."""
+    env = dict(os.environ)
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.pop(k, None)
+    return env
+
+
+def bench_whole_process(
+    clip: HOIClip,
+    count: int,
+    workdir: Path,
+    workers: tuple[int, ...] = (1, 2),
+    baselines: tuple[str, ...] = ("keypoints", "targets"),
+) -> dict:
+    """Time `vaic retarget DIR --workers N` for each N and the per-frame baselines'
+    processes on the same `count` clips, each from start to exit, in the order
+    ours (1 worker), baseline, ours (N workers), baseline, ..., ours (1 worker) again:
+    the best of the two one-worker runs is kept. `--workers N > 1` runs on N cores
+    (this process's affinity widened to them where the machine has them); the others
+    on one."""
     folder = workdir / "clips"
     paths = write_batch(clip, folder, count)
     frames = sum(load_clip(p).num_frames for p in paths)
-    ours_cmd = [sys.executable, "-m", "vaic", "retarget", str(folder), "--out",
-                str(workdir / "ours"), "--workers", "1", "--no-progress"]  # fmt: skip
-    base_cmd = [sys.executable, str(Path(__file__).resolve()), "--baseline-process",
-                str(folder), "--out-dir", str(workdir / "baseline")]  # fmt: skip
-    ours = [_timed(ours_cmd)]
-    base = _timed(base_cmd)
-    ours.append(_timed(ours_cmd))
-    best = min(ours)
-    return {"clips": count, "frames": frames, "vaic_s": best[0], "vaic_cpu_s": best[1],
-            "vaic_runs_s": ours, "baseline_s": base[0], "baseline_cpu_s": base[1]}  # fmt: skip
+
+    def ours_cmd(n: int) -> list[str]:
+        return [sys.executable, "-m", "vaic", "retarget", str(folder), "--out",
+                str(workdir / f"ours{n}"), "--workers", str(n), "--no-progress"]  # fmt: skip
+
+    def base_cmd(kind: str) -> list[str]:
+        return [sys.executable, str(Path(__file__).resolve()), "--baseline-process",
+                str(folder), "--baseline-kind", kind, "--out-dir",
+                str(workdir / f"baseline-{kind}")]  # fmt: skip
+
+    one_core = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    env_module = sys.modules.get("_env")
+    all_cores = getattr(env_module, "CPUS_AT_START", None) or one_core or {0}
+    runs: dict[str, list[tuple[float, float]]] = {}
+    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1)]
+    rest = [(f"ours{n}", ours_cmd(n), n) for n in workers if n > 1]
+    for k, kind in enumerate(baselines):
+        order.append((kind, base_cmd(kind), 1))
+        if k < len(rest):
+            order.append(rest[k])
+    order += rest[len(baselines) :]
+    order.append(("ours1", ours_cmd(1), 1))
+    for label, command, cores in order:
+        if one_core is not None and cores > 1:
+            os.sched_setaffinity(0, all_cores)  # the child inherits it
+        try:
+            env = _unpinned_env() if cores > 1 else None
+            runs.setdefault(label, []).append(_timed(command, env))
+        finally:
+            if one_core is not None:
+                os.sched_setaffinity(0, one_core)
+    rows = []
+    for n in workers:
+        wall, cpu = min(runs[f"ours{n}"])
+        rows.append({"process": f"vaic retarget --workers {n}", "workers": n,
+                     "cores": min(n, len(all_cores)), "wall_s": wall, "cpu_s": cpu,
+                     "runs": runs[f"ours{n}"]})  # fmt: skip
+    for kind in baselines:
+        wall, cpu = runs[kind][0]
+        rows.append({"process": f"{BASELINE_KINDS[kind]} (script)", "workers": 1, "cores": 1,
+                     "wall_s": wall, "cpu_s": cpu, "runs": runs[kind]})  # fmt: skip
+    return {"clips": count, "frames": frames, "rows": rows}
 
 
 def whole_process_table(result: dict, load: str) -> Table:
+    base = next(r for r in result["rows"] if r["process"].startswith(BASELINE_FULL))
     table = Table(
-        title=f"Whole process: {result['clips']} clips, {result['frames']} frames, one worker",
+        title=f"Whole process: {result['clips']} clips, {result['frames']} frames",
         caption=(
             "wall time from process start to exit, as `time` reports it: Python start, "
             "imports, reading the clips and meshes, retargeting, quality reports (ours) and "
-            f"writing the motions. vaic: best of two runs around the baseline's. {load}"
+            "writing the motions. vaic --workers 1: best of two runs, before and after the "
+            f"others. Speed-up: against '{BASELINE_FULL}'. {load}"
         ),
     )
     table.add_column("process")
+    table.add_column("cores", justify="right")
     table.add_column("wall s", justify="right")
     table.add_column("frames/s (wall)", justify="right")
     table.add_column("speed-up (wall)", justify="right")
@@ -705,13 +841,11 @@ def whole_process_table(result: dict, load: str) -> Table:
     table.add_column("frames/s (CPU)", justify="right")
     table.add_column("speed-up (CPU)", justify="right")
     frames = result["frames"]
-    for label, wall, cpu in (
-        ("vaic retarget --workers 1", result["vaic_s"], result["vaic_cpu_s"]),
-        (f"{BASELINE_FULL} (script)", result["baseline_s"], result["baseline_cpu_s"]),
-    ):
-        table.add_row(label, f"{wall:.1f}", f"{frames / wall:.0f}",
-                      f"{result['baseline_s'] / wall:.1f}x", f"{cpu:.1f}",
-                      f"{frames / cpu:.0f}", f"{result['baseline_cpu_s'] / cpu:.1f}x")  # fmt: skip
+    for row in result["rows"]:
+        wall, cpu = row["wall_s"], row["cpu_s"]
+        table.add_row(row["process"], str(row["cores"]), f"{wall:.1f}", f"{frames / wall:.0f}",
+                      f"{base['wall_s'] / wall:.1f}x", f"{cpu:.1f}", f"{frames / cpu:.0f}",
+                      f"{base['cpu_s'] / cpu:.1f}x")  # fmt: skip
     return table
 
 
@@ -753,6 +887,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--baseline-process", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--out-dir", type=Path, default=None, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--baseline-kind", choices=sorted(BASELINE_KINDS), default="keypoints",
+        help=argparse.SUPPRESS,
+    )  # fmt: skip
+    parser.add_argument(
+        "--workers",
+        type=int,
+        nargs="+",
+        default=[1, 2],
+        help="worker counts of the whole-process runs of vaic retarget (1 always runs)",
+    )
     args = parser.parse_args(argv)
     if args.repeat < 1:
         parser.error("--repeat must be >= 1")
@@ -773,7 +918,7 @@ def _cpu_label() -> str:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.baseline_process is not None:  # the baseline's own process (see bench_whole_process)
-        return run_baseline_process(args.baseline_process, args.out_dir)
+        return run_baseline_process(args.baseline_process, args.out_dir, args.baseline_kind)
     out = Console(width=None if sys.stdout.isatty() else 200)
     err = Console(stderr=True)
     cpu = _cpu_label()
@@ -804,7 +949,10 @@ def main(argv: list[str] | None = None) -> int:
 
         err.print(f"whole process: {args.batch} clips, vaic retarget and the baseline script ...")
         with tempfile.TemporaryDirectory(prefix="vaic-bench-") as tmp:
-            whole = bench_whole_process(load_clip(args.clips[0], options), args.batch, Path(tmp))
+            workers = tuple(sorted({1, *args.workers}))
+            whole = bench_whole_process(
+                load_clip(args.clips[0], options), args.batch, Path(tmp), workers
+            )
         load = f"Load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {cpu}."
         whole["load"] = load
         out.print(whole_process_table(whole, load))

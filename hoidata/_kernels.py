@@ -199,6 +199,7 @@ def hull_closest_points(q, tris, normals, offsets):
             dist[i] = best_plane
             continue
         best = 1e300
+        lower = best_plane * best_plane * (1.0 + 1e-12)
         for j in range(f + 1):
             # The face of largest plane distance first: its closest point bounds the rest.
             k = best_face if j == 0 else j - 1
@@ -211,6 +212,10 @@ def hull_closest_points(q, tris, normals, offsets):
             if d2 < best:
                 best = d2
                 closest[i, 0], closest[i, 1], closest[i, 2] = cp[0], cp[1], cp[2]
+            if best <= lower:
+                # Every face plane separates the point from the hull, so no point of it is
+                # nearer than the largest plane distance: this one is the closest.
+                break
         r = np.sqrt(best)
         dist[i] = r
         if r > 1e-9:

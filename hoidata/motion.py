@@ -195,7 +195,7 @@ class RobotMotion:
         for key, value in self.extras.items():
             arrays[f"extra/{key}"] = np.asarray(value)
         with atomic_path(path, suffix=".npz") as tmp:
-            np.savez_compressed(tmp, **arrays)
+            write_npz(tmp, arrays)
         return path
 
     @classmethod
@@ -269,6 +269,22 @@ class RobotMotion:
         except MotionError as exc:
             raise MotionError(exc.detail, path=path, field=exc.field) from None
         return motion
+
+
+#: zlib level of the motion files: level 1 writes the arrays (mostly the object's mesh)
+#: 2.5x faster than numpy's default (6) for a file 1.4 % larger (docs/retargeting.md).
+NPZ_COMPRESS_LEVEL = 1
+
+
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray], level: int = NPZ_COMPRESS_LEVEL):
+    """`np.savez_compressed(path, **arrays)` at zlib level `level`: the same file layout
+    (one deflated `<name>.npy` member per array), read by `np.load` and `read_npz`."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as z:
+        for name, value in arrays.items():
+            with z.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
 
 
 NPZ_MAGIC = b"PK\x03\x04"

@@ -138,11 +138,12 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
         result = retarget_clip(clip, job.retarget, robot=job.robot, progress=progress)
         # The human's contact is measured on the object as recorded, also when the
         # robot holds a scaled copy of it.
-        hand_dist = (
-            human_hand_object_distance(clip)
-            if clip.object is not None and clip.object.has_mesh
-            else None
-        )
+        hand_dist = None
+        if clip.object is not None and clip.object.has_mesh:
+            # The targets measured it already (on the recorded object): reuse it.
+            hand_dist = result.targets.human_wrist_dist_m
+            if hand_dist is None:
+                hand_dist = human_hand_object_distance(clip)
         report = compute_quality(
             result.scene,
             result.motion,

@@ -387,7 +387,9 @@ def test_is_motion_file(tmp_path):
 
 
 def _failing_savez(monkeypatch, written: list):
-    real = np.savez_compressed
+    import hoidata.motion as motion_module
+
+    real = motion_module.write_npz
 
     def savez_then_fail(file, *args, **kwds):
         real(file, *args, **kwds)
@@ -395,7 +397,33 @@ def _failing_savez(monkeypatch, written: list):
         assert os.path.getsize(file) > 0
         raise RuntimeError("disk full (simulated)")
 
-    monkeypatch.setattr(np, "savez_compressed", savez_then_fail)
+    monkeypatch.setattr(motion_module, "write_npz", savez_then_fail)
+
+
+def test_write_npz_is_an_npz_numpy_reads(tmp_path):
+    """The fast writer (zlib level 1) writes what np.savez_compressed does: the same
+    members, arrays and dtypes, read back by np.load and read_npz."""
+    from hoidata.motion import read_npz, write_npz
+
+    rng = np.random.default_rng(0)
+    arrays = {
+        "format": np.array("vaic.robot_motion"),
+        "qpos": rng.normal(size=(7, 36)),
+        "object_mesh_faces": rng.integers(0, 100, size=(50, 3)).astype(np.int32),
+        "names": np.array(["a", "bc"], dtype=np.str_),
+        "extra/flags": rng.random((7, 2)) > 0.5,
+    }
+    ours, ref = tmp_path / "ours.npz", tmp_path / "ref.npz"
+    write_npz(ours, arrays)
+    np.savez_compressed(ref, **arrays)
+    with np.load(ours, allow_pickle=False) as a, np.load(ref, allow_pickle=False) as b:
+        assert a.files == b.files
+        for k in b.files:
+            assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape
+            np.testing.assert_array_equal(a[k], b[k])
+    back = read_npz(ours)
+    assert set(back) == set(arrays)
+    np.testing.assert_array_equal(back["qpos"], arrays["qpos"])
 
 
 def test_save_is_atomic_on_failure(tmp_path, monkeypatch):

@@ -111,6 +111,24 @@ def test_compiled_hull_distances_match_numpy(omomo_clip):
         np.testing.assert_allclose(ours, ref, atol=1e-9)
 
 
+def test_compiled_hull_distances_near_the_surface(omomo_clip):
+    """Points on and just off the hull's faces (where the capsules are), inside and out:
+    the compiled kernel's early exit (a face's projection at the largest plane distance
+    is the closest point) agrees with the exhaustive NumPy search."""
+    from retarget.cache import convex_shape
+
+    shape = convex_shape(omomo_clip.object.mesh_vertices)
+    rng = np.random.default_rng(5)
+    face = rng.integers(0, len(shape.triangles), 4000)
+    bary = rng.dirichlet([1.0, 1.0, 1.0], 4000)
+    on = np.einsum("nk,nkj->nj", bary, shape.triangles[face])
+    points = on + shape.plane_normals[face] * rng.uniform(-0.02, 0.08, (4000, 1))
+    for ours, ref in zip(
+        shape.closest_points(points), shape.closest_points_numpy(points), strict=True
+    ):
+        np.testing.assert_allclose(ours, ref, atol=1e-9)
+
+
 def test_ik_scene_compiled_once_from_the_hull(omomo_clip):
     import mujoco
 
