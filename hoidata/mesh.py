@@ -44,6 +44,9 @@ def _read_simple_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
         text = path.read_text(encoding="utf-8", errors="strict")
     except (OSError, UnicodeDecodeError):
         return None
+    fast = _read_triangle_obj(text)
+    if fast is not None:
+        return fast
     verts: list[str] = []
     faces: list[list[int]] = []
     for line in text.splitlines():
@@ -67,6 +70,34 @@ def _read_simple_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     f = np.array(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) and f.max() >= len(v):
+        return None
+    return v, f.astype(np.int32)
+
+
+def _read_triangle_obj(text: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The commonest plain OBJ, read in bulk: `v x y z` and `f a b c` records (one
+    triangle of positive indices each, `a/t/n` forms allowed), normals, texture
+    coordinates, comments and blank lines; None for anything else (then
+    `_read_simple_obj` reads it line by line)."""
+    import re
+
+    lines = text.splitlines()
+    v_lines = [ln[2:] for ln in lines if ln.startswith("v ")]
+    f_lines = [ln[2:] for ln in lines if ln.startswith("f ")]
+    if len(v_lines) + len(f_lines) < len(lines) and any(
+        ln.strip() and not ln.startswith(("v ", "f ", "vn ", "vt ", "#")) for ln in lines
+    ):
+        return None
+    v_tokens = " ".join(v_lines).split()
+    f_tokens = re.sub(r"/\S*", "", " ".join(f_lines)).split()
+    if len(v_tokens) != 3 * len(v_lines) or len(f_tokens) != 3 * len(f_lines):
+        return None
+    try:
+        v = np.array(v_tokens, dtype=np.float64).reshape(-1, 3)
+        f = np.array(f_tokens, dtype=np.int64).reshape(-1, 3) - 1
+    except ValueError:
+        return None
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
         return None
     return v, f.astype(np.int32)
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import mink
 import mujoco
 import numpy as np
 
@@ -81,6 +80,8 @@ def sole_offset(scene: Scene, frame_map: RobotFrameMap) -> float:
 
 def collision_limits(scene: Scene, frame_map: RobotFrameMap, cfg: RetargetConfig) -> list:
     """Non-penetration as QP constraints: robot vs floor, robot vs object, arms vs body."""
+    import mink  # only the mink method needs it (imported on use: `vaic retarget` starts faster)
+
     model = scene.model
     names = [model.geom(int(g)).name for g in scene.robot_geom_ids]
     if any(not n for n in names):
@@ -178,6 +179,8 @@ class FrameIK:
     def __init__(
         self, scene: Scene, targets: Targets, frame_map: RobotFrameMap, cfg: RetargetConfig
     ):
+        import mink
+
         self.scene = scene
         self.targets = targets
         self.cfg = cfg
@@ -212,6 +215,8 @@ class FrameIK:
         return q
 
     def _set_targets(self, t: int) -> None:
+        import mink
+
         tg = self.targets
         for spec, task in zip(self.specs, self.tasks, strict=True):
             pos = tg.positions.get(spec.target, None)
@@ -230,12 +235,16 @@ class FrameIK:
                 task.set_position_cost(base * float(tg.position_weights[spec.target][t]))
 
     def _step(self, tasks, limits) -> np.ndarray:
+        import mink
+
         cfg = self.cfg
         return mink.solve_ik(
             self.configuration, tasks, 1.0, cfg.ik_solver, damping=cfg.ik_damping, limits=limits
         )
 
     def solve(self, t: int, q_prev: np.ndarray, iterations: int | None = None) -> np.ndarray:
+        import mink
+
         cfg = self.cfg
         if self.targets.object_pos_w is not None:
             self.scene.set_object_pose(

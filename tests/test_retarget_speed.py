@@ -176,3 +176,21 @@ def test_scaled_object_rests_where_the_original_does(omomo_clip):
         low0 = (omomo_clip.object.mesh_vertices @ rot.T)[:, 2].min()
         low1 = (scaled.mesh_vertices @ rot.T)[:, 2].min()
         assert low1 == pytest.approx(low0, abs=1e-9)
+
+
+def test_bulk_obj_reader_agrees_with_the_line_reader(monkeypatch):
+    """OMOMO's meshes (`v`, `vn`, `f a//a b//b c//c`) take the bulk path, which reads
+    the same arrays as the line-by-line one."""
+    from hoidata import mesh
+
+    text = OMOMO_MESH.read_text()
+    bulk = mesh._read_triangle_obj(text)
+    assert bulk is not None
+    monkeypatch.setattr(mesh, "_read_triangle_obj", lambda text: None)
+    lines = mesh._read_simple_obj(OMOMO_MESH)
+    for a, b in zip(bulk, lines, strict=True):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 4\n") is None
+    assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n") is None
+    assert mesh._read_triangle_obj("o part\nv 0 0 0\n") is None
