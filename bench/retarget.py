@@ -64,7 +64,13 @@ from hoidata.readers import ClipOptions, load_clip  # noqa: E402
 from hoidata.robot import RobotSource  # noqa: E402
 from hoidata.rotations import quat_from_yaw, yaw_of_quat  # noqa: E402
 from retarget.config import RetargetConfig  # noqa: E402
-from retarget.pipeline import RetargetResult, build_motion, prepare, retarget_clip  # noqa: E402
+from retarget.pipeline import (  # noqa: E402
+    RetargetResult,
+    build_motion,
+    frame_points,
+    prepare,
+    retarget_clip,
+)
 from retarget.quality import (  # noqa: E402
     QualityReport,
     check_targets,
@@ -300,6 +306,15 @@ def retarget_same_targets_baseline(
     tick = time.perf_counter()
     tree = KinematicTree.from_model(scene.model, scene.robot.body_names)
     kin = tree.forward(qpos)
+    points = frame_points(scene.model, tree, ik.specs)
+    names = tuple(sp.target for sp in ik.specs if sp.target in targets.positions)
+    errors = np.empty((t_count, len(names)))
+    for k, name in enumerate(names):  # as `retarget_clip` measures ours
+        body, local = points[name]
+        dist = np.linalg.norm(
+            kin.points_w(np.array([body]), local[None])[:, 0] - targets.positions[name], axis=-1
+        )
+        errors[:, k] = np.where(targets.position_weights[name] >= 0.5, dist, np.nan)
     motion = build_motion(
         clip,
         scene,
@@ -317,7 +332,7 @@ def retarget_same_targets_baseline(
         },
     )
     timings["post_s"] = time.perf_counter() - tick
-    return BaselineResult(motion, scene, targets, np.zeros((t_count, 0)), (), timings, used)
+    return BaselineResult(motion, scene, targets, errors, names, timings, iterations=used)
 
 
 # -- the benchmark ------------------------------------------------------------------------

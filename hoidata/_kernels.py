@@ -173,11 +173,57 @@ def _closest_on_triangle(p, a, b, c, out):
 
 
 @njit(**_JIT)
+def _hull_closest(p, tris, normals, offsets, plane, cp, closest, normal):
+    """One point p (3,) against a convex hull (`hull_closest_points`): writes its closest
+    surface point and normal into closest (3,) and normal (3,), returns the signed
+    distance. plane (F,) and cp (3,) are scratch space."""
+    f = tris.shape[0]
+    best_plane, best_face = -1e300, 0
+    for k in range(f):
+        d = normals[k, 0] * p[0] + normals[k, 1] * p[1] + normals[k, 2] * p[2] + offsets[k]
+        plane[k] = d
+        if d > best_plane:
+            best_plane, best_face = d, k
+    if best_plane <= 0.0:
+        for j in range(3):
+            closest[j] = p[j] - best_plane * normals[best_face, j]
+            normal[j] = normals[best_face, j]
+        return best_plane
+    best = 1e300
+    lower = best_plane * best_plane * (1.0 + 1e-12)
+    for j in range(f + 1):
+        # The face of largest plane distance first: its closest point bounds the rest.
+        k = best_face if j == 0 else j - 1
+        d = plane[k]
+        if d <= 0.0 or d * d >= best:
+            continue  # behind this face, or its plane is already farther than the best
+        _closest_on_triangle(p, tris[k, 0], tris[k, 1], tris[k, 2], cp)
+        e0, e1, e2 = p[0] - cp[0], p[1] - cp[1], p[2] - cp[2]
+        d2 = e0 * e0 + e1 * e1 + e2 * e2
+        if d2 < best:
+            best = d2
+            closest[0], closest[1], closest[2] = cp[0], cp[1], cp[2]
+        if best <= lower:
+            # Every face plane separates the point from the hull, so no point of it is
+            # nearer than the largest plane distance: this one is the closest.
+            break
+    r = np.sqrt(best)
+    if r > 1e-9:
+        for j in range(3):
+            normal[j] = (p[j] - closest[j]) / r
+    else:
+        for j in range(3):
+            normal[j] = normals[best_face, j]
+    return r
+
+
+@njit(**_JIT)
 def hull_closest_points(q, tris, normals, offsets):
     """(closest (N, 3), signed distance (N,), normal (N, 3)) of points q (N, 3) against a
     convex hull given by its outward triangles (F, 3, 3) and face planes. Inside (every
     plane distance <= 0) the nearest plane is exact; outside, the closest point lies on
-    a face whose plane the point is in front of, so only those faces are searched."""
+    a face whose plane the point is in front of, so only those faces are searched, the
+    one of largest plane distance first."""
     n, f = q.shape[0], tris.shape[0]
     closest = np.empty((n, 3))
     dist = np.empty(n)
@@ -185,43 +231,74 @@ def hull_closest_points(q, tris, normals, offsets):
     cp = np.empty(3)
     plane = np.empty(f)
     for i in range(n):
-        p = q[i]
-        best_plane, best_face = -1e300, 0
-        for k in range(f):
-            d = normals[k, 0] * p[0] + normals[k, 1] * p[1] + normals[k, 2] * p[2] + offsets[k]
-            plane[k] = d
-            if d > best_plane:
-                best_plane, best_face = d, k
-        if best_plane <= 0.0:
-            for j in range(3):
-                closest[i, j] = p[j] - best_plane * normals[best_face, j]
-                normal[i, j] = normals[best_face, j]
-            dist[i] = best_plane
-            continue
-        best = 1e300
-        lower = best_plane * best_plane * (1.0 + 1e-12)
-        for j in range(f + 1):
-            # The face of largest plane distance first: its closest point bounds the rest.
-            k = best_face if j == 0 else j - 1
-            d = plane[k]
-            if d <= 0.0 or d * d >= best:
-                continue  # behind this face, or its plane is already farther than the best
-            _closest_on_triangle(p, tris[k, 0], tris[k, 1], tris[k, 2], cp)
-            e0, e1, e2 = p[0] - cp[0], p[1] - cp[1], p[2] - cp[2]
-            d2 = e0 * e0 + e1 * e1 + e2 * e2
-            if d2 < best:
-                best = d2
-                closest[i, 0], closest[i, 1], closest[i, 2] = cp[0], cp[1], cp[2]
-            if best <= lower:
-                # Every face plane separates the point from the hull, so no point of it is
-                # nearer than the largest plane distance: this one is the closest.
-                break
-        r = np.sqrt(best)
-        dist[i] = r
-        if r > 1e-9:
-            for j in range(3):
-                normal[i, j] = (p[j] - closest[i, j]) / r
-        else:
-            for j in range(3):
-                normal[i, j] = normals[best_face, j]
+        dist[i] = _hull_closest(q[i], tris, normals, offsets, plane, cp, closest[i], normal[i])
     return closest, dist, normal
+
+
+@njit(**_JIT)
+def hull_near_samples(
+    a_w, b_w, near_t, near_g, radius, obj_pos, obj_rot, fractions, sel_normals, sel_offsets,
+    tris, normals, offsets, reach,
+):  # fmt: skip
+    """Samples of capsule axes (ends a_w, b_w (T, G, 3) in the world) within `reach` of
+    the surface of a convex object moving with obj_pos (T, 3), obj_rot (T, 3, 3).
+
+    For each fraction along the axis (outer loop) and each candidate (frame near_t[i],
+    geom near_g[i]) in order: the sample's plane bound (the largest distance to the
+    planes sel_normals, sel_offsets, a lower bound of the true distance) minus the radius
+    picks it; its exact distance to the hull (`_hull_closest`) minus the radius keeps it
+    when under `reach`. Returns (count, frame, geom, point_w (N, 3), clearance (N,),
+    normal_w (N, 3)), the first `count` rows filled."""
+    n = near_t.shape[0]
+    cap = n * fractions.shape[0]
+    frame = np.empty(cap, dtype=np.int64)
+    geom = np.empty(cap, dtype=np.int64)
+    point_w = np.empty((cap, 3))
+    clearance = np.empty(cap)
+    normal_w = np.empty((cap, 3))
+    plane = np.empty(tris.shape[0])
+    cp = np.empty(3)
+    closest = np.empty(3)
+    n_o = np.empty(3)
+    p_w = np.empty(3)
+    p_o = np.empty(3)
+    count = 0
+    for fi in range(fractions.shape[0]):
+        frac = fractions[fi]
+        for i in range(n):
+            t, g = near_t[i], near_g[i]
+            for j in range(3):
+                p_w[j] = a_w[t, g, j] + frac * (b_w[t, g, j] - a_w[t, g, j])
+            for j in range(3):
+                p_o[j] = (
+                    obj_rot[t, 0, j] * (p_w[0] - obj_pos[t, 0])
+                    + obj_rot[t, 1, j] * (p_w[1] - obj_pos[t, 1])
+                    + obj_rot[t, 2, j] * (p_w[2] - obj_pos[t, 2])
+                )
+            bound = -1e300
+            for k in range(sel_normals.shape[0]):
+                d = (
+                    sel_normals[k, 0] * p_o[0]
+                    + sel_normals[k, 1] * p_o[1]
+                    + sel_normals[k, 2] * p_o[2]
+                    + sel_offsets[k]
+                )
+                if d > bound:
+                    bound = d
+            if bound - radius[g] >= reach:
+                continue
+            sd = _hull_closest(p_o, tris, normals, offsets, plane, cp, closest, n_o) - radius[g]
+            if sd >= reach:
+                continue
+            frame[count] = t
+            geom[count] = g
+            clearance[count] = sd
+            for j in range(3):
+                point_w[count, j] = p_w[j]
+                normal_w[count, j] = (
+                    obj_rot[t, j, 0] * n_o[0]
+                    + obj_rot[t, j, 1] * n_o[1]
+                    + obj_rot[t, j, 2] * n_o[2]
+                )
+            count += 1
+    return count, frame, geom, point_w, clearance, normal_w

@@ -168,8 +168,17 @@ def _ancestor_chains(tree: KinematicTree) -> tuple[np.ndarray, np.ndarray]:
     return chain, chain_len
 
 
+#: Where along each capsule's axis the object penalty samples it (fractions from a to b).
+_AXIS_SAMPLES = (0.0, 0.5, 1.0)
+
+
 class BatchSolver:
     """Solves a whole clip at once; see the module docstring."""
+
+    compiled_object_rows: bool = True
+    """The exact object penalty's candidate search in one compiled kernel
+    (`hoidata._kernels.hull_near_samples`); False: the NumPy reference it is tested
+    against."""
 
     def __init__(
         self,
@@ -358,7 +367,35 @@ class BatchSolver:
         )
         if len(near_t) == 0:
             return
-        for frac in (0.0, 0.5, 1.0):
+        if self.cfg.exact_object_distance and self.compiled_object_rows:
+            from hoidata._kernels import hull_near_samples
+
+            count, frame, geom, point_w, sdist, n_w = hull_near_samples(
+                np.ascontiguousarray(a_w),
+                np.ascontiguousarray(b_w),
+                near_t.astype(np.int64),
+                near_g.astype(np.int64),
+                np.ascontiguousarray(g.radius, dtype=np.float64),
+                np.ascontiguousarray(obj_pos, dtype=np.float64),
+                np.ascontiguousarray(obj_rot, dtype=np.float64),
+                np.array(_AXIS_SAMPLES),
+                np.ascontiguousarray(normals, dtype=np.float64),
+                np.ascontiguousarray(offsets, dtype=np.float64),
+                shape._tris_c,
+                shape._normals_c,
+                shape._offsets_c,
+                float(reach),
+            )
+            frame, geom, point_w, sdist, n_w = (
+                frame[:count], geom[:count], point_w[:count], sdist[:count], n_w[:count]
+            )  # fmt: skip
+            err = np.maximum(0.0, margin - sdist)
+            w = self._band_weights(err, self.cfg.object_weight)
+            # The rows in the order the NumPy path below adds them (by axis sample, then
+            # frame and geom), so that both accumulate the same sums.
+            rows.add(frame, g.body[geom], point_w, n_w, err, w)
+            return
+        for frac in _AXIS_SAMPLES:
             p_w = a_w[near_t, near_g] + frac * (b_w[near_t, near_g] - a_w[near_t, near_g])  # (N, 3)
             p_o = np.einsum("nji,nj->ni", obj_rot[near_t], p_w - obj_pos[near_t])
             plane_d = p_o @ normals.T + offsets

@@ -144,3 +144,29 @@ def test_sim_bench_main_json(sim_bench, tmp_path):
     fake = [{"what": sim_bench.OURS, "pct_of_bare": 69.0}]
     assert sim_bench.verdict(fake) is False
     assert sim_bench.verdict([{"what": sim_bench.OURS, "pct_of_bare": 70.0}]) is True
+
+
+def test_same_targets_baseline_on_30_frames(bench, short_clip):
+    """The per-frame mink IK on our own tasks: joint limits kept, converged within its
+    cap in most frames, and its position targets reached about as closely as the GMR-style
+    baseline reaches its keypoints."""
+    result = bench.retarget_same_targets_baseline(short_clip)
+    motion, scene = result.motion, result.scene
+    assert motion.qpos.shape == (FRAMES, scene.model.nq)
+    lo, hi = scene.robot.joint_range[:, 0], scene.robot.joint_range[:, 1]
+    assert np.all(motion.joint_pos >= lo - 1e-6) and np.all(motion.joint_pos <= hi + 1e-6)
+    np.testing.assert_array_equal(motion.object_pos_w, result.targets.object_pos_w)
+    assert {"left_hand_b", "right_hand_a", "left_foot"} <= set(result.keypoint_names)
+    assert result.keypoint_error_m.shape == (FRAMES, len(result.keypoint_names))
+    assert np.mean(result.iterations[1:] < bench.FULL_ITERATIONS) >= 0.8
+    assert np.nanmean(result.keypoint_error_m) < 0.1
+    keypoints = bench.retarget_baseline(
+        short_clip, iterations=bench.FULL_ITERATIONS, tolerance=bench.FULL_TOLERANCE
+    )
+    shared = [n for n in keypoints.keypoint_names if n in result.keypoint_names]
+    ours = [result.keypoint_names.index(n) for n in shared]
+    theirs = [keypoints.keypoint_names.index(n) for n in shared]
+    assert (
+        np.nanmean(result.keypoint_error_m[:, ours])
+        < 2.0 * np.nanmean(keypoints.keypoint_error_m[:, theirs]) + 0.01
+    )

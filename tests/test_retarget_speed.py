@@ -194,3 +194,26 @@ def test_bulk_obj_reader_agrees_with_the_line_reader(monkeypatch):
     assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 4\n") is None
     assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n") is None
     assert mesh._read_triangle_obj("o part\nv 0 0 0\n") is None
+
+
+def test_compiled_object_rows_match_numpy(omomo_clip, monkeypatch):
+    """The object penalty's compiled candidate search gives the rows of the NumPy path:
+    the same solution on 40 frames of the shared clip with its box, and on its mirror."""
+    import dataclasses
+
+    from retarget.pipeline import retarget_clip
+    from retarget.solver import BatchSolver
+    from retarget.variants import mirrored
+
+    frames = slice(60, 100)  # the box is picked up: hands and arms on it
+    objects = tuple(
+        dataclasses.replace(o, pos_w=o.pos_w[frames], quat_wxyz=o.quat_wxyz[frames])
+        for o in omomo_clip.objects
+    )
+    clip = omomo_clip.replace(joint_pos_w=omomo_clip.joint_pos_w[frames], objects=objects)
+    for c in (clip, mirrored(clip)):
+        compiled = retarget_clip(c).motion.qpos
+        monkeypatch.setattr(BatchSolver, "compiled_object_rows", False)
+        reference = retarget_clip(c).motion.qpos
+        monkeypatch.setattr(BatchSolver, "compiled_object_rows", True)
+        np.testing.assert_allclose(compiled, reference, atol=1e-6)
