@@ -20,6 +20,15 @@ shared machine's load changes hit all methods alike); the best run of each is re
 The warm-up's wall time is printed too: for `vaic batch` it is the first call in the
 process, which loads (or, with no cache yet, compiles) its numba kernels. See
 bench/README.md.
+
+Then the whole process, as a user times it (`--batch N`, default 20; `--workers 1 2`):
+N variants of the first clip are written as OMOMO `.pt` files with their meshes and a
+height_dict.pkl, and each of these runs from process start to exit, wall and CPU
+seconds: `vaic retarget DIR --workers 1` (before and after the others, the best kept),
+`vaic retarget DIR --workers K` for each further K (on K cores where the machine has
+them), and two converged per-frame mink scripts over the same files, on one core: the
+GMR-style keypoint baseline (`retarget_baseline`, 50 iterations, 1e-6; the speed-up's
+reference) and the same IK on our own tasks (`retarget_same_targets_baseline`).
 """
 
 from __future__ import annotations
