@@ -111,6 +111,24 @@ def test_compiled_hull_distances_match_numpy(omomo_clip):
         np.testing.assert_allclose(ours, ref, atol=1e-9)
 
 
+def test_compiled_hull_distances_near_the_surface(omomo_clip):
+    """Points on and just off the hull's faces (where the capsules are), inside and out:
+    the compiled kernel's early exit (a face's projection at the largest plane distance
+    is the closest point) agrees with the exhaustive NumPy search."""
+    from retarget.cache import convex_shape
+
+    shape = convex_shape(omomo_clip.object.mesh_vertices)
+    rng = np.random.default_rng(5)
+    face = rng.integers(0, len(shape.triangles), 4000)
+    bary = rng.dirichlet([1.0, 1.0, 1.0], 4000)
+    on = np.einsum("nk,nkj->nj", bary, shape.triangles[face])
+    points = on + shape.plane_normals[face] * rng.uniform(-0.02, 0.08, (4000, 1))
+    for ours, ref in zip(
+        shape.closest_points(points), shape.closest_points_numpy(points), strict=True
+    ):
+        np.testing.assert_allclose(ours, ref, atol=1e-9)
+
+
 def test_ik_scene_compiled_once_from_the_hull(omomo_clip):
     import mujoco
 
@@ -158,3 +176,44 @@ def test_scaled_object_rests_where_the_original_does(omomo_clip):
         low0 = (omomo_clip.object.mesh_vertices @ rot.T)[:, 2].min()
         low1 = (scaled.mesh_vertices @ rot.T)[:, 2].min()
         assert low1 == pytest.approx(low0, abs=1e-9)
+
+
+def test_bulk_obj_reader_agrees_with_the_line_reader(monkeypatch):
+    """OMOMO's meshes (`v`, `vn`, `f a//a b//b c//c`) take the bulk path, which reads
+    the same arrays as the line-by-line one."""
+    from hoidata import mesh
+
+    text = OMOMO_MESH.read_text()
+    bulk = mesh._read_triangle_obj(text)
+    assert bulk is not None
+    monkeypatch.setattr(mesh, "_read_triangle_obj", lambda text: None)
+    lines = mesh._read_simple_obj(OMOMO_MESH)
+    for a, b in zip(bulk, lines, strict=True):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 4\n") is None
+    assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n") is None
+    assert mesh._read_triangle_obj("o part\nv 0 0 0\n") is None
+
+
+def test_compiled_object_rows_match_numpy(omomo_clip, monkeypatch):
+    """The object penalty's compiled candidate search gives the rows of the NumPy path:
+    the same solution on 40 frames of the shared clip with its box, and on its mirror."""
+    import dataclasses
+
+    from retarget.pipeline import retarget_clip
+    from retarget.solver import BatchSolver
+    from retarget.variants import mirrored
+
+    frames = slice(60, 100)  # the box is picked up: hands and arms on it
+    objects = tuple(
+        dataclasses.replace(o, pos_w=o.pos_w[frames], quat_wxyz=o.quat_wxyz[frames])
+        for o in omomo_clip.objects
+    )
+    clip = omomo_clip.replace(joint_pos_w=omomo_clip.joint_pos_w[frames], objects=objects)
+    for c in (clip, mirrored(clip)):
+        compiled = retarget_clip(c).motion.qpos
+        monkeypatch.setattr(BatchSolver, "compiled_object_rows", False)
+        reference = retarget_clip(c).motion.qpos
+        monkeypatch.setattr(BatchSolver, "compiled_object_rows", True)
+        np.testing.assert_allclose(compiled, reference, atol=1e-6)
