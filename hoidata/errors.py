@@ -55,3 +55,7 @@ class ConfigError(VaicError):
 
 class OutputError(InputError):
     """An output file or folder cannot be written where asked."""
+
+
+class TerrainError(InputError):
+    """A terrain file (mesh or MJCF of static geometry) could not be read or used."""

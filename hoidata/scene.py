@@ -30,6 +30,10 @@ class Scene:
     object_mocap_id: int | None
     robot_geom_ids: np.ndarray
     """Collision geoms of the robot."""
+    terrain_geom_ids: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros(0, dtype=int)
+    )
+    """Static terrain geoms (`hoidata.terrain`), standing on the floor; empty without."""
 
     def new_data(self) -> mujoco.MjData:
         return mujoco.MjData(self.model)
@@ -58,10 +62,12 @@ def build_scene(
     object_vertices: np.ndarray | None = None,
     object_faces: np.ndarray | None = None,
     sites: Sequence[tuple[str, str, Sequence[float]]] = (),
+    terrain=None,
 ) -> Scene:
     """Compile robot + floor (+ object mesh as a mocap body, collision by its convex hull).
 
-    `sites` adds (name, body name, position in the body frame) markers, e.g. IK points.
+    `sites` adds (name, body name, position in the body frame) markers, e.g. IK points;
+    `terrain` (a `hoidata.terrain.Terrain`) adds its pieces as static geoms.
     """
     _, info = load_robot(source)
     spec = robot_spec(source)
@@ -73,6 +79,7 @@ def build_scene(
             )
         body.add_site(name=site_name, pos=list(map(float, site_pos)), size=[0.005, 0.005, 0.005])
     add_floor(spec)
+    terrain_names = terrain.add_to_spec(spec) if terrain is not None else []
     has_object = object_vertices is not None and object_faces is not None
     if has_object:
         spec.add_mesh(
@@ -105,4 +112,8 @@ def build_scene(
         object_geom_id=obj_geom,
         object_mocap_id=obj_mocap,
         robot_geom_ids=collision_geom_ids(model, robot_bodies),
+        terrain_geom_ids=np.array(
+            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in terrain_names],
+            dtype=int,
+        ),
     )

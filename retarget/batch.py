@@ -42,6 +42,8 @@ from retarget.config import RetargetConfig
 QUALITY_SUFFIX = ".quality.json"
 MOTION_SUFFIX = ".npz"
 MANIFEST_SUFFIX = ".manifest.json"
+TERRAIN_SUFFIX = ".terrain.xml"
+"""The terrain of a clip retargeted with --terrain or --onto, beside its motion (MJCF)."""
 MANIFEST_FORMAT = "vaic-retarget-unit/1"
 
 
@@ -148,9 +150,15 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             result.motion,
             human_hand_dist_m=hand_dist,
             keypoint_error_m=result.keypoint_error_m,
+            terrain=result.targets.terrain,
         )
         quality = report.to_dict()
-        motion_path = commit_unit(job, result.motion, {"clip": name, "source": src, **quality})
+        extra = None
+        if result.targets.terrain is not None:  # the terrain beside the motion
+            extra = {TERRAIN_SUFFIX: result.targets.terrain.to_mjcf()}
+        motion_path = commit_unit(
+            job, result.motion, {"clip": name, "source": src, **quality}, extra
+        )
         return ClipOutcome(src, name, "ok", quality=quality, motion_path=str(motion_path))
     except VaicError as exc:
         return ClipOutcome(src, name, "failed", error=str(exc))
@@ -184,6 +192,7 @@ def job_settings(job: BatchJob) -> dict:
         "object_mesh": job.clip_options.object_mesh,
         "robot_xml": job.robot.xml,
         "height_dict": find_upward(job.clip_path, HEIGHT_FILE_NAME),
+        "terrain": job.retarget.terrain,
     }
     return json.loads(
         json.dumps(
@@ -209,10 +218,15 @@ def _temp_beside(target: Path, suffix: str = "") -> Path:
     return Path(tmp)
 
 
-def commit_unit(job: BatchJob, motion, quality: dict) -> Path:
+def commit_unit(job: BatchJob, motion, quality: dict, extra: dict | None = None) -> Path:
     """Write the clip's motion and quality report as one unit (module doc); returns the
-    motion's path."""
+    motion's path. `extra` maps a suffix to the text of a further file of the unit,
+    OUT/<clip><suffix> (the terrain, `TERRAIN_SUFFIX`)."""
     motion_path, quality_path = output_paths(job.out_dir, job.clip_path, job.tag)
+    extra_paths = [
+        (job.out_dir / f"{job.clip_path.stem}{job.tag}{suffix}", text)
+        for suffix, text in (extra or {}).items()
+    ]
     manifest = manifest_path(job.out_dir, job.clip_path, job.tag)
     ensure_writable_dir(job.out_dir)
     temps: list[Path] = []
@@ -224,6 +238,9 @@ def commit_unit(job: BatchJob, motion, quality: dict) -> Path:
             json.dump(quality, fh, indent=2, sort_keys=True)
             fh.write("\n")
         mode = 0o666 & ~_umask()
+        for path, text in extra_paths:
+            temps.append(_temp_beside(path))
+            temps[-1].write_text(text)
         for t in temps:
             os.chmod(t, mode)
         record = {
@@ -235,12 +252,15 @@ def commit_unit(job: BatchJob, motion, quality: dict) -> Path:
             "files": {
                 motion_path.name: _sha256(temps[0]),
                 quality_path.name: _sha256(temps[1]),
+                **{p.name: _sha256(t) for (p, _), t in zip(extra_paths, temps[2:], strict=True)},
             },
         }
         manifest.unlink(missing_ok=True)  # from here until the end, no manifest vouches
         try:
             os.replace(temps[0], motion_path)
             os.replace(temps[1], quality_path)
+            for (path, _), t in zip(extra_paths, temps[2:], strict=True):
+                os.replace(t, path)
         except OSError as exc:
             raise OutputError(
                 f"cannot write here: {exc.strerror or exc}", path=motion_path
@@ -277,6 +297,9 @@ def verify_unit(job: BatchJob) -> dict | None:
         for p in (motion_path, quality_path):
             if files.get(p.name) != _sha256(p):
                 return None
+        for extra_name, digest in files.items():  # the terrain beside the motion, if any
+            if digest != _sha256(job.out_dir / extra_name):
+                return None
     except (OSError, ValueError, TypeError, AttributeError):
         return None
     return read_existing_quality(quality_path)
@@ -290,6 +313,7 @@ def leftover_temp_files(jobs: list[BatchJob]) -> list[Path]:
         names = by_dir.setdefault(job.out_dir, set())
         names.update(p.name for p in output_paths(job.out_dir, job.clip_path, job.tag))
         names.add(manifest_path(job.out_dir, job.clip_path, job.tag).name)
+        names.add(f"{job.clip_path.stem}{job.tag}{TERRAIN_SUFFIX}")
     for folder, names in by_dir.items():
         if not folder.is_dir():
             continue

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 from hoidata.errors import ConfigError
+from retarget.terrain_config import OntoConfig
 
 IK_SOLVERS: tuple[str, ...] = ("daqp", "quadprog", "osqp", "proxqp")
 METHODS: tuple[str, ...] = ("batch", "mink")
@@ -142,6 +143,12 @@ class RetargetConfig:
     """IK task costs."""
     batch: SolverConfig = dataclasses.field(default_factory=SolverConfig)
     """Settings of the batched solver."""
+    terrain: str | None = None
+    """A terrain file (MJCF of static box/mesh geoms, or a mesh whose components are
+    convex) in the motion's world frame: support for the feet, contact surface for the
+    hands, measured by the report (`vaic retarget --terrain FILE`)."""
+    onto: OntoConfig = dataclasses.field(default_factory=OntoConfig)
+    """A generated staircase or slope to lift the clip onto (`vaic retarget --onto`)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -156,6 +163,10 @@ class RetargetConfig:
             raise ConfigError(f"scale must lie in (0.05, 20), got {self.scale}")
         if not (0.05 <= self.object_scale <= 20):
             raise ConfigError(f"object_scale must lie in [0.05, 20], got {self.object_scale}")
+        if self.terrain is not None and self.onto.kind is not None:
+            raise ConfigError("give --terrain FILE or --onto, not both")
+        if (self.terrain is not None or self.onto.kind is not None) and self.method != "batch":
+            raise ConfigError("terrain (--terrain, --onto) needs the batch method")
         if self.ik_iterations < 1:
             raise ConfigError(f"ik_iterations must be >= 1, got {self.ik_iterations}")
         if not 0 <= self.contact_near_m < self.contact_far_m:

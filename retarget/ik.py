@@ -48,8 +48,10 @@ def build_ik_scene(
     frame_map: RobotFrameMap,
     object_vertices: np.ndarray | None,
     object_faces: np.ndarray | None,
+    terrain=None,
 ) -> tuple[Scene, float]:
-    """The scene with IK sites at the hand capsule ends, and the hand capsule radius."""
+    """The scene with IK sites at the hand capsule ends, and the hand capsule radius;
+    with `terrain` (`hoidata.terrain.Terrain`) its pieces as static geoms."""
     from hoidata.robot import load_robot
 
     robot_model, _ = load_robot(source)
@@ -64,7 +66,7 @@ def build_ik_scene(
         )
         sites.append((HAND_SITE.format(side=side, end="a"), body, a))
         sites.append((HAND_SITE.format(side=side, end="b"), body, b))
-    scene = build_scene(source, object_vertices, object_faces, sites=sites)
+    scene = build_scene(source, object_vertices, object_faces, sites=sites, terrain=terrain)
     return scene, radius
 
 

@@ -111,6 +111,7 @@ def solve_batch(
         object_pos_w=targets.object_pos_w,
         object_quat_w=targets.object_quat_w,
         progress=progress,
+        terrain=targets.terrain,
     )
 
 
@@ -194,12 +195,19 @@ def prepare(
         sole_offset_m=sole_offset(scene, frame_map),
         hand_radius_m=hand_radius,
     )
+    if cfg.terrain is not None or cfg.onto.kind is not None:
+        from retarget.terrain_setup import terrain_targets
+
+        scene, targets = terrain_targets(scene, targets, cfg, clip, obj, robot, frame_map)
     timings["targets_s"] = time.perf_counter() - tick
     return scene, targets, timings
 
 
 def ik_scene(
-    robot: RobotSource, frame_map: RobotFrameMap, object_vertices: np.ndarray | None
+    robot: RobotSource,
+    frame_map: RobotFrameMap,
+    object_vertices: np.ndarray | None,
+    terrain=None,
 ) -> tuple[Scene, float]:
     """`build_ik_scene` once per robot and object in a process (a batch compiles each
     object's scene once). MuJoCo collides a mesh by its convex hull, so the scene gets the
@@ -209,12 +217,17 @@ def ik_scene(
 
     def build() -> tuple[Scene, float]:
         if object_vertices is None:
-            return build_ik_scene(robot, frame_map, None, None)
+            return build_ik_scene(robot, frame_map, None, None, terrain=terrain)
         tris = convex_shape(object_vertices).triangles.reshape(-1, 3)
         verts, faces = np.unique(tris, axis=0, return_inverse=True)
-        return build_ik_scene(robot, frame_map, verts, faces.reshape(-1, 3).astype(np.int32))
+        return build_ik_scene(
+            robot, frame_map, verts, faces.reshape(-1, 3).astype(np.int32), terrain=terrain
+        )
 
-    return cached("ik_scene", (repr(robot), repr(frame_map), array_key(object_vertices)), build)
+    key = (repr(robot), repr(frame_map), array_key(object_vertices))
+    if terrain is not None:
+        key = (*key, terrain.digest())
+    return cached("ik_scene", key, build)
 
 
 def retarget_clip(
@@ -225,6 +238,12 @@ def retarget_clip(
     frame_map: RobotFrameMap = RobotFrameMap(),
     progress: Callable[[int, int], None] | None = None,
 ) -> RetargetResult:
+    travel = None
+    if cfg.onto.kind is not None:  # the simulator's terrain rises along +x from the origin
+        from retarget.terrain import travel_frame_clip
+
+        clip, yaw, origin = travel_frame_clip(clip)
+        travel = {"yaw_rad": yaw, "origin_xy": origin.tolist()}
     scene, targets, timings = prepare(clip, cfg, robot=robot, frame_map=frame_map)
     clip = scale_object(clip, cfg.object_scale)  # the object the robot holds
     obj = clip.object
@@ -249,6 +268,10 @@ def retarget_clip(
     timings["solve_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
     qpos = floor_pass(tree, geometry, qpos, cfg.floor_clearance_m)
+    if targets.terrain is not None:
+        from retarget.terrain_penalty import terrain_pass
+
+        qpos = terrain_pass(tree, geometry, qpos, targets.terrain)
     kin = tree.forward(qpos)
     body_pos = kin.xpos
     body_quat = mat_to_quat(kin.xmat)
@@ -269,6 +292,13 @@ def retarget_clip(
         "fps": clip.fps,
         "source_format": clip.source_format,
     }
+    if targets.terrain is not None:
+        settings["terrain"] = {
+            "source": targets.terrain.source,
+            "sim": targets.terrain.sim_config,
+            # --onto: the clip was turned by -yaw about origin_xy (its first pelvis).
+            "travel_frame": travel,
+        }
     motion = build_motion(
         clip,
         scene,

@@ -119,6 +119,14 @@ class QualityReport:
     """`contact_kept` of the left hand alone (NaN: the human's left hand never touches)."""
     contact_kept_right: float | None = None
     """`contact_kept` of the right hand alone."""
+    terrain_penetration_max_m: float | None = None
+    """Deepest robot collision geom inside a terrain piece, over all frames (metres, >= 0;
+    hands included); None without terrain. The ground metrics above then measure against
+    the support surface: the floor and the terrain."""
+    foot_edge_share: float | None = None
+    """Share (0..1) of near-surface foot frames in which the terrain under the sole is not
+    one plane (an edge under it: more than 1 cm off the plane at its centre), averaged over
+    the feet; None without terrain."""
 
     def to_dict(self) -> dict[str, Any]:
         """The report as JSON-safe Python values (NaN and inf become None)."""
@@ -276,6 +284,7 @@ def compute_quality(
     human_hand_dist_m: np.ndarray | None = None,
     human_wrist_dist_m: np.ndarray | None = None,
     keypoint_error_m: np.ndarray | None = None,
+    terrain=None,
 ) -> QualityReport:
     """Measure a motion in `scene` (the robot it was made for, with its object's mesh).
 
@@ -283,7 +292,10 @@ def compute_quality(
     (`human_hand_object_distance`), for contact kept: a hand is on the object within
     HUMAN_HAND_CONTACT_M. human_wrist_dist_m: the same from the wrist joints alone
     (`human_wrist_object_distance`, HUMAN_CONTACT_M), where the clip has no hand joints;
-    give one of the two. keypoint_error_m: (T, K) tracking distances from the retargeter."""
+    give one of the two. keypoint_error_m: (T, K) tracking distances from the retargeter.
+    A scene with terrain geoms (`Scene.terrain_geom_ids`) is measured against the floor
+    and the terrain; `terrain` (the `hoidata.terrain.Terrain` of those geoms) adds
+    foot_edge_share."""
     model = scene.model
     t_frames = motion.num_frames
     if motion.qpos.shape[1] != model.nq:
@@ -343,6 +355,9 @@ def compute_quality(
     obj_dist = np.empty((t_frames, len(robot_geoms))) if with_object else None
     self_depth = np.zeros(t_frames)
     site_pos = np.empty((t_frames, len(foot_sites), 3))
+    site_mat = np.empty((t_frames, len(foot_sites), 3, 3))
+    has_terrain = len(scene.terrain_geom_ids) > 0
+    terrain_dist = np.empty((t_frames, len(robot_geoms))) if has_terrain else None
 
     data = scene.new_data()
     if scene.object_mocap_id is not None and not with_object:
@@ -356,6 +371,12 @@ def compute_quality(
         mujoco.mj_collision(model, data)
         for k, g in enumerate(robot_geoms):
             floor_dist[t, k] = geom_distance(model, data, g, floor, _FLOOR_DISTMAX_M, None)
+        if terrain_dist is not None:
+            for k, g in enumerate(robot_geoms):
+                terrain_dist[t, k] = min(
+                    geom_distance(model, data, g, int(h), _FLOOR_DISTMAX_M, None)
+                    for h in scene.terrain_geom_ids
+                )
         if obj_dist is not None:
             for k, g in enumerate(robot_geoms):
                 obj_dist[t, k] = geom_distance(model, data, g, obj_geom, _OBJECT_DISTMAX_M, None)
@@ -366,7 +387,12 @@ def compute_quality(
             if robot_pair.any():
                 self_depth[t] = max(0.0, -float(np.min(con.dist[robot_pair])))
         site_pos[t] = data.site_xpos[foot_sites]
+        site_mat[t] = data.site_xmat[foot_sites].reshape(-1, 3, 3)
 
+    terrain_max = edge_share = None
+    if terrain_dist is not None:
+        terrain_max = float(np.maximum(0.0, -terrain_dist.min(axis=1)).max())
+        floor_dist = np.minimum(floor_dist, terrain_dist)  # the support surface
     # Ground.
     ground_depth = np.maximum(0.0, -floor_dist.min(axis=1))
     # Feet.
@@ -382,6 +408,8 @@ def compute_quality(
     foot_drag = float(np.mean(drag)) if drag else math.nan
     stance_slip = float(np.mean(slip)) if slip else math.nan
     airborne = _share(~near.any(axis=1))
+    if terrain is not None and has_terrain:
+        edge_share = _foot_edge_share(scene, terrain, site_pos, site_mat, near)
     # Object.
     obj_max = obj_share = None
     contact_kept: float | None = None
@@ -428,7 +456,39 @@ def compute_quality(
         keypoint_error_max_m=kp_max,
         contact_kept_left=kept_side[0],
         contact_kept_right=kept_side[1],
+        terrain_penetration_max_m=terrain_max,
+        foot_edge_share=edge_share,
     )
+
+
+#: Terrain further than this off the plane under a sole's centre is an edge under it.
+FOOT_EDGE_M = 0.01
+
+
+def _foot_edge_share(scene, terrain, site_pos, site_mat, near) -> float:
+    """`foot_edge_share`: per foot, the share of its near-surface frames in which some
+    point of its sole's footprint (`retarget.terrain.foot_footprint`) has terrain more than
+    FOOT_EDGE_M off the plane through the terrain under the sole's centre; mean over the
+    feet that are near the surface at least once (NaN if none is)."""
+    from retarget.terrain import foot_footprint
+
+    shares = []
+    for f, (body, site) in enumerate(zip(FOOT_BODIES, FOOT_SITES, strict=True)):
+        if not near[:, f].any():
+            continue
+        fp = foot_footprint(scene.model, scene.robot_geom_ids, body, site)
+        xy = site_pos[near[:, f], f, :2]
+        x_axis = site_mat[near[:, f], f, :, 0]
+        yaw = np.arctan2(x_axis[:, 1], x_axis[:, 0])
+        h_c, n_c = terrain.surface_at(xy)
+        pts = fp.samples(xy, yaw)
+        d = pts - xy[:, None, :]
+        plane = h_c[:, None] - (n_c[:, None, 0] * d[..., 0] + n_c[:, None, 1] * d[..., 1]) / n_c[
+            :, None, 2
+        ]
+        off = np.abs(terrain.height_at(pts) - plane).max(axis=1)
+        shares.append(float(np.mean(off > FOOT_EDGE_M)))
+    return float(np.mean(shares)) if shares else math.nan
 
 
 # -- targets and the table ----------------------------------------------------------------
@@ -440,6 +500,11 @@ QUALITY_TARGETS: dict[str, tuple[str, float]] = {
     "hand_object_penetration_max_m": ("<=", 0.005),
     "self_penetration_max_m": ("<=", 0.005),
     "contact_kept": (">=", 0.98),
+}
+#: Targets of a motion on terrain (None on flat ground, so left out there).
+TERRAIN_TARGETS: dict[str, tuple[str, float]] = {
+    "terrain_penetration_max_m": ("<=", 0.005),
+    "foot_edge_share": ("<=", 0.02),
 }
 
 
@@ -456,7 +521,7 @@ def check_targets(report: QualityReport) -> dict[str, bool]:
     the motion (None or NaN: no object, no contact frames, feet never near the floor)
     are left out."""
     out: dict[str, bool] = {}
-    for name, (comparison, threshold) in QUALITY_TARGETS.items():
+    for name, (comparison, threshold) in {**QUALITY_TARGETS, **TERRAIN_TARGETS}.items():
         value = getattr(report, name)
         if value is None or not math.isfinite(value):
             continue
@@ -471,6 +536,8 @@ _SHORT_NAMES: dict[str, str] = {
     "hand_object_penetration_max_m": "object",
     "self_penetration_max_m": "self",
     "contact_kept": "contact",
+    "terrain_penetration_max_m": "terrain",
+    "foot_edge_share": "edge",
 }
 
 # (title, field, scale, format) of the table's columns.

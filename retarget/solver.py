@@ -195,8 +195,12 @@ class BatchSolver:
         object_pos_w: np.ndarray | None = None,
         object_quat_w: np.ndarray | None = None,
         progress=None,
+        terrain=None,
     ) -> np.ndarray:
+        """`terrain` (a `hoidata.terrain.Terrain`) adds its penalty
+        (`retarget.terrain_penalty`)."""
         cfg, tree = self.cfg, self.tree
+        self._terrain = terrain
         q = np.array(q_init, dtype=np.float64, copy=True)
         t_count, nv = q.shape[0], tree.nv
         task_body = np.array([p.body for p in point_tasks], dtype=int)
@@ -299,6 +303,12 @@ class BatchSolver:
         half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
         common = (hess, grad, kin.xpos, kin.joint_anchor_w, kin.joint_axis_w, chain, chain_len)
         _k.floor_rows(*common, a_w, b_w, g.body, g.radius, ramp * cfg.floor_weight**2)
+        if getattr(self, "_terrain", None) is not None:
+            from retarget.terrain_penalty import terrain_rows
+
+            rows = _Rows()
+            terrain_rows(self, a_w, b_w, rows, self._terrain)
+            rows.accumulate(hess, grad, kin, chain, chain_len, scale=ramp)
         if planes is not None:
             if cfg.exact_object_distance:
                 rows = _Rows()

@@ -68,6 +68,9 @@ class Targets:
     """(T, 2) human foot stance flags (left, right)."""
     handled: np.ndarray
     """(T,) frames in which the object is handled (moving or lifted)."""
+    terrain: object | None = None
+    """The `hoidata.terrain.Terrain` the targets stand on (`retarget.terrain`); None: the
+    floor z = 0 only."""
 
 
 def object_scale_base(obj) -> np.ndarray:

@@ -84,6 +84,13 @@ class RetargetCommand:
     object_scale: tuple[float, ...] | None = None
     """Object scales to retarget each clip for (e.g. 0.5 0.8 1.2): one motion per scale,
     OUT/<clip>_scale<k>.npz, with the hands on the scaled object's surface."""
+    terrain: Path | None = None
+    """Terrain in the motions' world frame: an MJCF of static box/mesh geoms, or a mesh
+    (.obj/.stl/.ply) whose connected components are convex. Support for the feet, contact
+    surface for the hands, measured by the report; written as OUT/<clip>.terrain.xml."""
+    onto: str | None = None
+    """Lift each flat-ground clip onto a generated 'stairs' or 'slope' (the simulator's;
+    step height, tread, grade: --config.onto.*), written as OUT/<clip>.terrain.xml."""
     config: RetargetConfig = dataclasses.field(default_factory=_retarget_config)
     """Retargeting settings."""
 
@@ -151,6 +158,10 @@ def run_retarget(cmd: RetargetCommand) -> int:
     config = cmd.config
     if cmd.human_height is not None:
         config = dataclasses.replace(config, human_height_m=cmd.human_height)
+    if cmd.terrain is not None or cmd.onto is not None:
+        from retarget.terrain_cli import with_terrain
+
+        config = with_terrain(config, cmd.terrain, cmd.onto)
     options = ClipOptions(
         spec=cmd.spec,
         units=cmd.units,
