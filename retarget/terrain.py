@@ -33,7 +33,7 @@ import math
 
 import mujoco
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from hoidata.clip import HOIClip
 from hoidata.errors import ConfigError
@@ -169,23 +169,54 @@ def _footprint_top(terrain: Terrain, fp: Footprint, xy: np.ndarray, yaw: np.ndar
     return h_c + np.maximum(0.0, (h_s - plane).max(axis=1)), n_c
 
 
-def stairs_start(targets: Targets, fp: Footprint, onto: OntoConfig) -> float:
-    """The staircase's start x: beyond the feet's first stances, where the stance feet need
-    the least shifting onto treads (searched over one tread in 20 steps)."""
-    stances = _stances(targets)
-    firsts = [min(s, key=lambda e: e[0]) for s in stances if s]
-    if not firsts:
+def terrain_span(targets: Targets, fp: Footprint, onto: OntoConfig) -> tuple[float, float]:
+    """(x0, x1): the terrain may start at x0, just beyond both feet's first stances, and
+    its top must be reached by x1, just before both feet's last stances (margins
+    `foot_margin_m`)."""
+    stances = [s for s in _stances(targets) if s]
+    if not stances:
         raise ConfigError("the clip has no foot stance to place a terrain after")
-    x0 = max(x + fp.x_extent(yaw)[1] for _, x, yaw in firsts) + onto.foot_margin_m
-    if onto.kind != "stairs":
-        return x0
-    best, best_cost = x0, math.inf
-    for j in range(20):
-        start = x0 + j * onto.tread_m / 20
-        cost = sum(abs(_tread_shift(x, yaw, start, fp, onto)) for s in stances for _, x, yaw in s)
-        if cost < best_cost - 1e-9:
-            best, best_cost = start, cost
-    return best
+    x0 = max(x + fp.x_extent(yaw)[1] for _, x, yaw in (min(s) for s in stances))
+    x1 = min(x + fp.x_extent(yaw)[0] for _, x, yaw in (max(s) for s in stances))
+    return x0 + onto.foot_margin_m, x1 - onto.foot_margin_m
+
+
+def place_terrain(targets: Targets, fp: Footprint, onto: OntoConfig) -> dict:
+    """The generated terrain's start, steps and ramp length for these targets: it starts
+    beyond the first stances and (unless given) its top platform begins before the last
+    ones; stairs start where the stance feet need the least shifting onto treads
+    (searched in steps of tread / 20)."""
+    x0, x1 = terrain_span(targets, fp, onto)
+    start = onto.start_x_m if onto.start_x_m is not None else x0
+    if onto.kind == "slope":
+        length = onto.slope_length_m if onto.slope_length_m is not None else x1 - start
+        if length <= 0.05:
+            raise ConfigError(
+                f"the clip's stances leave no room for a ramp ({length:.2f} m between the "
+                "first and the last); give --config.onto.slope-length-m"
+            )
+        return {"start_x_m": start, "slope_length_m": length}
+    steps = onto.num_steps
+    if steps is None:
+        steps = int(math.floor((x1 - start) / onto.tread_m)) + 1
+        if steps < 2:
+            raise ConfigError(
+                f"the clip travels too little for a step of tread {onto.tread_m} m between its "
+                "first and last stances; give --config.onto.num-steps or a shorter tread"
+            )
+    if onto.start_x_m is None:
+        slack = onto.tread_m if onto.num_steps is not None else (x1 - x0) - (steps - 1) * onto.tread_m
+        stances = _stances(targets)
+        best, best_cost = x0, math.inf
+        for j in range(21):
+            s = x0 + j * max(slack, 0.0) / 20
+            cost = sum(
+                abs(_tread_shift(x, yaw, s, fp, onto, steps)) for st in stances for _, x, yaw in st
+            )
+            if cost < best_cost - 1e-9:
+                best, best_cost = s, cost
+        start = best
+    return {"start_x_m": start, "num_steps": steps}
 
 
 def _stances(targets: Targets) -> list[list[tuple[int, float, float]]]:
@@ -200,10 +231,13 @@ def _stances(targets: Targets) -> list[list[tuple[int, float, float]]]:
     return out
 
 
-def _tread_shift(x: float, yaw: float, start: float, fp: Footprint, onto: OntoConfig) -> float:
-    """The shift along x that puts a sole centred at x on the tread under its centre."""
+def _tread_shift(
+    x: float, yaw: float, start: float, fp: Footprint, onto: OntoConfig, n: int
+) -> float:
+    """The shift along x that puts a sole centred at x on the tread under its centre
+    (stairs of n steps from `start`)."""
     lo_off, hi_off = fp.x_extent(yaw)
-    m, w, n = onto.foot_margin_m, onto.tread_m, onto.num_steps
+    m, w = onto.foot_margin_m, onto.tread_m
     if x < start:
         lo, hi = -math.inf, start
     else:
@@ -221,15 +255,15 @@ def _tread_shift(x: float, yaw: float, start: float, fp: Footprint, onto: OntoCo
 
 def onto_terrain(targets: Targets, onto: OntoConfig, fp: Footprint) -> Terrain:
     """The generated terrain for `onto`, placed for these targets (travel along +x)."""
-    start = onto.start_x_m if onto.start_x_m is not None else stairs_start(targets, fp, onto)
+    place = place_terrain(targets, fp, onto)
     return generated_terrain(
         onto.kind,
         slope_deg=onto.grade_deg,
-        slope_length_m=onto.slope_length_m,
+        slope_length_m=float(place.get("slope_length_m", onto.slope_length_m or 3.0)),
         step_height_m=onto.step_height_m,
         step_width_m=onto.tread_m,
-        num_steps=onto.num_steps,
-        start_x_m=float(start),
+        num_steps=int(place.get("num_steps", onto.num_steps or 6)),
+        start_x_m=float(place["start_x_m"]),
         width_m=onto.width_m,
         platform_length_m=onto.platform_length_m,
     )
@@ -257,9 +291,11 @@ def lift_targets(
         segs = _stance_segments(targets.stance[:, k])
         yaw = _yaw_of(ori[name])
         if onto is not None and onto.kind == "stairs" and segs:
-            start = terrain.sim_config["start_x_m"]
+            start, steps = terrain.sim_config["start_x_m"], terrain.sim_config["num_steps"]
             shifts = [
-                _tread_shift(float(pos[name][(a + b) // 2, 0]), float(yaw[(a + b) // 2]), start, fp, onto)
+                _tread_shift(
+                    float(pos[name][(a + b) // 2, 0]), float(yaw[(a + b) // 2]), start, fp, onto, steps
+                )
                 for a, b in segs
             ]
             pos[name][:, 0] += _piecewise(segs, shifts, t_count)
@@ -349,4 +385,17 @@ def _object_offset(
     gap = np.abs(frames[:, None] - rest_frames[None, :]).min(axis=1)
     w = np.clip(gap / max(OBJECT_RAMP_S * fps, 1.0), 0.0, 1.0)
     w = w * w * (3 - 2 * w)
-    return w * body + (1 - w) * rest
+    off = w * body + (1 - w) * rest
+    # Never inside the terrain: lift by the deepest vertex under the surface, smoothly.
+    for _ in range(3):
+        v = targets.object_pos_w[:, None, :] + np.einsum("tij,vj->tvi", rot, verts_o)
+        v[..., 2] += off[:, None]
+        need = np.maximum(0.0, (terrain.height_at(v[..., :2]) - v[..., 2]).max(axis=1))
+        need[~handled] = 0.0  # a resting object already stands on the terrain
+        if need.max() <= 1e-4:
+            break
+        sigma = max(OBJECT_RAMP_S * fps / 4, 1.0)
+        env = maximum_filter1d(need, size=int(6 * sigma) | 1, mode="nearest")
+        # w: 0 while it rests, so that a resting object stays where it is.
+        off = off + w * (np.maximum(gaussian_filter1d(env, sigma=sigma, mode="nearest"), need) + 1e-3)
+    return off
