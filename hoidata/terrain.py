@@ -284,11 +284,13 @@ def load_terrain(path: str | Path) -> Terrain:
             )
     sim = None
     if suffix == ".xml":
-        sim = _sim_config_text(path)
+        sim = read_sim_terrain_settings(path)
     return Terrain(tuple(pieces), str(path), sim)
 
 
-def _sim_config_text(path: Path) -> dict | None:
+def read_sim_terrain_settings(path: str | Path) -> dict | None:
+    """The simulator's TerrainConfig fields that a terrain MJCF written by `to_mjcf`
+    carries (<custom><text name="vaic_sim_terrain">), or None."""
     import xml.etree.ElementTree as ET
 
     try:
