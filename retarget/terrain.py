@@ -18,8 +18,9 @@ frame in which the simulator builds its terrain. Then, on the robot's targets
 3. Body: hips, shoulders, elbows, wrists and free hands are raised by the mean of the two
    feet's support heights (linear across a swing), smoothed with sigma 0.1 s; the knees by
    the mean of that and their foot's base height.
-4. Object: while it rests it is raised by the terrain's highest point under its base (a
-   resting object does not move); while it is handled, by the body's height, reached
+4. Object: while it rests it is raised by the terrain's highest point under its base
+   (one resting on the floor is put with its lowest point on the terrain; a resting object
+   does not move); while it is handled, by the body's height, reached
    over 0.5 s after lift-off and left over 0.5 s before set-down. Hand targets on its
    surface move with it.
 
@@ -378,7 +379,9 @@ def _object_offset(
         grid = np.stack(
             np.meshgrid(np.linspace(lo[0], hi[0], 7), np.linspace(lo[1], hi[1], 7)), axis=-1
         ).reshape(-1, 2)
-        offs.append(float(terrain.height_at(grid).max()))
+        # On the floor (its lowest point within 2 cm of z = 0): that point onto the terrain.
+        z_low = float(v[:, 2].min())
+        offs.append(float(terrain.height_at(grid).max()) - (z_low if z_low < 0.02 else 0.0))
     rest = _piecewise(rest_segs, offs, t_count)
     frames = np.arange(t_count)
     rest_frames = frames[~handled]
@@ -396,6 +399,8 @@ def _object_offset(
             break
         sigma = max(OBJECT_RAMP_S * fps / 4, 1.0)
         env = maximum_filter1d(need, size=int(6 * sigma) | 1, mode="nearest")
-        # w: 0 while it rests, so that a resting object stays where it is.
-        off = off + w * (np.maximum(gaussian_filter1d(env, sigma=sigma, mode="nearest"), need) + 1e-3)
+        # The smooth envelope fades out with w towards the rests (a resting object stays
+        # where it is); the frames next to a rest get their own need (it grows from 0).
+        smooth = w * (gaussian_filter1d(env, sigma=sigma, mode="nearest") + 1e-3)
+        off = off + np.maximum(smooth, np.where(need > 0, need + 1e-3, 0.0))
     return off
