@@ -30,9 +30,7 @@ class Scene:
     object_mocap_id: int | None
     robot_geom_ids: np.ndarray
     """Collision geoms of the robot."""
-    terrain_geom_ids: np.ndarray = dataclasses.field(
-        default_factory=lambda: np.zeros(0, dtype=int)
-    )
+    terrain_geom_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=int))
     """Static terrain geoms (`hoidata.terrain`), standing on the floor; empty without."""
 
     def new_data(self) -> mujoco.MjData:

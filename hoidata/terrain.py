@@ -130,7 +130,11 @@ class Terrain:
         lines = ['<mujoco model="terrain">']
         if self.sim_config is not None:
             data = quoteattr(json.dumps(self.sim_config, sort_keys=True))
-            lines += ["  <custom>", f'    <text name="{SIM_TERRAIN_TEXT}" data={data}/>', "  </custom>"]
+            lines += [
+                "  <custom>",
+                f'    <text name="{SIM_TERRAIN_TEXT}" data={data}/>',
+                "  </custom>",
+            ]
         meshes = [(k, p) for k, p in enumerate(self.pieces) if p.box_half_m is None]
         if meshes:
             lines.append("  <asset>")
@@ -327,7 +331,9 @@ def _mjcf_pieces(path: Path) -> list[TerrainPiece]:
         name = model.geom(g).name or f"geom{g}"
         field = f"geom[{name}]"
         if model.body_weldid[model.geom_bodyid[g]] != 0:
-            raise TerrainError("is not static (its body can move); terrain is fixed", path=path, field=field)
+            raise TerrainError(
+                "is not static (its body can move); terrain is fixed", path=path, field=field
+            )
         gtype = int(model.geom_type[g])
         pos, mat = data.geom_xpos[g].copy(), data.geom_xmat[g].reshape(3, 3).copy()
         if gtype == int(mujoco.mjtGeom.mjGEOM_PLANE):

@@ -483,9 +483,10 @@ def _foot_edge_share(scene, terrain, site_pos, site_mat, near) -> float:
         h_c, n_c = terrain.surface_at(xy)
         pts = fp.samples(xy, yaw)
         d = pts - xy[:, None, :]
-        plane = h_c[:, None] - (n_c[:, None, 0] * d[..., 0] + n_c[:, None, 1] * d[..., 1]) / n_c[
-            :, None, 2
-        ]
+        plane = (
+            h_c[:, None]
+            - (n_c[:, None, 0] * d[..., 0] + n_c[:, None, 1] * d[..., 1]) / n_c[:, None, 2]
+        )
         off = np.abs(terrain.height_at(pts) - plane).max(axis=1)
         shares.append(float(np.mean(off > FOOT_EDGE_M)))
     return float(np.mean(shares)) if shares else math.nan

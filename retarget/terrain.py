@@ -96,7 +96,9 @@ def foot_footprint(model: mujoco.MjModel, geom_ids, body_name: str, site_name: s
     if not pts:
         raise ConfigError(f"the robot's foot body '{body_name}' has no collision geoms")
     p = np.array(pts) - model.site_pos[site][:2]
-    return Footprint(float(p[:, 0].min()), float(p[:, 0].max()), float(p[:, 1].min()), float(p[:, 1].max()))
+    return Footprint(
+        float(p[:, 0].min()), float(p[:, 0].max()), float(p[:, 1].min()), float(p[:, 1].max())
+    )
 
 
 def travel_frame_clip(clip: HOIClip) -> tuple[HOIClip, float, np.ndarray]:
@@ -166,7 +168,9 @@ def _footprint_top(terrain: Terrain, fp: Footprint, xy: np.ndarray, yaw: np.ndar
     pts = fp.samples(xy, yaw)
     h_s = terrain.height_at(pts)
     d = pts - xy[:, None, :]
-    plane = h_c[:, None] - (n_c[:, None, 0] * d[..., 0] + n_c[:, None, 1] * d[..., 1]) / n_c[:, None, 2]
+    plane = (
+        h_c[:, None] - (n_c[:, None, 0] * d[..., 0] + n_c[:, None, 1] * d[..., 1]) / n_c[:, None, 2]
+    )
     return h_c + np.maximum(0.0, (h_s - plane).max(axis=1)), n_c
 
 
@@ -206,7 +210,9 @@ def place_terrain(targets: Targets, fp: Footprint, onto: OntoConfig) -> dict:
                 "first and last stances; give --config.onto.num-steps or a shorter tread"
             )
     if onto.start_x_m is None:
-        slack = onto.tread_m if onto.num_steps is not None else (x1 - x0) - (steps - 1) * onto.tread_m
+        slack = (
+            onto.tread_m if onto.num_steps is not None else (x1 - x0) - (steps - 1) * onto.tread_m
+        )
         stances = _stances(targets)
         best, best_cost = x0, math.inf
         for j in range(21):
@@ -227,7 +233,10 @@ def _stances(targets: Targets) -> list[list[tuple[int, float, float]]]:
         pos = targets.positions[f"{side}_foot"]
         yaw = _yaw_of(targets.orientations[f"{side}_foot"])
         out.append(
-            [((a + b) // 2, float(pos[(a + b) // 2, 0]), float(yaw[(a + b) // 2])) for a, b in _stance_segments(targets.stance[:, k])]
+            [
+                ((a + b) // 2, float(pos[(a + b) // 2, 0]), float(yaw[(a + b) // 2]))
+                for a, b in _stance_segments(targets.stance[:, k])
+            ]
         )
     return out
 
@@ -295,7 +304,12 @@ def lift_targets(
             start, steps = terrain.sim_config["start_x_m"], terrain.sim_config["num_steps"]
             shifts = [
                 _tread_shift(
-                    float(pos[name][(a + b) // 2, 0]), float(yaw[(a + b) // 2]), start, fp, onto, steps
+                    float(pos[name][(a + b) // 2, 0]),
+                    float(yaw[(a + b) // 2]),
+                    start,
+                    fp,
+                    onto,
+                    steps,
                 )
                 for a, b in segs
             ]
@@ -313,7 +327,9 @@ def lift_targets(
                 normal[a:b] = normal[mid]
             support[:, k] = _piecewise(segs, heights, t_count)
             b_k = support[:, k].copy()
-            for (a0, b0), (a1, b1), h0, h1 in zip(segs[:-1], segs[1:], heights[:-1], heights[1:], strict=True):
+            for (_a0, b0), (a1, _b1), h0, h1 in zip(
+                segs[:-1], segs[1:], heights[:-1], heights[1:], strict=True
+            ):
                 swing = slice(b0, a1)
                 n = a1 - b0
                 if n <= 0:
@@ -334,7 +350,9 @@ def lift_targets(
         if np.abs(n_s[:, 2] - 1.0).max() > 1e-9:
             fwd = np.stack([np.cos(yaw), np.sin(yaw), np.zeros(t_count)], axis=-1)
             ori[name] = mat_to_quat(frame_from_axes(fwd, n_s))
-    body = gaussian_filter1d(support.mean(axis=1), sigma=max(BODY_SIGMA_S * fps, 1.0), mode="nearest")
+    body = gaussian_filter1d(
+        support.mean(axis=1), sigma=max(BODY_SIGMA_S * fps, 1.0), mode="nearest"
+    )
 
     obj_pos = targets.object_pos_w
     obj_off = body.copy()

@@ -176,7 +176,17 @@ def test_cli_bad_terrain_file_fails_before_any_clip(tmp_path):
     bad.write_text(BAD_MJCF["sphere"])
     out = tmp_path / "out"
     proc = subprocess.run(
-        [sys.executable, "-m", "vaic", "retarget", str(CLIP), "--out", str(out), "--terrain", str(bad)],
+        [
+            sys.executable,
+            "-m",
+            "vaic",
+            "retarget",
+            str(CLIP),
+            "--out",
+            str(out),
+            "--terrain",
+            str(bad),
+        ],
         capture_output=True,
         text=True,
         env={**os.environ, "PYTHONPATH": str(REPO)},

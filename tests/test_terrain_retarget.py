@@ -99,8 +99,18 @@ def stairs_out(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("onto_stairs")
     proc = subprocess.run(
         [
-            sys.executable, "-m", "vaic", "retarget", str(CLIP), "--out", str(out),
-            "--onto", "stairs", "--config.onto.step-height-m", "0.12", "--no-progress",
+            sys.executable,
+            "-m",
+            "vaic",
+            "retarget",
+            str(CLIP),
+            "--out",
+            str(out),
+            "--onto",
+            "stairs",
+            "--config.onto.step-height-m",
+            "0.12",
+            "--no-progress",
         ],  # fmt: skip
         capture_output=True,
         text=True,
