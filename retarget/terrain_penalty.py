@@ -3,9 +3,9 @@
 Every robot collision capsule is sampled at five points along its axis; a sample closer
 to a terrain piece than its radius plus `TERRAIN_MARGIN_M` gets a one-sided row along the
 outward normal of the piece's nearest point (exact closest points on the convex piece,
-`ConvexShape.closest_points`), weighted like the floor (`SolverConfig.floor_weight`), with
-the zero-residual band of the object penalty (`penalty_band_m`, `band_weight_fraction`)
-so that an edge does not chatter. The floor penalty (z = 0) stays as it is.
+`ConvexShape.closest_points`), weighted like the floor (`SolverConfig.floor_weight`) and,
+like the floor, without the object penalty's zero-residual band. The floor penalty
+(z = 0) stays as it is.
 """
 
 from __future__ import annotations
@@ -55,8 +55,14 @@ def terrain_rows(solver, a_w: np.ndarray, b_w: np.ndarray, rows, terrain: Terrai
             if not keep.any():
                 continue
             err = np.maximum(0.0, TERRAIN_MARGIN_M - gap[keep])
-            w = solver._band_weights(err, cfg.floor_weight)
-            rows.add(frame[keep], g.body[geom[keep]], p_w[sel][keep], n_w[keep], err, w)
+            # Like the floor: no zero-residual band (on a tread its rows, one per sample of
+            # every sole capsule, outweighed the foot task and held stance feet ~1 cm up).
+            act = err > 0
+            w = np.full(int(act.sum()), cfg.floor_weight**2)
+            rows.add(
+                frame[keep][act], g.body[geom[keep][act]], p_w[sel][keep][act], n_w[keep][act],
+                err[act], w,
+            )  # fmt: skip
 
 
 def terrain_pass(tree, geometry, qpos: np.ndarray, terrain: Terrain) -> np.ndarray:
