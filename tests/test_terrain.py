@@ -111,6 +111,28 @@ def test_mesh_terrain_one_piece_per_component(tmp_path):
         [0.1, 0.2, 0.3, 0.0],
         atol=1e-6,
     )
+    # In a scene each piece is a mesh geom MuJoCo collides with: a sphere resting 1 cm
+    # above the middle step is 1 cm from the terrain; written as MJCF it reads back.
+    scene = build_scene(terrain=terrain)
+    assert len(scene.terrain_geom_ids) == 3
+    spec = mujoco.MjSpec()
+    terrain.add_to_spec(spec)
+    spec.worldbody.add_geom(name="probe", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.05, 0, 0],
+                            pos=[1.45, 0.0, 0.26])  # fmt: skip
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    dist = min(
+        mujoco.mj_geomDistance(model, data, model.geom("probe").id, g, 1.0, None)
+        for g in range(3)
+    )
+    assert dist == pytest.approx(0.01, abs=1e-6)
+    back_path = tmp_path / "back.xml"
+    back_path.write_text(terrain.to_mjcf())
+    back = load_terrain(back_path)
+    assert len(back.pieces) == 3 and back.sim_config is None
+    xy = np.random.default_rng(0).uniform([0.9, -0.6], [2.2, 0.6], size=(200, 2))
+    np.testing.assert_allclose(back.height_at(xy), terrain.height_at(xy), atol=1e-6)
 
 
 BAD_MJCF = {
