@@ -3,9 +3,10 @@
 Every robot collision capsule is sampled at five points along its axis; a sample closer
 to a terrain piece than its radius plus `TERRAIN_MARGIN_M` gets a one-sided row along the
 outward normal of the piece's nearest point (exact closest points on the convex piece,
-`ConvexShape.closest_points`), weighted like the floor (`SolverConfig.floor_weight`) and,
-like the floor, without the object penalty's zero-residual band. The floor penalty
-(z = 0) stays as it is.
+`ConvexShape.closest_points`), weighted like the floor (`SolverConfig.floor_weight`). At
+edges and on risers the object penalty's zero-residual band (`penalty_band_m`,
+`band_weight_fraction`) keeps the active set from chattering; on top faces, as on the
+floor, there is none. The floor penalty (z = 0) stays as it is.
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ from hoidata.terrain import Terrain
 TERRAIN_MARGIN_M = 0.001
 """Gap below which the terrain penalty acts (float32 steps stay out of the surface)."""
 AXIS_SAMPLES = (0.0, 0.25, 0.5, 0.75, 1.0)
+TOP_FACE_NZ = 0.99
+"""Nearest-point normals with a z component above this are on a top face (up to 8 degrees
+of slope): no zero-residual band there."""
 
 
 def _piece_spheres(terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
@@ -55,10 +59,13 @@ def terrain_rows(solver, a_w: np.ndarray, b_w: np.ndarray, rows, terrain: Terrai
             if not keep.any():
                 continue
             err = np.maximum(0.0, TERRAIN_MARGIN_M - gap[keep])
-            # Like the floor: no zero-residual band (on a tread its rows, one per sample of
-            # every sole capsule, outweighed the foot task and held stance feet ~1 cm up).
-            act = err > 0
-            w = np.full(int(act.sum()), cfg.floor_weight**2)
+            # On a top face (normal up) like the floor: no zero-residual band (there its
+            # rows, one per sample of every sole capsule, outweighed the foot task and held
+            # stance feet ~1 cm up); at edges and on risers the band keeps the active set
+            # from chattering.
+            w_all = solver._band_weights(err, cfg.floor_weight)
+            act = (err > 0) | (n_w[keep][:, 2] < TOP_FACE_NZ)
+            w = w_all[act]
             rows.add(
                 frame[keep][act], g.body[geom[keep][act]], p_w[sel][keep][act], n_w[keep][act],
                 err[act], w,

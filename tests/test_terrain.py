@@ -123,8 +123,7 @@ def test_mesh_terrain_one_piece_per_component(tmp_path):
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     dist = min(
-        mujoco.mj_geomDistance(model, data, model.geom("probe").id, g, 1.0, None)
-        for g in range(3)
+        mujoco.mj_geomDistance(model, data, model.geom("probe").id, g, 1.0, None) for g in range(3)
     )
     assert dist == pytest.approx(0.01, abs=1e-6)
     back_path = tmp_path / "back.xml"
