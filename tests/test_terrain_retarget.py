@@ -146,6 +146,23 @@ def test_onto_stairs_end_to_end(stairs_out):
     assert found["report"].foot_edge_share <= 0.02
     # The box is set down on the platform, on it.
     assert found["object_low_end"] == pytest.approx(top, abs=0.01)
+    # The terrain file is vouched for by the manifest: a changed one is not skipped.
+    from hoidata.readers import ClipOptions
+    from hoidata.robot import RobotSource
+    from retarget.batch import BatchJob, verify_unit
+    from retarget.config import RetargetConfig
+    from retarget.terrain_config import OntoConfig
+
+    job = BatchJob(
+        CLIP,
+        stairs_out,
+        ClipOptions(),
+        RetargetConfig(onto=OntoConfig(kind="stairs", step_height_m=0.12)),
+        RobotSource(),
+    )
+    assert verify_unit(job) is not None
+    terrain_path.write_text(terrain_path.read_text() + "\n")
+    assert verify_unit(job) is None
 
 
 def test_onto_slope_and_terrain_file(omomo_clip, tmp_path):
