@@ -36,6 +36,17 @@ PLATFORM_MJCF = f"""<mujoco>
 """
 
 
+@pytest.fixture(autouse=True)
+def _one_blas_thread():
+    """In-process runs with one BLAS thread, as `vaic retarget` pins each worker
+    (`retarget.batch`): unpinned OpenBLAS threads made a banded solve 50x slower on the
+    busy shared machine."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
 def _report(quality: dict) -> QualityReport:
     names = {f.name for f in dataclasses.fields(QualityReport)}
     return QualityReport.from_dict({k: v for k, v in quality.items() if k in names})
@@ -206,3 +217,33 @@ def test_onto_slope_and_terrain_file(omomo_clip, tmp_path):
     assert h.min() == pytest.approx(0.0, abs=1e-9)  # the walk starts on the floor ...
     assert h.max() == pytest.approx(PLATFORM_TOP_M, abs=1e-9)  # ... and ends on the platform
     assert found["object_low_end"] == pytest.approx(PLATFORM_TOP_M, abs=0.01)
+
+
+def test_onto_stairs_holds_on_variants(omomo_clip):
+    """One configuration on the variants with the thinnest margins (docs/retargeting.md,
+    the terrain table): mirrored, the taller and shorter subject, the 1.2x box."""
+    from retarget.config import RetargetConfig
+    from retarget.pipeline import retarget_clip
+    from retarget.quality import compute_quality, human_hand_object_distance
+    from retarget.terrain_config import OntoConfig
+    from retarget.variants import mirrored, rescaled_subject
+
+    cases = [
+        (mirrored(omomo_clip), 1.0),
+        (rescaled_subject(omomo_clip, 1.15), 1.0),
+        (rescaled_subject(omomo_clip, 0.85), 1.0),
+        (omomo_clip, 1.2),
+    ]
+    for clip, scale in cases:
+        cfg = RetargetConfig(object_scale=scale, onto=OntoConfig(kind="stairs"))
+        result = retarget_clip(clip, cfg)
+        report = compute_quality(
+            result.scene,
+            result.motion,
+            human_hand_dist_m=human_hand_object_distance(clip),
+            terrain=result.targets.terrain,
+        )
+        checks = check_targets(report)
+        assert all(checks.values()), (clip.name, scale, checks)
+        assert report.stance_slip_mps <= 0.02, (clip.name, scale, report.stance_slip_mps)
+        assert report.contact_kept_left >= 0.98 and report.contact_kept_right >= 0.98
