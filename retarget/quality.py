@@ -145,6 +145,14 @@ class QualityReport:
     object_load_kg: float | None = None
     """Object mass assumed at the robot's hands while they hold it off the floor (kg);
     None without an object."""
+    terrain_penetration_max_m: float | None = None
+    """Deepest robot collision geom inside a terrain piece, over all frames (metres, >= 0;
+    hands included); None without terrain. The ground metrics above then measure against
+    the support surface: the floor and the terrain."""
+    foot_edge_share: float | None = None
+    """Share (0..1) of near-surface foot frames in which the terrain under the sole is not
+    one plane (an edge under it: more than 1 cm off the plane at its centre), averaged over
+    the feet; None without terrain."""
 
     def to_dict(self) -> dict[str, Any]:
         """The report as JSON-safe Python values (NaN and inf become None)."""
@@ -331,6 +339,7 @@ def compute_quality(
     keypoint_error_m: np.ndarray | None = None,
     physics: bool = True,
     object_mass_kg: float = OBJECT_MASS_KG,
+    terrain=None,
 ) -> QualityReport:
     """Measure a motion in `scene` (the robot it was made for, with its object's mesh).
 
@@ -340,7 +349,10 @@ def compute_quality(
     (`human_wrist_object_distance`, HUMAN_CONTACT_M), where the clip has no hand joints;
     give one of the two. keypoint_error_m: (T, K) tracking distances from the retargeter.
     physics: also the torque and ZMP metrics (`retarget.physics`, pinocchio), with
-    `object_mass_kg` at the hands while they hold the object off the floor."""
+    `object_mass_kg` at the hands while they hold the object off the floor.
+    A scene with terrain geoms (`Scene.terrain_geom_ids`) is measured against the floor
+    and the terrain; `terrain` (the `hoidata.terrain.Terrain` of those geoms) adds
+    foot_edge_share."""
     model = scene.model
     t_frames = motion.num_frames
     if motion.qpos.shape[1] != model.nq:
@@ -400,6 +412,9 @@ def compute_quality(
     obj_dist = np.empty((t_frames, len(robot_geoms))) if with_object else None
     self_depth = np.zeros(t_frames)
     site_pos = np.empty((t_frames, len(foot_sites), 3))
+    site_mat = np.empty((t_frames, len(foot_sites), 3, 3))
+    has_terrain = len(scene.terrain_geom_ids) > 0
+    terrain_dist = np.empty((t_frames, len(robot_geoms))) if has_terrain else None
 
     sole_geoms = np.concatenate([scene.robot_geom_ids[cols] for cols in foot_cols])
     sole_xpos = np.empty((t_frames, len(sole_geoms), 3))
@@ -420,6 +435,12 @@ def compute_quality(
         mujoco.mj_collision(model, data)
         for k, g in enumerate(robot_geoms):
             floor_dist[t, k] = geom_distance(model, data, g, floor, _FLOOR_DISTMAX_M, None)
+        if terrain_dist is not None:
+            for k, g in enumerate(robot_geoms):
+                terrain_dist[t, k] = min(
+                    geom_distance(model, data, g, int(h), _FLOOR_DISTMAX_M, None)
+                    for h in scene.terrain_geom_ids
+                )
         if obj_dist is not None:
             for k, g in enumerate(robot_geoms):
                 obj_dist[t, k] = geom_distance(model, data, g, obj_geom, _OBJECT_DISTMAX_M, None)
@@ -437,7 +458,12 @@ def compute_quality(
                 hand_pts[t, k] = data.geom_xpos[geoms].mean(axis=0)
             if with_object:
                 obj_floor[t] = geom_distance(model, data, obj_geom, floor, _FLOOR_DISTMAX_M, None)
+        site_mat[t] = data.site_xmat[foot_sites].reshape(-1, 3, 3)
 
+    terrain_max = edge_share = None
+    if terrain_dist is not None:
+        terrain_max = float(np.maximum(0.0, -terrain_dist.min(axis=1)).max())
+        floor_dist = np.minimum(floor_dist, terrain_dist)  # the support surface
     # Ground.
     ground_depth = np.maximum(0.0, -floor_dist.min(axis=1))
     # Feet.
@@ -453,6 +479,8 @@ def compute_quality(
     foot_drag = float(np.mean(drag)) if drag else math.nan
     stance_slip = float(np.mean(slip)) if slip else math.nan
     airborne = _share(~near.any(axis=1))
+    if terrain is not None and has_terrain:
+        edge_share = _foot_edge_share(scene, terrain, site_pos, site_mat, near)
     # Object.
     obj_max = obj_share = None
     contact_kept: float | None = None
@@ -524,7 +552,40 @@ def compute_quality(
         contact_kept_left=kept_side[0],
         contact_kept_right=kept_side[1],
         **phys,
+        terrain_penetration_max_m=terrain_max,
+        foot_edge_share=edge_share,
     )
+
+
+#: Terrain further than this off the plane under a sole's centre is an edge under it.
+FOOT_EDGE_M = 0.01
+
+
+def _foot_edge_share(scene, terrain, site_pos, site_mat, near) -> float:
+    """`foot_edge_share`: per foot, the share of its near-surface frames in which some
+    point of its sole's footprint (`retarget.terrain.foot_footprint`) has terrain more than
+    FOOT_EDGE_M off the plane through the terrain under the sole's centre; mean over the
+    feet that are near the surface at least once (NaN if none is)."""
+    from retarget.terrain import foot_footprint
+
+    shares = []
+    for f, (body, site) in enumerate(zip(FOOT_BODIES, FOOT_SITES, strict=True)):
+        if not near[:, f].any():
+            continue
+        fp = foot_footprint(scene.model, scene.robot_geom_ids, body, site)
+        xy = site_pos[near[:, f], f, :2]
+        x_axis = site_mat[near[:, f], f, :, 0]
+        yaw = np.arctan2(x_axis[:, 1], x_axis[:, 0])
+        h_c, n_c = terrain.surface_at(xy)
+        pts = fp.samples(xy, yaw)
+        d = pts - xy[:, None, :]
+        plane = (
+            h_c[:, None]
+            - (n_c[:, None, 0] * d[..., 0] + n_c[:, None, 1] * d[..., 1]) / n_c[:, None, 2]
+        )
+        off = np.abs(terrain.height_at(pts) - plane).max(axis=1)
+        shares.append(float(np.mean(off > FOOT_EDGE_M)))
+    return float(np.mean(shares)) if shares else math.nan
 
 
 # -- targets and the table ----------------------------------------------------------------
@@ -536,6 +597,11 @@ QUALITY_TARGETS: dict[str, tuple[str, float]] = {
     "hand_object_penetration_max_m": ("<=", 0.005),
     "self_penetration_max_m": ("<=", 0.005),
     "contact_kept": (">=", 0.98),
+}
+#: Targets of a motion on terrain (None on flat ground, so left out there).
+TERRAIN_TARGETS: dict[str, tuple[str, float]] = {
+    "terrain_penetration_max_m": ("<=", 0.005),
+    "foot_edge_share": ("<=", 0.02),
 }
 
 
@@ -552,7 +618,7 @@ def check_targets(report: QualityReport) -> dict[str, bool]:
     the motion (None or NaN: no object, no contact frames, feet never near the floor)
     are left out."""
     out: dict[str, bool] = {}
-    for name, (comparison, threshold) in QUALITY_TARGETS.items():
+    for name, (comparison, threshold) in {**QUALITY_TARGETS, **TERRAIN_TARGETS}.items():
         value = getattr(report, name)
         if value is None or not math.isfinite(value):
             continue
@@ -567,6 +633,8 @@ _SHORT_NAMES: dict[str, str] = {
     "hand_object_penetration_max_m": "object",
     "self_penetration_max_m": "self",
     "contact_kept": "contact",
+    "terrain_penetration_max_m": "terrain",
+    "foot_edge_share": "edge",
 }
 
 # (title, field, scale, format) of the table's columns.
