@@ -2,7 +2,8 @@
 `mj_step` loop of the same scene, in the same run.
 
     python bench/sim.py [--envs 1 16 64] [--steps 100] [--repeat 3] [--threads T]
-                        [--task-steps 20] [--no-depth] [--no-task] [--json PATH]
+                        [--task-steps 20] [--no-depth] [--no-task] [--no-compile]
+                        [--json PATH]
 
 Rows, for each number of envs N (docs/sim.md, "Benchmark"):
 
@@ -22,7 +23,10 @@ Rows, for each number of envs N (docs/sim.md, "Benchmark"):
 - `TrackingEnv.step, no depth` / `TrackingEnv.step + depth`: the full task (every
   observation term of tab:obs_space, the 21 reward terms of tab:rewards, terminations and
   resets in torch) on the sub3_largebox_003 motion, retargeted once into a temporary folder,
-  with `DepthCameraConfig(zero_fill=True)` / the real camera, random actions N(0, 0.05).
+  with `DepthCameraConfig(zero_fill=True)` / the real camera, random actions N(0, 0.05),
+  with `TaskConfig(compile=True)` as training runs it (the compile, about a minute, is
+  not timed). `TrackingEnv.step, no depth, eager`: the same task uncompiled, the baseline
+  (`--no-compile`: the eager task only, in the first two rows).
   Their "task overhead ms/step" column is (task seconds - task-scene bare seconds) / steps:
   the fixed per-step cost of the task around the physics (all envs together).
 
@@ -33,7 +37,8 @@ interleaved); the depth and task rows
 replay of that run (best of `--repeat`), and the rows report the pair of the fastest task run. Everything runs on one thread (BLAS and torch included) unless
 stated. Steps/s are environment (policy) steps per second, N x steps / stepping seconds.
 The exit status is 0 when `CpuBackend.step` reaches >= 70% of the bare loop for every N
-(the issue's target).
+(the issue's target); the line below the table also says whether `TrackingEnv.step, no
+depth` reaches >= 80% of its bare replay for every N.
 """
 
 from __future__ import annotations
@@ -74,6 +79,7 @@ OURS = "CpuBackend.step"
 DEPTH = "CpuBackend.step + depth"
 TASK_BARE = "bare mj_step loop (task scene)"
 TASK = "TrackingEnv.step, no depth"
+TASK_EAGER = "TrackingEnv.step, no depth, eager"
 TASK_DEPTH = "TrackingEnv.step + depth"
 
 
@@ -229,6 +235,7 @@ def bench(
     task: bool = True,
     task_steps: int = 20,
     task_repeat: int = 1,
+    compile: bool = True,
     clip: Path = DEFAULT_CLIP,
     log=print,
 ) -> list[dict]:
@@ -285,6 +292,7 @@ def bench(
             depth=depth,
             task_steps=task_steps,
             task_repeat=task_repeat,
+            compile=compile,
             clip=clip,
             log=log,
         )
@@ -298,34 +306,43 @@ def bench_task(
     depth: bool = True,
     task_steps: int = 20,
     task_repeat: int = 1,
+    compile: bool = True,
     clip: Path = DEFAULT_CLIP,
     log=print,
 ) -> list[dict]:
-    """The task rows: the task scene's bare loop and TrackingEnv without and with depth."""
+    """The task rows: the task scene's bare loop and TrackingEnv without and with depth
+    (`compile`: the task as training runs it, `TaskConfig.compile`, and an eager row
+    beside it; otherwise the eager task only)."""
     from sim.task import TaskConfig, TrackingEnv
 
     rows = []
     with tempfile.TemporaryDirectory(prefix="vaic-bench-sim-") as tmp:
         log(f"  retargeting {Path(clip).name}")
         motion = task_motion(Path(tmp), clip)
-        variants = [(TASK, DepthCameraConfig(zero_fill=True))]
+        zero = DepthCameraConfig(zero_fill=True)
+        variants = [(TASK, zero, compile)]
+        if compile:
+            variants.append((TASK_EAGER, zero, False))
         if depth:
-            variants.append((TASK_DEPTH, DepthCameraConfig()))
+            variants.append((TASK_DEPTH, DepthCameraConfig(), compile))
+        paired = (TASK, TASK_EAGER)  # the rows with a bare replay of their own runs
         for num_envs in envs:
             k = _task_steps(task_steps, num_envs)
-            measured = {}
-            for what, cam in variants:
-                log(f"  task, {num_envs} envs, {what}")
-                cfg = TaskConfig(motions=(motion,), cache_dir=Path(tmp), depth=cam)
+            measured, bare_of = {}, {}
+            for what, cam, compiled in variants:
+                log(f"  task, {num_envs} envs, {what}" + (" (compiling)" if compiled else ""))
+                cfg = TaskConfig(
+                    motions=(motion,), cache_dir=Path(tmp), depth=cam, compile=compiled
+                )
                 env = TrackingEnv(cfg, num_envs, seed=0)
                 run_task(env, WARMUP_STEPS, seed=1)
                 scene = env.backend.scene
                 datas = [mujoco.MjData(scene.model) for _ in range(num_envs)]
                 best, pairs = math.inf, []
                 for r in range(task_repeat):
-                    s, rec = run_task(env, k, seed=2 + r, record=(what == TASK))
+                    s, rec = run_task(env, k, seed=2 + r, record=what in paired)
                     best = min(best, s)
-                    if what == TASK:
+                    if what in paired:
                         # the bare replay of this very run right after it: a pair measured
                         # under the same load (other processes' load drifts between runs)
                         if not pairs:
@@ -334,9 +351,11 @@ def bench_task(
                         same = np.array_equal(rec["final_qpos"], np.stack([d.qpos for d in datas]))
                         pairs.append((s, bare, same))
                 measured[what] = best
-                if what == TASK:
+                if what in paired:
                     # the pair of the fastest task run (the least disturbed one)
-                    measured[what], measured[TASK_BARE], same = min(pairs)
+                    measured[what], bare_of[what], same_of = min(pairs)
+                    if what == TASK:
+                        measured[TASK_BARE], same = bare_of[what], same_of
                 env.close()
             n_steps = num_envs * k
             limit = n_steps / measured[TASK_BARE]
@@ -350,14 +369,33 @@ def bench_task(
                     same_final_state=bool(same),
                 )
             )
-            for what, _ in variants:
+            for what, _, _ in variants:
                 # the fixed cost of the task around the physics: torch observations, rewards,
-                # terminations, resets, per policy step (all envs together)
-                over = 1000.0 * (measured[what] - measured[TASK_BARE]) / k
+                # terminations, resets, per policy step (all envs together), against the
+                # bare replay of the row's own run where it has one
+                bare = bare_of.get(what, measured[TASK_BARE])
+                over = 1000.0 * (measured[what] - bare) / k
                 rows.append(
-                    _row(num_envs, what, n_steps, measured[what], limit, overhead_ms_per_step=over)
+                    _row(
+                        num_envs,
+                        what,
+                        n_steps,
+                        measured[what],
+                        n_steps / bare,
+                        overhead_ms_per_step=over,
+                    )
                 )
     return rows
+
+
+TASK_TARGET = 0.8
+
+
+def task_verdict(rows: list[dict]) -> bool | None:
+    """The task's target: `TrackingEnv.step, no depth` >= 80% of the task scene's bare loop
+    for every N (None without task rows)."""
+    task = [r for r in rows if r["what"] == TASK]
+    return None if not task else all(r["pct_of_bare"] >= 100 * TASK_TARGET for r in task)
 
 
 def verdict(rows: list[dict]) -> bool:
@@ -410,6 +448,11 @@ def main(argv=None) -> int:
     parser.add_argument("--task-repeat", type=int, default=1, help="depth and task runs (best)")
     parser.add_argument("--no-depth", action="store_true", help="skip the depth rows")
     parser.add_argument("--no-task", action="store_true", help="skip the TrackingEnv rows")
+    parser.add_argument(
+        "--no-compile",
+        action="store_true",
+        help="the task eagerly only (default: compiled, as training runs it, and an eager row)",
+    )
     parser.add_argument("--clip", type=Path, default=DEFAULT_CLIP, help="the task's clip")
     parser.add_argument("--json", type=Path, default=None, help="write the rows here")
     args = parser.parse_args(argv)
@@ -427,6 +470,7 @@ def main(argv=None) -> int:
         task=not args.no_task,
         task_steps=args.task_steps,
         task_repeat=args.task_repeat,
+        compile=not args.no_compile,
         clip=args.clip,
         log=log,
     )
@@ -438,11 +482,18 @@ def main(argv=None) -> int:
         f"target CpuBackend.step >= {100 * TARGET:.0f}% of the bare loop (no depth): "
         f"{'PASS' if ok else 'FAIL'} ({elapsed:.0f} s)"
     )
+    task_ok = task_verdict(rows)
+    if task_ok is not None:
+        print(
+            f"target {TASK} >= {100 * TASK_TARGET:.0f}% of its bare replay: "
+            f"{'PASS' if task_ok else 'FAIL'}"
+        )
     if args.json is not None:
         payload = {
             "args": {k: str(v) for k, v in vars(args).items()},
             "rows": rows,
             "target_met": ok,
+            "task_target_met": task_ok,
             "elapsed_s": elapsed,
         }
         args.json.write_text(json.dumps(payload, indent=2) + "\n")

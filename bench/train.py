@@ -89,6 +89,9 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="simulation threads")
     parser.add_argument("--baseline-steps", type=int, default=400)
     parser.add_argument("--no-randomize", action="store_true")
+    parser.add_argument(
+        "--no-compile", action="store_true", help="the task uncompiled (TaskConfig.compile)"
+    )
     parser.add_argument("--backend", choices=["cpu", "warp"], default="cpu")
     parser.add_argument("--device", default="cpu", help="torch device (cuda with --backend warp)")
     parser.add_argument("--json", type=Path, default=None)
@@ -121,6 +124,7 @@ def main(argv=None) -> int:
         device="cpu",
         num_threads=args.threads,
         randomize=not args.no_randomize,
+        compile=not args.no_compile,
         ppo=PPOConfig(),
     )
     torch.set_num_threads(cfg.torch_threads)

@@ -70,6 +70,7 @@ def build_env(
         cache_dir=cache_dir,
         object_folder=object_folder,
         randomization=task.randomization if cfg.randomize else None,
+        compile=cfg.compile,
     )
     return TrackingEnv(
         task, cfg.num_envs, seed=cfg.seed, backend=cfg.backend, num_threads=cfg.num_threads

@@ -117,6 +117,11 @@ class CpuBackend(BackendBase):
         # envs whose body states / contact forces are older than their qpos / qvel
         self._bodies_stale = np.ones(num_envs, dtype=bool)
         self._contacts_stale = np.ones(num_envs, dtype=bool)
+        # envs whose data holds `mj_step1`'s results for their current model and state (the
+        # next step starts with `mj_step2`; see `_advance_envs`)
+        self._step1_done = np.zeros(num_envs, dtype=bool)
+        self._torque = self._view("joint_torque")
+        self._time = self._buf[:, self._slots["time_s"][0]]
         self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
         self._root = m.body_rootid[1:]
         if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
@@ -151,11 +156,10 @@ class CpuBackend(BackendBase):
     def _mark_stale(self, ids=None) -> None:
         """Body states and contact forces of envs `ids` (None: all) must be recomputed."""
         if ids is None:
-            self._bodies_stale[:] = True
-            self._contacts_stale[:] = True
-        else:
-            self._bodies_stale[ids] = True
-            self._contacts_stale[ids] = True
+            ids = slice(None)
+        self._bodies_stale[ids] = True
+        self._contacts_stale[ids] = True
+        self._step1_done[ids] = False
 
     def close(self) -> None:
         """Stop the thread pool (if any)."""
@@ -220,11 +224,12 @@ class CpuBackend(BackendBase):
         if not np.isfinite(dv).all():
             raise ConfigError("delta_lin_vel_w must be finite")
         a = self._root_dof
-        for k, i in enumerate(ids):
-            d = self.datas[i]
+        pushed = np.flatnonzero(np.any(dv != 0.0, axis=1))  # (a zero push changes nothing)
+        for k in pushed.tolist():
+            d = self.datas[ids[k]]
             d.qvel[a : a + 3] += dv[k]
-            self._qvel[i] = d.qvel
-        self._mark_stale(ids)
+            self._qvel[ids[k]] = d.qvel
+        self._mark_stale(ids[pushed])
 
     # -- reset and step -------------------------------------------------------------
 
@@ -267,7 +272,10 @@ class CpuBackend(BackendBase):
             self._qpos[i] = d.qpos
             self._qvel[i] = d.qvel
             self._take_bodies(i, d)  # mj_forward computed them (what _refresh_bodies would)
+            self._torque[i] = d.actuator_force
+            self._time[i] = d.time
         self._contacts_stale[ids] = True
+        self._step1_done[ids] = True  # mj_forward did what mj_step1 does
 
     def step(self, actions: np.ndarray) -> None:
         """One policy step (decimation physics substeps) with `actions` (N, A): joint
@@ -299,18 +307,56 @@ class CpuBackend(BackendBase):
         else:
             for _ in self._pool.map(self._advance_envs, self._chunks):
                 pass
-        self._mark_stale()
 
     def _advance_envs(self, ids: np.ndarray) -> None:
+        """Step envs `ids` `decimation` substeps and take their state, in one loop.
+
+        `mj_step` is `mj_step1` (positions and velocities: kinematics, centre of mass,
+        collisions) then `mj_step2` (forces, constraint solve, integration), and leaves the
+        derived quantities one substep old. So the loop ends each policy step with the
+        next substep's `mj_step1`, whose body poses and velocities are those of the new
+        state, and begins the next policy step with `mj_step2`: the same physics as
+        `mj_step` x decimation (the same calls on the same states; `bench/sim.py` checks
+        the final qpos against a bare `mj_step` loop), with no extra kinematics pass. The
+        contact forces (`mj_rnePostConstraint`), contact count and actuator forces are
+        taken from the last substep before that `mj_step1`."""
         models, n, datas = self.models, self.decimation, self.datas
         qpos, qvel, targets = self._qpos, self._qvel, self._targets
-        step = mujoco.mj_step
-        for i in ids:
-            d = datas[i]
+        xpos, xquat, cvel, com, root = (
+            self._xpos,
+            self._xquat,
+            self._cvel,
+            self._subtree_com,
+            self._root,
+        )
+        cfrc, ncon, torque, time_s = self._cfrc, self._ncon, self._torque, self._time
+        step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
+        post = mujoco.mj_rnePostConstraint
+        done1 = self._step1_done
+        for i in ids.tolist():
+            d, mi = datas[i], models[i]
             d.ctrl[:] = targets[i]
-            step(models[i], d, n)
+            if done1[i]:
+                step2(mi, d)
+                if n > 1:
+                    step(mi, d, n - 1)
+            else:
+                step(mi, d, n)
+            post(mi, d)
+            cfrc[i] = d.cfrc_ext[1:, 3:]
+            ncon[i] = d.ncon
+            torque[i] = d.actuator_force
+            time_s[i] = d.time
+            step1(mi, d)
             qpos[i] = d.qpos
             qvel[i] = d.qvel
+            xpos[i] = d.xpos[1:]
+            xquat[i] = d.xquat[1:]
+            cvel[i] = d.cvel[1:]
+            com[i] = d.subtree_com[root]
+        done1[ids] = True
+        self._bodies_stale[ids] = False
+        self._contacts_stale[ids] = False
 
     # -- state ----------------------------------------------------------------------
 
@@ -429,7 +475,7 @@ class CpuBackend(BackendBase):
     @property
     def joint_torque(self) -> np.ndarray:
         """(N, J) actuator torques of the last physics substep, N m."""
-        return np.stack([d.actuator_force for d in self.datas])
+        return self._torque.copy()
 
     def depth_camera(self, cfg, seed: int = 0) -> CpuDepthCamera:
         """The depth camera of every env (`sim.backend.DepthCamera`): one `DepthSensor` per
@@ -442,10 +488,6 @@ class CpuBackend(BackendBase):
         v = self._view
         v("joint_pos")[:] = self._qpos[:, self._jq]
         v("joint_vel")[:] = self._qvel[:, self.scene.joint_dof_adr]
-        torque, time_s = v("joint_torque"), self._buf[:, self._slots["time_s"][0]]
-        for i, d in enumerate(self.datas):
-            torque[i] = d.actuator_force
-            time_s[i] = d.time
         w = self._cvel[..., :3]
         v("body_lin_vel_w")[:] = self._cvel[..., 3:] + np.cross(w, self._xpos - self._subtree_com)
         return self._buf

@@ -62,14 +62,15 @@ def make_policy(
 
         def track(obs):
             ref = env.reference(env.frame + 1)
-            return (ref["joint_pos"] - env.state.joint_pos.to(env.device))[:, act]
+            dq = (ref["joint_pos"] - env.state.joint_pos.to(env.device))[:, act]
+            return dq / env.action_scale  # (the env scales actions into residuals)
 
         return track
     if name == "stand":
         from sim.standing import StandingController
 
         controller = StandingController.for_backend(env.backend)
-        return lambda obs: controller.actions(env.state).to(env.device)
+        return lambda obs: controller.actions(env.state).to(env.device) / env.action_scale
     raise ConfigError(
         f"unknown policy '{name}': expected one of {', '.join(POLICIES)} (a policy file, "
         "ONNX only, is loaded by policy.files.load_policy_file: vaic sim rollout --policy "

@@ -24,6 +24,7 @@ motion library on the task's device; each env holds a motion index and a frame i
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import os
@@ -67,8 +68,6 @@ EFFECTOR_BODIES = (*HAND_BODIES, *FOOT_BODIES)
 class _StepFrames:
     """What every term of one `SimState` reads, computed once (`TrackingEnv._frames`)."""
 
-    state: object
-    """The `SimState` these are of."""
     root: RootFrame
     body_pos_w: Tensor
     body_lin_vel_w: Tensor
@@ -158,6 +157,18 @@ class TaskConfig:
     pushes. The training configs (`training_config`) turn it on."""
     device: str = "cpu"
     """torch device of observations, rewards and the motion library."""
+    action_scale_effort_fraction: float | None = 0.25
+    """The joint-target residual per unit of action, as a fraction f of each joint's effort
+    limit over its nominal stiffness: dq_j = f * effort_j / kp_j * a_j, so that a unit
+    action asks for the torque f * effort_j (BeyondMimic's and mjlab's G1 action scale,
+    f = 0.25). The paper gives q_target = q_t + dq and an initial action std of 1.0 but no
+    scale: unscaled, std 1.0 is 1 rad of noise on every target (docs/task.md). None:
+    dq = a in radians."""
+    compile: bool = False
+    """`torch.compile` the per-step tensor work (terminations, rewards and observations, two
+    graphs): the same values (float rounding aside) in a few fused kernels instead of some
+    600 small torch calls, after a one-time compile (about a minute on 2 CPU cores, cached
+    on disk by torch). The training presets and `bench/sim.py` turn it on (docs/sim.md)."""
 
     def __post_init__(self) -> None:
         if self.history_steps < 1 or self.action_history < 0:
@@ -167,6 +178,9 @@ class TaskConfig:
             )
         if not self.future_steps or min(self.future_steps) < 1:
             raise ConfigError(f"future_steps must be positive integers, got {self.future_steps}")
+        f = self.action_scale_effort_fraction
+        if f is not None and not (np.isfinite(f) and f > 0):
+            raise ConfigError(f"action_scale_effort_fraction must be > 0 or None, got {f}")
         if self.template_points < 1:
             raise ConfigError(f"template_points must be >= 1, got {self.template_points}")
         length, width, spacing = self.height_scan_m
@@ -307,6 +321,13 @@ class TrackingEnv:
         references: Sequence[ReferenceMotion] | None = None,
         num_threads: int = 1,
     ) -> None:
+        # compiled, the tensor work always runs in inference mode (rsl_rl's collection loop
+        # steps in it): one kind of tensor in and out, so the graphs compile once
+        self._mode = torch.inference_mode if cfg.compile else contextlib.nullcontext
+        with self._mode():
+            self._build(cfg, num_envs, seed, backend, references, num_threads)
+
+    def _build(self, cfg, num_envs, seed, backend, references, num_threads) -> None:
         self.cfg = cfg
         self.device = torch.device(cfg.device)
         self.num_envs = num_envs
@@ -404,6 +425,19 @@ class TrackingEnv:
         self._kp0 = torch.as_tensor(act.stiffness, dtype=torch.float32, device=dev)
         self._kd0 = torch.as_tensor(act.damping, dtype=torch.float32, device=dev)
         self._effort = torch.as_tensor(act.effort_limit, dtype=torch.float32, device=dev)
+        act_ids = torch.as_tensor(scene.action_joint_ids, dtype=torch.long, device=dev)
+        frac = cfg.action_scale_effort_fraction
+        if frac is None:
+            scale = torch.ones(len(act_ids), device=dev)
+        else:
+            if not bool((self._kp0[act_ids] > 0).all()):
+                raise ConfigError(
+                    "action_scale_effort_fraction needs a stiffness > 0 on every action joint"
+                )
+            scale = frac * self._effort[act_ids] / self._kp0[act_ids]
+        self.action_scale = scale
+        """(A,) the joint-target residual of a unit action per action joint, rad
+        (`TaskConfig.action_scale_effort_fraction`): the backend gets `action_scale * a`."""
         robot_mass = float(m.body_mass[scene.robot_body_ids].sum())
         self._weight_n = robot_mass * GRAVITY_M_S2
         self._default_joint_pos = torch.zeros(len(b.joint_names), device=dev)
@@ -414,8 +448,6 @@ class TrackingEnv:
         self._scan_b = obs_terms.height_scan_points_b(*cfg.height_scan_m).to(dev)
         self._future = torch.tensor(cfg.future_steps, device=dev)
         self._last_terminations: dict[str, Tensor] = {}
-        self._frames_cache: _StepFrames | None = None
-        self._ref_frames_cache: tuple[dict, tuple[RootFrame, RootFrame | None]] | None = None
         if asset is not None:
             tpl = asset.template()[: cfg.template_points]
             self._template_o = torch.tensor(tpl, dtype=torch.float32, device=dev)
@@ -471,6 +503,26 @@ class TrackingEnv:
             teacher_contact_sigma=cfg.teacher_contact_noise,
         )
         self._noise = {(t.group, t.name): t.noise_sigma for t in self.observation_terms}
+        # the noisy terms' Gaussian draws, one (N, width) draw per observation (columns in
+        # this order), so that the observation's tensor work has no generator call inside
+        k, e = len(cfg.future_steps), len(EFFECTOR_BODIES)
+        widths = {
+            ("student", "proprio_history"): self._proprio_dim,
+            ("student", "base_ang_vel"): 3,
+            ("teacher", "object_state"): 15,
+            ("teacher", "contact_positions"): 3 * k * e,
+        }
+        self._noise_cols: dict[tuple[str, str], slice] = {}
+        start = 0
+        for key, w in widths.items():
+            self._noise_cols[key] = slice(start, start + w)
+            start += w
+        self._noise_width = start
+        self._step_core = self._step_terms
+        self._observe_core = self._observe_terms
+        if cfg.compile:
+            self._step_core = torch.compile(self._step_terms, dynamic=False)
+            self._observe_core = torch.compile(self._observe_terms, dynamic=False)
         layout = obs_terms.layout_of(self.observation_terms)
         d = cfg.depth
         layout["depth"] = {"depth": slice(0, d.height * d.width)}
@@ -516,6 +568,10 @@ class TrackingEnv:
 
     def reset(self, env_ids: Tensor | Sequence[int] | None = None) -> TensorDict:
         """Reset `env_ids` (default all) to reference states; returns the observations."""
+        with self._mode():
+            return self._reset(env_ids)
+
+    def _reset(self, env_ids: Tensor | Sequence[int] | None) -> TensorDict:
         ids = (
             torch.arange(self.num_envs, device=self.device)
             if env_ids is None
@@ -527,7 +583,9 @@ class TrackingEnv:
             self._reset_envs(ids)
         self.state = self._state()
         # no time passed: only the reset envs' histories restart, the others keep theirs
-        self.obs = self._observe(self.state, reset_ids=ids, advance=False)
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[ids] = True
+        self.obs = self._observe(self.state, reset_mask=mask, advance=False)
         return self.obs
 
     def step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict]:
@@ -537,8 +595,16 @@ class TrackingEnv:
         fraction} (rsl_rl), extras["terminated"] (N,) bool, extras["terminations"]
         {"fell", "object_lost": (N,) bool}, extras["reward_terms"] {name: (N,)} (weighted)
         and, when envs finished, extras["episode"] {"/episode_reward/<term>": mean of the
-        finished episodes' sums, "/episode_length": mean} (0-dim tensors)."""
+        finished episodes' sums, "/episode_length": mean} (0-dim tensors). With
+        `TaskConfig.compile` the tensors returned are inference tensors (clone them to use
+        them in autograd)."""
+        with self._mode():
+            return self._step(actions)
+
+    def _step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict]:
         actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
+        if self.cfg.compile and not actions.is_inference():
+            actions = actions.clone()  # (an inference tensor, like every input of the graphs)
         if actions.shape != (self.num_envs, self.num_actions):
             raise ConfigError(
                 f"actions must have shape ({self.num_envs}, {self.num_actions}), "
@@ -553,17 +619,15 @@ class TrackingEnv:
             _, dv = self._push.step()
             self._push_dv = dv
             self.backend.apply_push(None, self._to_backend(dv))
-        self.backend.step(self._to_backend(applied))
+        self.backend.step(self._to_backend(applied * self.action_scale))
         self.frame += 1
         self.episode_length_buf += 1
         state = self._state()
         self.state = state
         self.step_state = state
-        ref = self._ref(self.frame)
-        terminated = self._terminated(state, ref)
-        # a fall on the clip's last frame is a failure, not a truncation to bootstrap from
-        time_outs = term.clip_end(self.frame, self.lib.lengths[self.motion]) & ~terminated
-        reward, weighted = self._rewards(state, ref, actions, terminated)
+        out = self._step_core(state, self.frame, self.motion, actions, self._air_time)
+        terminated, time_outs, reward, weighted, self._air_time, fell, lost = out
+        self._last_terminations = {"fell": fell, "object_lost": lost}
         self.last_actions = torch.roll(self.last_actions, 1, dims=1)
         self.last_actions[:, 0] = actions
         names = tuple(weighted)
@@ -595,10 +659,7 @@ class TrackingEnv:
             extras["episode_length"] = ep["/episode_length"]
             self._reset_envs(done_ids)
             self.state = self._state()
-        # no env was reset: the reference at the new frame is the one the rewards used
-        self.obs = self._observe(
-            self.state, reset_ids=done_ids, ref=None if done_ids.numel() else ref
-        )
+        self.obs = self._observe(self.state, reset_mask=done)
         return self.obs, reward, done, extras
 
     def close(self) -> None:
@@ -758,7 +819,7 @@ class TrackingEnv:
             self._delay.reset(ids, delays=self._delays[ids])
         self._push.reset(ids)
         self._push_dv[ids] = 0.0
-        self._air_time[ids] = 0.0
+        self._air_time = self._air_time.index_fill(0, ids, 0.0)
         if self._depth_cam is not None:
             self._depth_cam.reset(ids)
 
@@ -781,9 +842,7 @@ class TrackingEnv:
     # -- terminations ------------------------------------------------------------------
 
     def _frames(self, s) -> _StepFrames:
-        """The quantities of state `s` every term reads (computed once per state)."""
-        if self._frames_cache is not None and self._frames_cache.state is s:
-            return self._frames_cache
+        """The quantities of state `s` every term reads (once per state and core)."""
         dev = self.device
         body_pos = s.body_pos_w.to(dev)
         body_quat = s.body_quat_w.to(dev)
@@ -792,53 +851,61 @@ class TrackingEnv:
         if self._object_body is not None:
             o = self._object_body
             obj = RootFrame.of(body_pos[:, o], body_quat[:, o])
-        f = _StepFrames(
-            state=s,
+        return _StepFrames(
             root=root,
             body_pos_w=body_pos,
             body_lin_vel_w=s.body_lin_vel_w.to(dev),
             body_ang_vel_w=s.body_ang_vel_w.to(dev),
             obj=obj,
         )
-        self._frames_cache = f
-        return f
 
-    def _ref_frames(self, ref: dict[str, Tensor]) -> tuple[RootFrame, RootFrame | None]:
-        """The reference root (and object) frames of `ref` (cached on the dict)."""
-        cached = self._ref_frames_cache
-        if cached is not None and cached[0] is ref:
-            return cached[1]
+    @staticmethod
+    def _ref_frames(ref: dict[str, Tensor]) -> tuple[RootFrame, RootFrame | None]:
+        """The reference root (and object) frames of `ref`."""
         obj = None
         if "object_pos_w" in ref:
             obj = RootFrame.of(ref["object_pos_w"], ref["object_quat_w"])
-        frames = (RootFrame.of(ref["root_pos_w"], ref["root_quat_w"]), obj)
-        self._ref_frames_cache = (ref, frames)
-        return frames
+        return RootFrame.of(ref["root_pos_w"], ref["root_quat_w"]), obj
 
-    def _terminated(self, s, ref: dict[str, Tensor]) -> Tensor:
+    def _step_terms(
+        self, s, frame: Tensor, motion: Tensor, actions: Tensor, air_time: Tensor
+    ) -> tuple:
+        """The tensor work of a step after the physics (`TaskConfig.compile` compiles it):
+        state `s` at `frame` (N,) of `motion` (N,), the policy's `actions` (N, A) and the
+        feet's air time (N, 2) -> (terminated, time_outs, reward (N,), {term: weighted (N,)},
+        the new air time, fell, object_lost), all (N,) but the dict and the air time."""
         f = self._frames(s)
+        ref = self._ref(frame, motion)
+        fell, lost = self._terminated(f, ref)
+        terminated = fell | lost
+        # a fall on the clip's last frame is a failure, not a truncation to bootstrap from
+        time_outs = term.clip_end(frame, self.lib.lengths[motion]) & ~terminated
+        reward, weighted, air_time = self._rewards(f, s, ref, actions, terminated, air_time)
+        return terminated, time_outs, reward, weighted, air_time, fell, lost
+
+    def _terminated(self, f: _StepFrames, ref: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """(fell, object_lost) (N,) bool."""
         root = f.root
         ref_root, _ = self._ref_frames(ref)
         # term.fell on the shared rotation matrices (tests/test_frames.py)
         dz = torch.abs(root.pos_w[:, 2] - ref_root.pos_w[:, 2])
         tilt = tilt_from_gravity(root.gravity, ref_root.gravity)
         out = (dz > self.cfg.fall_height_error_m) | (tilt > self.cfg.fall_tilt_rad)
-        terms = {"fell": out, "object_lost": torch.zeros_like(out)}
+        lost = torch.zeros_like(out)
         if self._has_object(ref):
             # c_t = 1 while any effector of the object's kind holds it (hands or feet)
             obj_b = root.points(f.obj.pos_w[:, None])[:, 0]
             ref_b = ref_root.points(ref["object_pos_w"][:, None])[:, 0]
-            terms["object_lost"] = term.object_lost(
-                obj_b, ref_b, ref["contact_phase"], self.cfg.object_lost_m
-            )
-        self._last_terminations = terms
-        return terms["fell"] | terms["object_lost"]
+            lost = term.object_lost(obj_b, ref_b, ref["contact_phase"], self.cfg.object_lost_m)
+        return out, lost
 
     # -- rewards -----------------------------------------------------------------------
 
-    def _rewards(self, s, ref, actions: Tensor, terminated: Tensor):
+    def _rewards(
+        self, f: _StepFrames, s, ref, actions: Tensor, terminated: Tensor, air_time: Tensor
+    ) -> tuple[Tensor, dict[str, Tensor], Tensor]:
+        """(reward (N,), {term: weighted (N,)}, the feet's new air time (N, 2))."""
         dev, p = self.device, self.cfg.reward_params
-        f = self._frames(s)
         root, body_pos = f.root, f.body_pos_w
         root_pos, root_quat = root.pos_w, root.quat_w
         root_lin = f.body_lin_vel_w[:, 0]
@@ -887,7 +954,7 @@ class TrackingEnv:
             "root_ori": rw.root_ori(root_quat, rq, p.sigma_ori),
             "feet_air_time": rw.feet_air_time(
                 foot_contact,
-                self._air_time,
+                air_time,
                 self.step_dt_s,
                 cmd[:, :2],
                 p.air_time_threshold_s,
@@ -906,17 +973,53 @@ class TrackingEnv:
             "torque_limits": rw.torque_limits(tau_pd, self._effort),
             "survival": rw.survival(terminated),
         }
-        self._air_time = rw.update_air_time(self._air_time, foot_contact, self.step_dt_s)
-        return rw.compute_rewards_stacked(terms, self.cfg.rewards)
+        air_time = rw.update_air_time(air_time, foot_contact, self.step_dt_s)
+        reward, weighted = rw.compute_rewards_stacked(terms, self.cfg.rewards)
+        return reward, weighted, air_time
 
     # -- observations ------------------------------------------------------------------
 
-    def _observe(
-        self, s, reset_ids: Tensor, advance: bool = True, ref: dict[str, Tensor] | None = None
-    ) -> TensorDict:
+    def _observe(self, s, reset_mask: Tensor, advance: bool = True) -> TensorDict:
         """The observations of state `s`. `advance`: a policy step passed (the histories
-        shift by one); the histories of `reset_ids` restart from `s` either way. `ref`: the
-        reference at the current frames, when the caller has it."""
+        shift by one); the histories of the envs in `reset_mask` (N,) bool restart from `s`
+        either way."""
+        n, dev = self.num_envs, self.device
+        eps = torch.randn((n, self._noise_width), generator=self._gen).to(dev)
+        groups, self._hist, self._student_hist = self._observe_core(
+            s,
+            self.frame,
+            self.motion,
+            self._hist,
+            self._student_hist,
+            reset_mask,
+            advance,
+            eps,
+            self.last_actions,
+            self._applied,
+            self._push_dv,
+        )
+        groups["critic"] = groups["teacher"]
+        groups["depth"] = self._depth_images()
+        return TensorDict(groups, batch_size=[n], device=dev)
+
+    def _observe_terms(
+        self,
+        s,
+        frame: Tensor,
+        motion: Tensor,
+        hist: Tensor,
+        student_hist: Tensor,
+        reset_mask: Tensor,
+        advance: bool,
+        eps: Tensor,
+        last_actions: Tensor,
+        applied: Tensor,
+        push_dv: Tensor,
+    ) -> tuple[dict[str, Tensor], Tensor, Tensor]:
+        """The observation's tensor work (`TaskConfig.compile` compiles it): the groups
+        teacher, student and object_state of state `s` at `frame` of `motion`, and the new
+        histories (N, H, P). `eps` (N, noise width): standard normal draws of the noisy terms
+        (`_noise_cols`)."""
         cfg, dev = self.cfg, self.device
         n = self.num_envs
         f = self._frames(s)
@@ -924,21 +1027,24 @@ class TrackingEnv:
         root_pos, rot = root.pos_w, root.rot
         joint_pos, joint_vel = s.joint_pos.to(dev), s.joint_vel.to(dev)
         joint_pos = joint_pos + self._joint_offset
-        noise = self._noise
+        noise, cols = self._noise, self._noise_cols
+
+        def noisy(x: Tensor, key: tuple[str, str]) -> Tensor:
+            # obs_terms.gaussian_noise with the draw given: x + N(0, sigma^2)
+            return x + eps[:, cols[key]] * noise[key]
+
         # obs_terms.proprioception on the shared rotation (tests/test_frames.py)
         proprio = torch.cat([joint_pos - self._default_joint_pos, joint_vel, root.gravity], -1)
-        noisy = obs_terms.gaussian_noise(proprio, noise["student", "proprio_history"], self._gen)
+        noisy_proprio = noisy(proprio, ("student", "proprio_history"))
         if advance:
-            self._hist = torch.roll(self._hist, 1, dims=1)
-            self._hist[:, 0] = proprio
-            self._student_hist = torch.roll(self._student_hist, 1, dims=1)
-            self._student_hist[:, 0] = noisy
-        if reset_ids.numel():
-            self._hist[reset_ids] = proprio[reset_ids, None]
-            self._student_hist[reset_ids] = noisy[reset_ids, None]
-        ref = self._ref(self.frame) if ref is None else ref
-        fut = self._ref(self.frame[:, None] + self._future[None], fields=self._FUTURE_FIELDS)
-        phase = self.frame.float() / (self.lib.lengths[self.motion] - 1).clamp(min=1).float()
+            hist = torch.cat([proprio[:, None], hist[:, :-1]], 1)
+            student_hist = torch.cat([noisy_proprio[:, None], student_hist[:, :-1]], 1)
+        restart = reset_mask[:, None, None]
+        hist = torch.where(restart, proprio[:, None].expand_as(hist), hist)
+        student_hist = torch.where(restart, noisy_proprio[:, None].expand_as(hist), student_hist)
+        ref = self._ref(frame, motion)
+        fut = self._ref(frame[:, None] + self._future[None], motion, fields=self._FUTURE_FIELDS)
+        phase = frame.float() / (self.lib.lengths[motion] - 1).clamp(min=1).float()
         robot = self._robot_bodies
         # the root's and every robot body's [linear, angular] velocity in the root frame
         vel_b = root.axes(
@@ -990,35 +1096,29 @@ class TrackingEnv:
         forces = s.contact_force_w[:, self._effectors].to(dev)
         values = {
             "teacher": {
-                "proprio_history": self._hist.reshape(n, -1),
+                "proprio_history": hist.reshape(n, -1),
                 "root_velocity": root_vel_b,
                 "body_velocity": vel_b.reshape(n, -1),
                 "reference": reference,
                 "motion_phase": phase[:, None],
-                "object_state": obs_terms.gaussian_noise(
-                    obj, noise["teacher", "object_state"], self._gen
-                ),
+                "object_state": noisy(obj, ("teacher", "object_state")),
                 "object_points": points,
-                "contact_positions": obs_terms.gaussian_noise(
-                    targets_b.reshape(n, -1),
-                    noise["teacher", "contact_positions"],
-                    self._gen,
+                "contact_positions": noisy(
+                    targets_b.reshape(n, -1), ("teacher", "contact_positions")
                 ),
                 "contact_indicators": fut["effector_contact"].reshape(n, -1),
                 "contact_phase": ref["contact_phase"][:, None],
-                "applied_actions": self._applied,
+                "applied_actions": applied,
                 "joint_torques": s.joint_torque.to(dev),
                 "effector_forces": root.axes(forces).reshape(n, -1),
-                "push_velocity": root.axes(self._push_dv),
+                "push_velocity": root.axes(push_dv),
                 "height_scan": scan,
                 "dynamics": self._dynamics,
             },
             "student": {
-                "proprio_history": self._student_hist.reshape(n, -1),
-                "base_ang_vel": obs_terms.gaussian_noise(
-                    root_vel_b[:, 3:], noise["student", "base_ang_vel"], self._gen
-                ),
-                "previous_actions": self.last_actions[:, : cfg.action_history].reshape(n, -1),
+                "proprio_history": student_hist.reshape(n, -1),
+                "base_ang_vel": noisy(root_vel_b[:, 3:], ("student", "base_ang_vel")),
+                "previous_actions": last_actions[:, : cfg.action_history].reshape(n, -1),
                 "velocity_command": ref["command_v"],
                 "contact_phase": ref["contact_phase"][:, None],
                 "object_template": self._template_o.reshape(1, -1).expand(n, -1),
@@ -1026,9 +1126,7 @@ class TrackingEnv:
             "object_state": {"object_state": obj},
         }
         groups = {g: self._assemble(g, v) for g, v in values.items()}
-        groups["critic"] = groups["teacher"]
-        groups["depth"] = self._depth_images()
-        return TensorDict(groups, batch_size=[n], device=dev)
+        return groups, hist, student_hist
 
     def _assemble(self, group: str, values: dict[str, Tensor]) -> Tensor:
         """The group's terms concatenated in their declared order (widths checked)."""

@@ -108,7 +108,9 @@ def test_sim_bench_rows(sim_bench, monkeypatch):
     """Every row of bench/sim.py on 2 envs and a few steps; the bare loops replay the same
     trajectories (same final state) and the percentages are of the matching bare loop."""
     monkeypatch.setattr(sim_bench, "MIN_ENV_STEPS", 0)
-    rows = sim_bench.bench((2,), steps=4, repeat=1, threads=2, task_steps=3, log=lambda _: None)
+    rows = sim_bench.bench(
+        (2,), steps=4, repeat=1, threads=2, task_steps=3, compile=False, log=lambda _: None
+    )
     whats = [r["what"] for r in rows]
     assert whats == [
         sim_bench.BARE,

@@ -1,0 +1,75 @@
+"""`TaskConfig.compile`: the compiled task computes what the eager task computes, and
+compiles once whether it is stepped in or out of inference mode (rsl_rl steps in it)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from sim.reference import load_reference
+from sim.task import TrackingEnv, training_config
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def cfgs(omomo_retarget, tmp_path_factory):
+    path = tmp_path_factory.mktemp("compile") / "sub3_largebox_003.npz"
+    omomo_retarget.motion.save(path)
+    # the training task: randomized dynamics, pushes, action delay, random starts
+    eager = training_config(
+        1, (path,), object_kind="box", cache_dir=tmp_path_factory.mktemp("cache")
+    )
+    return eager, dataclasses.replace(eager, compile=True), load_reference(path)
+
+
+def _actions(steps: int, n: int) -> torch.Tensor:
+    a = torch.randn(steps, n, 23, generator=torch.Generator().manual_seed(7)) * 0.05
+    a[4:, 0] *= 40.0  # env 0 falls: its resets run through the graphs too
+    return a
+
+
+def test_compiled_task_matches_the_eager_task(cfgs):
+    eager_cfg, compiled_cfg, ref = cfgs
+    acts = _actions(16, 3)
+    runs = []
+    for cfg in (eager_cfg, compiled_cfg):
+        env = TrackingEnv(cfg, 3, seed=5, references=[ref])
+        seq = [env.get_observations().clone()]
+        for a in acts:
+            obs, r, d, ex = env.step(a)
+            seq.append((obs.clone(), r.clone(), d.clone(), ex["time_outs"].clone()))
+        env.close()
+        runs.append(seq)
+    eager, compiled = runs
+    assert any(bool(d.any()) for _, _, d, _ in eager[1:]), "no env was reset"
+    for group in ("teacher", "student", "object_state", "critic"):
+        torch.testing.assert_close(compiled[0][group], eager[0][group], atol=1e-4, rtol=1e-4)
+    for (oe, re, de, te), (oc, rc, dc, tc) in zip(eager[1:], compiled[1:], strict=True):
+        assert torch.equal(dc, de) and torch.equal(tc, te)
+        torch.testing.assert_close(rc, re, atol=1e-4, rtol=1e-4)
+        for group in ("teacher", "student", "object_state"):
+            torch.testing.assert_close(oc[group], oe[group], atol=1e-4, rtol=1e-4)
+
+
+def test_compiled_task_compiles_once_in_and_out_of_inference_mode(cfgs):
+    _, compiled_cfg, ref = cfgs
+    env = TrackingEnv(compiled_cfg, 3, seed=1, references=[ref])
+    acts = _actions(12, 3)
+    try:
+        for a in acts[:6]:  # the graphs (with and without advancing) are built here
+            env.step(a)
+        env.reset(torch.tensor([1]))
+        with torch._dynamo.config.patch(error_on_recompile=True):
+            for k, a in enumerate(acts[6:]):
+                if k % 2:
+                    with torch.inference_mode():
+                        obs, *_ = env.step(a)
+                else:
+                    obs, *_ = env.step(a)
+            env.reset()
+        assert obs["teacher"].is_inference()
+    finally:
+        env.close()
