@@ -120,6 +120,11 @@ def resolved_config(stage: int, object_kind: str = "box") -> dict:
         "object": object_kind,
         "policy_hz": POLICY_FPS,
         "depth_zero_fill": cfg.depth.zero_fill,
+        "action": {
+            "target": "q_target = q_t + action_scale * a (appendix, Action Space)",
+            "scale_effort_fraction": cfg.action_scale_effort_fraction,
+            "action_scale": "effort_limit / kp * scale_effort_fraction per joint (docs/sim.md)",
+        },
         "rewards": rw.reward_table(cfg.rewards, cfg.reward_params),
         "randomization": rand,
         "randomization_settings": {k: table[k] for k in SETTINGS},
