@@ -74,6 +74,13 @@ class NetworkConfig:
     """Critic MLP."""
     activation: str = "elu"
     """Actor and critic activation (adapters and CNN: Mish)."""
+    actor_output_init_scale: float = 0.01
+    """The actors' last Linear layer starts with its default weights times this and a zero
+    bias, so that the initial action means are near zero (the paper is silent; Andrychowicz
+    et al. 2021, "What matters in on-policy RL": a 100x smaller policy output layer). With
+    PyTorch's default init the 1806 normalized inputs made one Adam step at 3e-4 move the
+    action means by ~0.05 std and the KL-adaptive rate fell to its 1e-5 floor within the
+    first update (docs/training.md). 1.0: the default init."""
     depth_channels: tuple[int, ...] = (16, 32, 32)
     """The 3 Conv2d layers' channels (the paper is silent)."""
     depth_embed_dim: int = 64

@@ -26,6 +26,17 @@ from policy.layout import PolicyLayout
 from policy.networks import DepthEncoder, ObjectAdapter, PrivilegeAdapter, transformed_template
 
 
+def scale_output_layer(mlp: nn.Module, scale: float) -> None:
+    """Multiply the weights of `mlp`'s last Linear layer by `scale` and zero its bias (at
+    initialization: `NetworkConfig.actor_output_init_scale`)."""
+    if scale == 1.0:
+        return
+    last = [m for m in mlp.modules() if isinstance(m, nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(scale)
+        last.bias.zero_()
+
+
 def _cols(x: Tensor, ranges) -> Tensor:
     return torch.cat([x[..., a:b] for a, b in ranges], -1)
 
@@ -46,6 +57,7 @@ class TeacherActor(MLPModel):
         activation: str = "elu",
         obs_normalization: bool = True,
         distribution_cfg: dict | None = None,
+        output_init_scale: float = 1.0,
     ) -> None:
         lay = PolicyLayout.from_dict(layout)
         groups = list(obs_groups[obs_set])
@@ -66,6 +78,7 @@ class TeacherActor(MLPModel):
             distribution_cfg,
         )
         self.encoder = MLP(lay.teacher_dim, latent_dim, encoder_hidden_dims, activation)
+        scale_output_layer(self.mlp, output_init_scale)
 
     def _get_latent_dim(self) -> int:
         return self.priv_latent_dim + self.prop_dim
@@ -113,6 +126,7 @@ class StudentPolicy(nn.Module):
         burn_in_fraction: float = 0.25,
         init_std: float = 1.0,
         obs_normalization: bool = True,
+        output_init_scale: float = 1.0,
     ) -> None:
         super().__init__()
         lay = PolicyLayout.from_dict(layout)
@@ -135,6 +149,7 @@ class StudentPolicy(nn.Module):
             p + 3 * lay.template_points, priv_hidden_dim, latent_dim
         )
         self.actor = MLP(latent_dim + p, num_actions, actor_hidden_dims, activation)
+        scale_output_layer(self.actor, output_init_scale)
         self.distribution = GaussianDistribution(num_actions, init_std=init_std)
         self.hidden: tuple[Tensor, Tensor] | None = None
         self.last_object_state: Tensor | None = None

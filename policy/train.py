@@ -113,6 +113,7 @@ def runner_config(cfg: TrainConfig, layout: PolicyLayout) -> dict:
         "activation": n.activation,
         "obs_normalization": p.obs_normalization,
         "distribution_cfg": gauss,
+        "output_init_scale": n.actor_output_init_scale,
     }
     critic = {
         "class_name": "rsl_rl.models:MLPModel",
@@ -136,6 +137,7 @@ def runner_config(cfg: TrainConfig, layout: PolicyLayout) -> dict:
         "burn_in_fraction": n.burn_in_fraction,
         "init_std": p.init_std,
         "obs_normalization": p.obs_normalization,
+        "output_init_scale": n.actor_output_init_scale,
     }
     algorithm = {
         "num_learning_epochs": p.num_learning_epochs,
