@@ -118,14 +118,25 @@ def make_eval_policy(name: str, env, seed: int):
 def _task_config(spec: EvalSpec, motion: Path):
     from sim.depth import DepthCameraConfig
     from sim.randomization import RandomizationConfig
-    from sim.task import TaskConfig
+    from sim.task import TaskConfig, terrain_beside_motions
     from sim.terrain import TerrainConfig
 
+    # a motion retargeted onto the suite's terrain kind (`vaic retarget --onto`) is tracked
+    # on its own terrain; a flat-ground motion on the suite's default one; flat: None, which
+    # the task resolves to the motion's own terrain where it has one (a climb stays a climb)
+    terrain = None
+    if spec.terrain != "flat":
+        own = terrain_beside_motions([motion])
+        terrain = (
+            own
+            if own is not None and own.kind == spec.terrain
+            else TerrainConfig(kind=spec.terrain)
+        )
     return TaskConfig(
         motions=(motion,),
         object_folder=None if spec.object_folder is None else Path(spec.object_folder),
         object_mass_kg=spec.object_mass_kg,
-        terrain=None if spec.terrain == "flat" else TerrainConfig(kind=spec.terrain),
+        terrain=terrain,
         random_start=spec.random_start,
         # a policy file that reads depth gets the rendered camera; builtins never look
         depth=DepthCameraConfig(zero_fill=spec.policy in BUILTIN_POLICIES),

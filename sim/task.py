@@ -58,7 +58,7 @@ from sim.randomization import (
 )
 from sim.reference import ReferenceMotion, load_reference
 from sim.scene import FOOT_BODIES, HAND_BODIES, SceneConfig
-from sim.terrain import TerrainConfig, terrain_height_torch
+from sim.terrain import TerrainConfig, terrain_config_from_file, terrain_height_torch
 
 #: The effector bodies of contact observations and rewards (`commands.contacts.EFFECTORS`).
 EFFECTOR_BODIES = (*HAND_BODIES, *FOOT_BODIES)
@@ -111,7 +111,9 @@ class TaskConfig:
     cache_dir: Path | None = None
     """Where objects built from meshes are kept; None: $VAIC_CACHE or ~/.cache/vaic."""
     terrain: TerrainConfig | None = None
-    """None: flat floor only."""
+    """The simulated terrain. None: the terrain `vaic retarget --onto` wrote beside the
+    motions (`<motion>.terrain.xml`, `terrain_beside_motions`) where there is one, else a
+    flat floor."""
     randomize_terrain_scale: bool = False
     """Draw the terrain's scale (slope angle, step height) in `randomization.terrain_scale`
     (0.8-1.2 without randomization) from the seed: one scale per task (all its envs share
@@ -210,6 +212,26 @@ def training_config(
         random_start=True,
         **overrides,
     )
+
+
+def terrain_beside_motions(motions: Sequence[Path]) -> TerrainConfig | None:
+    """The terrain the motions were retargeted onto: `<motion stem>.terrain.xml` beside each
+    motion file (`vaic retarget --onto` writes it), read by `terrain_config_from_file`;
+    None when no motion has one. A task simulates one terrain, so the motions must all have
+    the same one or none; a terrain file the simulator cannot build (a `--terrain FILE`
+    retarget) is an error rather than a flat floor under references made for it."""
+    found: dict[Path, TerrainConfig | None] = {}
+    for m in map(Path, motions):
+        path = m.with_name(m.stem + ".terrain.xml")
+        found[m] = terrain_config_from_file(path) if path.is_file() else None
+    kinds = set(found.values())
+    if len(kinds) > 1:
+        listing = ", ".join(f"{m.name}: {t.kind if t else 'flat'}" for m, t in found.items())
+        raise ConfigError(
+            f"the motions were retargeted onto different terrains ({listing}); one task "
+            "simulates one terrain: split them into several tasks"
+        )
+    return next(iter(kinds), None)
 
 
 def _cache_dir(cfg: TaskConfig) -> Path:
@@ -353,7 +375,7 @@ class TrackingEnv:
         asset = object_asset_for(self.references[0], cfg)
         self.object_asset = asset
         self.object_kind = "none" if asset is None else asset.kind
-        terrain = cfg.terrain
+        terrain = cfg.terrain if cfg.terrain is not None else terrain_beside_motions(cfg.motions)
         dr = cfg.randomization
         if terrain is not None and cfg.randomize_terrain_scale:
             rng_t = np.random.default_rng(seed)

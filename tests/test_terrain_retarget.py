@@ -247,3 +247,38 @@ def test_onto_stairs_holds_on_variants(omomo_clip):
         assert all(checks.values()), (clip.name, scale, checks)
         assert report.stance_slip_mps <= 0.02, (clip.name, scale, report.stance_slip_mps)
         assert report.contact_kept_left >= 0.98 and report.contact_kept_right >= 0.98
+
+
+def test_the_task_simulates_the_terrain_written_beside_the_motion(stairs_out, tmp_path):
+    """A motion retargeted --onto stairs is tracked on those stairs without being told."""
+    import shutil
+
+    from hoidata.errors import ConfigError
+    from sim.task import TaskConfig, TrackingEnv, terrain_beside_motions
+    from sim.terrain import terrain_config_from_file, terrain_height
+
+    stem = CLIP.stem
+    motion_path = stairs_out / f"{stem}.npz"
+    expected = terrain_config_from_file(stairs_out / f"{stem}.terrain.xml")
+    assert terrain_beside_motions([motion_path]) == expected
+    env = TrackingEnv(
+        TaskConfig(motions=(motion_path,), cache_dir=tmp_path / "cache", random_start=False), 1
+    )
+    try:
+        assert env.terrain == expected
+        # the scene has the steps: the platform's height under the reference's last root
+        top = expected.num_steps * expected.step_height_m
+        x_top = float(env.reference(env.lib.lengths - 1)["root_pos_w"][0, 0])
+        assert float(terrain_height(expected, np.array([x_top]))[0]) == pytest.approx(top)
+    finally:
+        env.close()
+    # a flat motion beside it: one task cannot simulate both
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    shutil.copy(motion_path, flat / "other.npz")
+    with pytest.raises(ConfigError, match="different terrains"):
+        terrain_beside_motions([motion_path, flat / "other.npz"])
+    # a terrain file the simulator cannot build is an error, not a flat floor
+    (flat / "other.terrain.xml").write_text("<mujoco><worldbody/></mujoco>")
+    with pytest.raises(ConfigError, match="other.terrain.xml"):
+        terrain_beside_motions([flat / "other.npz"])
