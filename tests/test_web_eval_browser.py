@@ -167,8 +167,8 @@ def test_episode_browser_in_chromium(runs, tmp_path, capsys):
         # move the timeline: the cursor and the 3D scene follow
         client = next(iter(app.server.get_clients().values()))
         page.get_by_role("button", name="Next frame").click()
-        _wait(lambda: app.frame == 1, 30, "frame 1")
-        assert plot.cursor_s == pytest.approx(1 / 50)
+        # (the server's thread sets the frame, then poses the scene, then moves the cursors)
+        _wait(lambda: app.frame == 1 and plot.cursor_s == pytest.approx(1 / 50), 30, "frame 1")
         app.set_frame(5)
         pred = next(o for o in app._overlays if type(o).__name__ == "PredictionOverlay")
         np.testing.assert_allclose(pred.handle.points, s.hat_points_w[5], atol=1e-6)
