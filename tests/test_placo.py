@@ -16,6 +16,7 @@ import pytest
 
 from hoidata.motion import RobotMotion
 from retarget.quality import QualityReport
+from tests.cli_run import run_vaic
 
 REPO = Path(__file__).resolve().parents[1]
 CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
@@ -23,24 +24,7 @@ PLACO_PYTHON = os.environ.get("VAIC_PLACO_PYTHON")
 
 
 def retarget(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vaic",
-            "retarget",
-            str(CLIP),
-            "--out",
-            str(tmp_path),
-            "--no-progress",
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=REPO,
-    )
+    return run_vaic("retarget", CLIP, "--out", tmp_path, "--no-progress", *extra)
 
 
 def test_an_interpreter_without_placo_is_a_clear_error(tmp_path):

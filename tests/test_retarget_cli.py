@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hoidata.motion import RobotMotion
+from tests.cli_run import run_vaic
 
 pytestmark = pytest.mark.slow
 
@@ -20,25 +18,8 @@ CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
 
 
 def test_object_scale_writes_one_motion_per_scale(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vaic",
-            "retarget",
-            str(CLIP),
-            "--out",
-            str(tmp_path),
-            "--object-scale",
-            "0.5",
-            "1.2",
-            "--no-progress",
-        ],  # fmt: skip
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=REPO,
+    proc = run_vaic(
+        "retarget", CLIP, "--out", tmp_path, "--object-scale", "0.5", "1.2", "--no-progress"
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     sizes = {}
@@ -53,24 +34,7 @@ def test_object_scale_writes_one_motion_per_scale(tmp_path):
 
 
 def test_object_scale_out_of_range_is_a_clear_error(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vaic",
-            "retarget",
-            str(CLIP),
-            "--out",
-            str(tmp_path),
-            "--object-scale",
-            "0",
-        ],  # fmt: skip
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=REPO,
-    )
+    proc = run_vaic("retarget", CLIP, "--out", tmp_path, "--object-scale", "0")
     assert proc.returncode != 0
     assert "--object-scale" in proc.stdout + proc.stderr
     assert "Traceback" not in proc.stdout + proc.stderr

@@ -4,9 +4,6 @@ on hand-made motions of the real G1."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import mujoco
@@ -21,6 +18,7 @@ from hoidata.terrain import generated_terrain, load_terrain, read_sim_terrain_se
 from retarget.config import RetargetConfig
 from retarget.quality import compute_quality
 from retarget.terrain_config import OntoConfig
+from tests.cli_run import run_vaic
 
 REPO = Path(__file__).resolve().parents[1]
 CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
@@ -196,23 +194,7 @@ def test_cli_bad_terrain_file_fails_before_any_clip(tmp_path):
     bad = tmp_path / "bad.xml"
     bad.write_text(BAD_MJCF["sphere"])
     out = tmp_path / "out"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vaic",
-            "retarget",
-            str(CLIP),
-            "--out",
-            str(out),
-            "--terrain",
-            str(bad),
-        ],
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PYTHONPATH": str(REPO)},
-        cwd=REPO,
-    )
+    proc = run_vaic("retarget", CLIP, "--out", out, "--terrain", bad)
     text = proc.stdout + proc.stderr
     assert proc.returncode != 0
     assert str(bad) in text and "geom[ball]" in text and "Traceback" not in text

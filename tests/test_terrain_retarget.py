@@ -6,9 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import mujoco
@@ -20,6 +17,7 @@ from hoidata.rotations import quat_to_mat
 from hoidata.scene import build_scene
 from hoidata.terrain import Terrain, load_terrain
 from retarget.quality import QualityReport, check_targets
+from tests.cli_run import run_vaic
 
 pytestmark = pytest.mark.slow
 
@@ -108,26 +106,10 @@ def check_on_terrain(motion: RobotMotion, terrain: Terrain, quality: dict) -> di
 @pytest.fixture(scope="module")
 def stairs_out(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("onto_stairs")
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vaic",
-            "retarget",
-            str(CLIP),
-            "--out",
-            str(out),
-            "--onto",
-            "stairs",
-            "--config.onto.step-height-m",
-            "0.12",
-            "--no-progress",
-        ],  # fmt: skip
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PYTHONPATH": str(REPO)},
-        cwd=REPO,
-    )
+    proc = run_vaic(
+        "retarget", CLIP, "--out", out, "--onto", "stairs",
+        "--config.onto.step-height-m", "0.12", "--no-progress",
+    )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out
 
