@@ -1,19 +1,7 @@
 """PD gains, armature and limits of the G1's 29 joints, from the motors' reflected inertia.
 
-The motor table lives in `hoidata.motors` (the quality report needs the limits too); the
-numbers are mjlab's Unitree G1 constants (`mjlab/asset_zoo/robots/unitree_g1/
-g1_constants.py`, the same values BeyondMimic uses); vaic does not depend on mjlab, the
-values are written here with that source:
-
-| motor   | armature (kg m^2) | effort (N m) | velocity (rad/s) |
-|---------|-------------------|--------------|------------------|
-| 5020    | 0.003609725       | 25           | 37               |
-| 7520-14 | 0.010177520       | 88           | 32               |
-| 7520-22 | 0.025101925       | 139          | 20               |
-| 4010    | 0.00425           | 5            | 22               |
-
-Ankles and the waist roll/pitch are driven by two 5020 motors through a linkage; mjlab
-models each such joint as one actuator with twice the armature and twice the effort.
+The motors, their armature and effort limits are `hoidata.motors`' table (mjlab's Unitree
+G1 constants, with their source; the quality report needs the limits too).
 
 Gains follow mjlab: a second-order joint with natural frequency f = 10 Hz and damping
 ratio zeta = 2 about the reflected inertia (the armature):

@@ -322,13 +322,7 @@ class CpuBackend(BackendBase):
         taken from the last substep before that `mj_step1`."""
         models, n, datas = self.models, self.decimation, self.datas
         qpos, qvel, targets = self._qpos, self._qvel, self._targets
-        xpos, xquat, cvel, com, root = (
-            self._xpos,
-            self._xquat,
-            self._cvel,
-            self._subtree_com,
-            self._root,
-        )
+        take_bodies = self._take_bodies
         cfrc, ncon, torque, time_s = self._cfrc, self._ncon, self._torque, self._time
         step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
         post = mujoco.mj_rnePostConstraint
@@ -350,12 +344,8 @@ class CpuBackend(BackendBase):
             step1(mi, d)
             qpos[i] = d.qpos
             qvel[i] = d.qvel
-            xpos[i] = d.xpos[1:]
-            xquat[i] = d.xquat[1:]
-            cvel[i] = d.cvel[1:]
-            com[i] = d.subtree_com[root]
+            take_bodies(i, d)
         done1[ids] = True
-        self._bodies_stale[ids] = False
         self._contacts_stale[ids] = False
 
     # -- state ----------------------------------------------------------------------
@@ -388,33 +378,22 @@ class CpuBackend(BackendBase):
     @property
     def time_s(self) -> np.ndarray:
         """(N,) simulated time of each env."""
-        return np.array([d.time for d in self.datas])
+        return self._time.copy()
 
     def _refresh_bodies(self) -> None:
         ids = np.flatnonzero(self._bodies_stale)
         if not ids.size:
             return
-        xpos, xquat, cvel, com, root = (
-            self._xpos,
-            self._xquat,
-            self._cvel,
-            self._subtree_com,
-            self._root,
-        )
         kin, com_pos, com_vel = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel
         for i in ids.tolist():
             d, mi = self.datas[i], self.models[i]
             kin(mi, d)
             com_pos(mi, d)
             com_vel(mi, d)
-            xpos[i] = d.xpos[1:]
-            xquat[i] = d.xquat[1:]
-            cvel[i] = d.cvel[1:]
-            com[i] = d.subtree_com[root]
-        self._bodies_stale[ids] = False
+            self._take_bodies(i, d)
 
     def _take_bodies(self, i: int, d: mujoco.MjData) -> None:
-        """Env `i`'s body states from its data, fresh after `mj_forward`."""
+        """Env `i`'s body states from its data, fresh after `mj_forward` or `mj_step1`."""
         self._xpos[i] = d.xpos[1:]
         self._xquat[i] = d.xquat[1:]
         self._cvel[i] = d.cvel[1:]
