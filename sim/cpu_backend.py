@@ -121,7 +121,7 @@ class CpuBackend(BackendBase):
         # next step starts with `mj_step2`; see `_advance_envs`)
         self._step1_done = np.zeros(num_envs, dtype=bool)
         self._torque = self._view("joint_torque")
-        self._time = self._buf[:, self._slots["time_s"][0]]
+        self._time = self._buf[:, self._slots["time_s"][0]]  # (N, 1): a view of the buffer
         self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
         self._root = m.body_rootid[1:]
         if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
@@ -378,7 +378,7 @@ class CpuBackend(BackendBase):
     @property
     def time_s(self) -> np.ndarray:
         """(N,) simulated time of each env."""
-        return self._time.copy()
+        return self._time[:, 0].copy()
 
     def _refresh_bodies(self) -> None:
         ids = np.flatnonzero(self._bodies_stale)
