@@ -38,7 +38,9 @@ replay of that run (best of `--repeat`), and the rows report the pair of the fas
 stated. Steps/s are environment (policy) steps per second, N x steps / stepping seconds.
 The exit status is 0 when `CpuBackend.step` reaches >= 70% of the bare loop for every N
 (the issue's target); the line below the table also says whether `TrackingEnv.step, no
-depth` reaches >= 80% of its bare replay for every N.
+depth` reaches >= 80% of its bare replay for every N >= 16 (issue 10 names 16 and 64
+envs). `--json` also records every task/bare pair's % (`pair_pct_of_bare`): the spread
+the machine's load gave.
 """
 
 from __future__ import annotations
@@ -328,7 +330,7 @@ def bench_task(
         paired = (TASK, TASK_EAGER)  # the rows with a bare replay of their own runs
         for num_envs in envs:
             k = _task_steps(task_steps, num_envs)
-            measured, bare_of = {}, {}
+            measured, bare_of, pair_pct = {}, {}, {}
             for what, cam, compiled in variants:
                 log(f"  task, {num_envs} envs, {what}" + (" (compiling)" if compiled else ""))
                 cfg = TaskConfig(
@@ -354,6 +356,8 @@ def bench_task(
                 if what in paired:
                     # the pair of the fastest task run (the least disturbed one)
                     measured[what], bare_of[what], same_of = min(pairs)
+                    # every pair's % (the spread a loaded machine gives), for the JSON
+                    pair_pct[what] = [round(100.0 * b / t, 1) for t, b, _ in pairs]
                     if what == TASK:
                         measured[TASK_BARE], same = bare_of[what], same_of
                 env.close()
@@ -383,6 +387,7 @@ def bench_task(
                         measured[what],
                         n_steps / bare,
                         overhead_ms_per_step=over,
+                        **({"pair_pct_of_bare": pair_pct[what]} if what in pair_pct else {}),
                     )
                 )
     return rows
@@ -391,10 +396,15 @@ def bench_task(
 TASK_TARGET = 0.8
 
 
+#: The env counts the task's target names (issue 10: "at 16 and 64 envs"); at fewer envs
+#: the task's fixed per-step cost is shared by too few to reach it.
+TASK_TARGET_MIN_ENVS = 16
+
+
 def task_verdict(rows: list[dict]) -> bool | None:
     """The task's target: `TrackingEnv.step, no depth` >= 80% of the task scene's bare loop
-    for every N (None without task rows)."""
-    task = [r for r in rows if r["what"] == TASK]
+    for every N >= 16 (None without such task rows)."""
+    task = [r for r in rows if r["what"] == TASK and r["envs"] >= TASK_TARGET_MIN_ENVS]
     return None if not task else all(r["pct_of_bare"] >= 100 * TASK_TARGET for r in task)
 
 

@@ -13,6 +13,16 @@ import torch
 from torch import Tensor
 
 
+def small_matmul(a: Tensor, b: Tensor) -> Tensor:
+    """`a @ b` for small matrices (both at least 2-D, batch dims broadcast): inside a
+    `torch.compile` graph a broadcast product and a sum, which the compiler fuses into its
+    kernels (on the CPU one BLAS call for a batch of 3x3 products costs 10-20 us at a few
+    envs, more than its arithmetic); eager, `a @ b`."""
+    if torch.compiler.is_compiling():
+        return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+    return a @ b
+
+
 def quat_conj(q: Tensor) -> Tensor:
     """The inverse of unit quaternions q (..., 4) wxyz."""
     return torch.cat([q[..., :1], -q[..., 1:]], dim=-1)

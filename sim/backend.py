@@ -13,7 +13,7 @@ from torch import Tensor
 
 from hoidata.errors import ConfigError
 from sim.scene import SimScene
-from sim.state import SimState
+from sim.state import SimState, StateLayout
 
 if TYPE_CHECKING:
     from sim.depth import DepthCameraConfig
@@ -49,6 +49,19 @@ class BackendBase:
     def step_dt_s(self) -> float:
         """Seconds of simulated time per `step` (0.02 s)."""
         return self.scene.policy_dt_s
+
+    _packed_layout: StateLayout | None = None
+
+    def packed_state(self) -> tuple[Tensor, StateLayout]:
+        """The state packed in one fresh (N, width) float32 tensor and its layout (the same
+        layout on every call): `layout.unpack(data)` is `state()`. This default packs
+        `state()`; the CPU backend copies its state buffer instead."""
+        return self._pack(self.state())
+
+    def _pack(self, s: SimState) -> tuple[Tensor, StateLayout]:
+        if self._packed_layout is None:
+            self._packed_layout = StateLayout.of(s)
+        return self._packed_layout.pack(s), self._packed_layout
 
     def body_index(self, name: str) -> int:
         """Index of a body in the B axis (MuJoCo body id - 1)."""
@@ -89,6 +102,8 @@ class Backend(Protocol):
     def step(self, actions) -> None: ...
 
     def state(self) -> SimState: ...
+
+    def packed_state(self) -> tuple[Tensor, StateLayout]: ...
 
     def apply_push(self, env_ids, delta_lin_vel_w) -> None: ...
 

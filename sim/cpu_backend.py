@@ -28,6 +28,7 @@ velocity change. Without randomization `self.models` holds the shared model N ti
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -38,7 +39,7 @@ import torch
 from hoidata.errors import ConfigError
 from sim.backend import BackendBase
 from sim.scene import SceneConfig, SimScene, build_scene
-from sim.state import SimState
+from sim.state import SimState, StateLayout
 
 if TYPE_CHECKING:
     from sim.randomization import DynamicsParams, RandomizationConfig
@@ -87,14 +88,12 @@ class CpuBackend(BackendBase):
         widths = {
             "qpos": (m.nq,),
             "qvel": (m.nv,),
-            "joint_pos": (nj,),
-            "joint_vel": (nj,),
             "joint_targets": (nj,),
             "joint_torque": (nj,),
             "body_pos_w": (nb, 3),
             "body_quat_w": (nb, 4),
             "cvel": (nb, 6),
-            "body_lin_vel_w": (nb, 3),
+            "subtree_com": (nb, 3),
             "contact_force_w": (nb, 3),
             "time_s": (),
         }
@@ -112,7 +111,7 @@ class CpuBackend(BackendBase):
         self._xquat = self._view("body_quat_w")
         self._cvel = self._view("cvel")
         self._cfrc = self._view("contact_force_w")
-        self._subtree_com = np.zeros((num_envs, nb, 3))
+        self._subtree_com = self._view("subtree_com")  # (of each body's root: v_body from cvel)
         self._ncon = np.zeros(num_envs, dtype=np.int64)
         # envs whose body states / contact forces are older than their qpos / qvel
         self._bodies_stale = np.ones(num_envs, dtype=bool)
@@ -122,8 +121,14 @@ class CpuBackend(BackendBase):
         self._step1_done = np.zeros(num_envs, dtype=bool)
         self._torque = self._view("joint_torque")
         self._time = self._buf[:, self._slots["time_s"][0]]  # (N, 1): a view of the buffer
+        self._layout = _BufferLayout.of_buffer(
+            self._slots, start, self._jq, self.scene.joint_dof_adr
+        )
         self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
         self._root = m.body_rootid[1:]
+        # each env's MjData arrays the step loop reads, as numpy views taken once (an
+        # MjData's arrays live as long as it does; an attribute read builds a new view)
+        self._io = [_DataViews(d) for d in self.datas]
         if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
             raise ConfigError(f"num_threads must be an integer >= 1, got {num_threads!r}")
         self.num_threads = min(num_threads, num_envs)
@@ -271,7 +276,9 @@ class CpuBackend(BackendBase):
             mujoco.mj_forward(mi, d)
             self._qpos[i] = d.qpos
             self._qvel[i] = d.qvel
-            self._take_bodies(i, d)  # mj_forward computed them (what _refresh_bodies would)
+            self._take_bodies(
+                i, self._io[i]
+            )  # mj_forward computed them (what _refresh_bodies would)
             self._torque[i] = d.actuator_force
             self._time[i] = d.time
         self._contacts_stale[ids] = True
@@ -320,7 +327,7 @@ class CpuBackend(BackendBase):
         the final qpos against a bare `mj_step` loop), with no extra kinematics pass. The
         contact forces (`mj_rnePostConstraint`), contact count and actuator forces are
         taken from the last substep before that `mj_step1`."""
-        models, n, datas = self.models, self.decimation, self.datas
+        models, n, datas, io = self.models, self.decimation, self.datas, self._io
         qpos, qvel, targets = self._qpos, self._qvel, self._targets
         take_bodies = self._take_bodies
         cfrc, ncon, torque, time_s = self._cfrc, self._ncon, self._torque, self._time
@@ -328,8 +335,8 @@ class CpuBackend(BackendBase):
         post = mujoco.mj_rnePostConstraint
         done1 = self._step1_done
         for i in ids.tolist():
-            d, mi = datas[i], models[i]
-            d.ctrl[:] = targets[i]
+            d, mi, v = datas[i], models[i], io[i]
+            v.ctrl[:] = targets[i]
             if done1[i]:
                 step2(mi, d)
                 if n > 1:
@@ -337,14 +344,14 @@ class CpuBackend(BackendBase):
             else:
                 step(mi, d, n)
             post(mi, d)
-            cfrc[i] = d.cfrc_ext[1:, 3:]
+            cfrc[i] = v.cfrc_ext
             ncon[i] = d.ncon
-            torque[i] = d.actuator_force
+            torque[i] = v.actuator_force
             time_s[i] = d.time
             step1(mi, d)
-            qpos[i] = d.qpos
-            qvel[i] = d.qvel
-            take_bodies(i, d)
+            qpos[i] = v.qpos
+            qvel[i] = v.qvel
+            take_bodies(i, v)
         done1[ids] = True
         self._contacts_stale[ids] = False
 
@@ -390,14 +397,15 @@ class CpuBackend(BackendBase):
             kin(mi, d)
             com_pos(mi, d)
             com_vel(mi, d)
-            self._take_bodies(i, d)
+            self._take_bodies(i, self._io[i])
 
-    def _take_bodies(self, i: int, d: mujoco.MjData) -> None:
-        """Env `i`'s body states from its data, fresh after `mj_forward` or `mj_step1`."""
-        self._xpos[i] = d.xpos[1:]
-        self._xquat[i] = d.xquat[1:]
-        self._cvel[i] = d.cvel[1:]
-        self._subtree_com[i] = d.subtree_com[self._root]
+    def _take_bodies(self, i: int, v: _DataViews) -> None:
+        """Env `i`'s body states from its data's views `v`, fresh after `mj_forward` or
+        `mj_step1`."""
+        self._xpos[i] = v.xpos
+        self._xquat[i] = v.xquat
+        self._cvel[i] = v.cvel
+        np.take(v.subtree_com, self._root, axis=0, out=self._subtree_com[i])
         self._bodies_stale[i] = False
 
     @property
@@ -464,32 +472,92 @@ class CpuBackend(BackendBase):
     def _fill(self) -> np.ndarray:
         """Bring every field of the state buffer up to date; the buffer (N, width)."""
         self._refresh_contacts()
-        v = self._view
-        v("joint_pos")[:] = self._qpos[:, self._jq]
-        v("joint_vel")[:] = self._qvel[:, self.scene.joint_dof_adr]
-        w = self._cvel[..., :3]
-        v("body_lin_vel_w")[:] = self._cvel[..., 3:] + np.cross(w, self._xpos - self._subtree_com)
         return self._buf
 
     def state(self, dtype: torch.dtype = torch.float32) -> SimState:
         """The batched state as torch tensors on the CPU (`sim.state.SimState`): views of
         one fresh `dtype` copy of the state buffer (later steps do not change it)."""
-        t = torch.from_numpy(self._fill()).to(dtype, copy=True)
-        v = self._view
-        return SimState(
-            qpos=v("qpos", t),
-            qvel=v("qvel", t),
-            joint_pos=v("joint_pos", t),
-            joint_vel=v("joint_vel", t),
-            joint_targets=v("joint_targets", t),
-            joint_torque=v("joint_torque", t),
-            body_pos_w=v("body_pos_w", t),
-            body_quat_w=v("body_quat_w", t),
-            body_lin_vel_w=v("body_lin_vel_w", t),
-            body_ang_vel_w=v("cvel", t)[..., :3],
-            contact_force_w=v("contact_force_w", t),
-            time_s=t[:, self._slots["time_s"][0]].reshape(-1),
+        data, layout = self.packed_state(dtype)
+        return layout.unpack(data)
+
+    def packed_state(self, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, StateLayout]:
+        """The state buffer as one fresh `dtype` (N, width) tensor and its layout
+        (`sim.backend.Backend.packed_state`): one copy; the joint states and the bodies'
+        linear velocities are computed from it in `unpack` (`_BufferLayout`)."""
+        return torch.from_numpy(self._fill()).to(dtype, copy=True), self._layout
+
+
+@dataclasses.dataclass(frozen=True)
+class _BufferLayout(StateLayout):
+    """The CPU backend's state buffer: MuJoCo's fields as they are (qpos, qvel, cvel, each
+    body's subtree centre of mass, ...); `unpack` takes the joint states out of qpos / qvel
+    and computes the bodies' linear velocities, so that inside a compiled step it is all
+    in the graph and `packed_state` is one copy."""
+
+    joint_qpos: tuple[int, ...] = ()
+    """The qpos columns of the J joints."""
+    joint_dof: tuple[int, ...] = ()
+    """The qvel columns of the J joints."""
+
+    @classmethod
+    def of_buffer(cls, slots: dict, width: int, joint_qpos, joint_dof) -> _BufferLayout:
+        rows = []
+        for name, (sl, shape) in slots.items():
+            field = {"cvel": "body_ang_vel_w"}.get(name, name)
+            rows.append((field, sl.start, sl.stop, shape, 3 if name == "cvel" else None))
+            if name == "cvel":  # the whole of it too (its linear half, at the subtree com)
+                rows.append(("cvel", sl.start, sl.stop, shape, None))
+        return cls(
+            slots=tuple(rows),
+            width=width,
+            joint_qpos=tuple(int(i) for i in joint_qpos),
+            joint_dof=tuple(int(i) for i in joint_dof),
         )
+
+    def fields(self, data: torch.Tensor) -> dict[str, torch.Tensor]:
+        f = super().fields(data)
+        cvel, com = f.pop("cvel"), f.pop("subtree_com")
+        f["joint_pos"] = _columns(f["qpos"], self.joint_qpos)
+        f["joint_vel"] = _columns(f["qvel"], self.joint_dof)
+        # the velocity of the body frame's origin: v_com + w x (x - com)
+        w = cvel[..., :3]
+        f["body_lin_vel_w"] = cvel[..., 3:] + torch.cross(w, f["body_pos_w"] - com, dim=-1)
+        return f
+
+
+def _columns(x: torch.Tensor, cols: tuple[int, ...]) -> torch.Tensor:
+    """x[:, cols], a slice where the columns are consecutive."""
+    if cols and cols == tuple(range(cols[0], cols[0] + len(cols))):
+        return x[:, cols[0] : cols[0] + len(cols)]
+    return x[:, list(cols)]
+
+
+class _DataViews:
+    """The arrays of one `MjData` the step loop reads, as numpy views into it (the world
+    body dropped)."""
+
+    __slots__ = (
+        "ctrl",
+        "qpos",
+        "qvel",
+        "xpos",
+        "xquat",
+        "cvel",
+        "subtree_com",
+        "cfrc_ext",
+        "actuator_force",
+    )
+
+    def __init__(self, d: mujoco.MjData) -> None:
+        self.ctrl = d.ctrl
+        self.qpos = d.qpos
+        self.qvel = d.qvel
+        self.xpos = d.xpos[1:]
+        self.xquat = d.xquat[1:]
+        self.cvel = d.cvel[1:]
+        self.subtree_com = d.subtree_com
+        self.cfrc_ext = d.cfrc_ext[1:, 3:]
+        self.actuator_force = d.actuator_force
 
 
 class CpuDepthCamera:

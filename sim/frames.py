@@ -19,6 +19,8 @@ import dataclasses
 import torch
 from torch import Tensor
 
+from hoidata.rotations_torch import small_matmul
+
 _COEF: dict[tuple[torch.dtype, torch.device], tuple[Tensor, Tensor]] = {}
 
 
@@ -64,7 +66,7 @@ def rotation_matrices(q: Tensor) -> Tensor:
     lead = q.shape[:-1]
     flat = q.reshape(-1, 4)
     outer = (flat[:, :, None] * flat[:, None, :]).reshape(-1, 16)
-    return torch.addmm(eye, outer, c).reshape(*lead, 3, 3)
+    return (eye + small_matmul(outer, c)).reshape(*lead, 3, 3)
 
 
 def rot6d_of(rot: Tensor) -> Tensor:
@@ -75,7 +77,7 @@ def rot6d_of(rot: Tensor) -> Tensor:
 def in_frame(rot: Tensor, v_w: Tensor) -> Tensor:
     """World vectors v_w (N, ..., 3) in the frames rot (N, 3, 3) (`quat_apply_inverse`)."""
     n = v_w.shape[0]
-    return (v_w.reshape(n, -1, 3) @ rot).reshape(v_w.shape)
+    return small_matmul(v_w.reshape(n, -1, 3), rot).reshape(v_w.shape)
 
 
 def tilt_from_gravity(g_a: Tensor, g_b: Tensor) -> Tensor:
@@ -102,7 +104,7 @@ class RootFrame:
 
     def points(self, points_w: Tensor) -> Tensor:
         """World points (N, K, 3) in the root frame (`observations.points_b`, unflattened)."""
-        return (points_w - self.pos_w[:, None]) @ self.rot
+        return small_matmul(points_w - self.pos_w[:, None], self.rot)
 
     def axes(self, v_w: Tensor) -> Tensor:
         """World vectors (N, ..., 3) in the root's axes (`quat_apply_inverse`)."""

@@ -471,7 +471,7 @@ def compute_rewards_stacked(
     multiply, summed by one reduction (the same values up to float rounding of the sum).
     The weighted dict's values are rows of one (T, N) tensor."""
     names = tuple(terms)
-    w = _weight_vector(weights, names)
+    w = weight_vector(weights, names)
     values = torch.stack([terms[k] for k in names])
     weighted = values * w.to(dtype=values.dtype, device=values.device)[:, None]
     return weighted.sum(0), dict(zip(names, weighted.unbind(0), strict=True))
@@ -480,7 +480,14 @@ def compute_rewards_stacked(
 _WEIGHT_VECTORS: dict[tuple, Tensor] = {}
 
 
-def _weight_vector(weights: RewardWeights, names: tuple[str, ...]) -> Tensor:
+def term_names(with_object: bool = True) -> tuple[str, ...]:
+    """The reward terms a task computes, in `REWARD_TERMS` order: the object-interaction
+    terms (section b) only where there is an object."""
+    return tuple(k for k, (_, sec, _) in REWARD_TERMS.items() if with_object or sec != "b")
+
+
+def weight_vector(weights: RewardWeights, names: tuple[str, ...]) -> Tensor:
+    """(T,) the weights of terms `names` (cached: do not modify it)."""
     key = (weights, names)
     if key not in _WEIGHT_VECTORS:
         bad = [k for k in names if k not in REWARD_TERMS]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import torch
 from torch import Tensor
 
 
@@ -43,3 +44,50 @@ class SimState:
     """(N, B, 3) net contact force on each body, world, N."""
     time_s: Tensor
     """(N,) simulated time since each env's reset, s."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StateLayout:
+    """Where each `SimState` field lies in a packed (N, width) state tensor
+    (`Backend.packed_state`): one tensor instead of twelve, so that a compiled step takes
+    one input and slices it inside its graph."""
+
+    slots: tuple[tuple[str, int, int, tuple[int, ...], int | None], ...]
+    """Per field: (name, first column, end column, per-env shape, last-axis prefix): the
+    field is `data[:, first:end].reshape(N, *shape)`, and then `[..., :prefix]` where a
+    prefix is given (e.g. the angular half of MuJoCo's cvel)."""
+    width: int
+    """Columns of the packed tensor."""
+
+    def unpack(self, data: Tensor) -> SimState:
+        """The `SimState` of packed `data` (N, width): views into it (a backend's layout
+        may compute some fields from others, `fields`)."""
+        return SimState(**self.fields(data))
+
+    def fields(self, data: Tensor) -> dict[str, Tensor]:
+        """{slot name: (N, *shape) view of `data`} for every slot."""
+        n = data.shape[0]
+        out = {}
+        for name, start, stop, shape, prefix in self.slots:
+            x = data[:, start:stop].reshape(n, *shape)
+            out[name] = x if prefix is None else x[..., :prefix]
+        return out
+
+    def pack(self, state: SimState) -> Tensor:
+        """`state` packed into one (N, width) tensor (a copy; the inverse of `unpack` for
+        a layout without prefixes, `of`)."""
+        n = state.qpos.shape[0]
+        parts = [getattr(state, name).reshape(n, -1) for name, *_ in self.slots]
+        return torch.cat(parts, 1)
+
+    @classmethod
+    def of(cls, state: SimState) -> StateLayout:
+        """The layout packing `state`'s fields one after another, in field order."""
+        slots, start = [], 0
+        n = state.qpos.shape[0]
+        for f in dataclasses.fields(SimState):
+            x = getattr(state, f.name)
+            size = x.numel() // n if n else 0
+            slots.append((f.name, start, start + size, tuple(x.shape[1:]), None))
+            start += size
+        return cls(slots=tuple(slots), width=start)

@@ -30,6 +30,7 @@ import hashlib
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -40,7 +41,7 @@ from commands.stream import POLICY_FPS
 from hoidata.errors import ConfigError
 from hoidata.objects.library import ObjectAsset, build_object, load_object
 from hoidata.objects.template import template_from_pose_torch
-from hoidata.rotations_torch import quat_apply_inverse
+from hoidata.rotations_torch import quat_apply_inverse, small_matmul
 from sim import observations as obs_terms
 from sim import rewards as rw
 from sim import terminations as term
@@ -58,10 +59,50 @@ from sim.randomization import (
 )
 from sim.reference import ReferenceMotion, load_reference
 from sim.scene import FOOT_BODIES, HAND_BODIES, SceneConfig
+from sim.state import SimState
 from sim.terrain import TerrainConfig, terrain_config_from_file, terrain_height_torch
 
 #: The effector bodies of contact observations and rewards (`commands.contacts.EFFECTORS`).
 EFFECTOR_BODIES = (*HAND_BODIES, *FOOT_BODIES)
+
+
+class _StepOut(NamedTuple):
+    """What a step's tensor work returns (`TrackingEnv._step_terms`): N envs, T reward
+    terms; the done envs already started over where a field says so."""
+
+    terminated: Tensor
+    """(N,) bool: fell or lost the object."""
+    time_outs: Tensor
+    """(N,) bool: the clip ended (and the env did not fail)."""
+    done: Tensor
+    """(N,) bool: terminated or timed out."""
+    reward: Tensor
+    """(N,) the weighted sum of the terms."""
+    weighted: Tensor
+    """(T, N) each term times its weight, in `_reward_names` order."""
+    logged: Tensor
+    """(T + 2,) rsl_rl's log: each term's mean, the fell and object-lost fractions."""
+    finished: Tensor
+    """(T + 1,) the finished episodes' mean sums and mean length (zero where none did)."""
+    air_time: Tensor
+    """(N, 2) the feet's air time (zero for the done envs)."""
+    last_actions: Tensor
+    """(N, H, A) the action history with this step's actions (zero for the done envs)."""
+    episode_sum: Tensor
+    """(T, N) the running episodes' sums (zero for the done envs)."""
+    fell: Tensor
+    """(N,) bool."""
+    object_lost: Tensor
+    """(N,) bool."""
+    motion: Tensor
+    """(N,) each env's motion (a new one for the done envs)."""
+    frame: Tensor
+    """(N,) each env's frame (the new start for the done envs)."""
+    qpos: Tensor | None
+    """(N, nq) float64 the reference state at `motion` / `frame` (compiled; eager None:
+    the step computes the done envs' only)."""
+    qvel: Tensor | None
+    """(N, nv) float64, as `qpos`."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -476,6 +517,7 @@ class TrackingEnv:
         else:
             self._template_o = torch.zeros((cfg.template_points, 3), device=dev)
         self._depth_cam = None
+        self._zero_depth: Tensor | None = None
         if not cfg.depth.zero_fill:
             self._depth_cam = b.depth_camera(cfg.depth, seed=int(self._rng.integers(2**31)))
         n, a, j = num_envs, self.num_actions, len(b.joint_names)
@@ -502,9 +544,22 @@ class TrackingEnv:
         self._hist = torch.zeros((n, cfg.history_steps, self._proprio_dim), device=dev)
         self._student_hist = torch.zeros_like(self._hist)
         self._air_time = torch.zeros((n, 2), device=dev)
-        self._episode_sum: Tensor | None = None
+        self._with_object = self._object_body is not None and self.lib.object_pos_w is not None
+        self._reward_names = rw.term_names(with_object=self._with_object)
+        """The reward terms of this task, in `rw.REWARD_TERMS` order (the rows of the
+        stacked weighted terms)."""
+        self._reward_weights = rw.weight_vector(cfg.rewards, self._reward_names).to(dev)
+        self._episode_sum = torch.zeros((len(self._reward_names), n), device=dev)
         """(T, N) each reward term's (weighted) sum over the running episodes."""
-        self._episode_names: tuple[str, ...] = ()
+        self._log_keys = (
+            *(f"/reward/{k}" for k in self._reward_names),
+            "/termination/fell",
+            "/termination/object_lost",
+        )
+        self._episode_keys = (
+            *(f"/episode_reward/{k}" for k in self._reward_names),
+            "/episode_length",
+        )
         dims = obs_terms.ObsDims(
             num_joints=j,
             num_actions=a,
@@ -543,8 +598,11 @@ class TrackingEnv:
         self._step_core = self._step_terms
         self._observe_core = self._observe_terms
         if cfg.compile:
-            self._step_core = torch.compile(self._step_terms, dynamic=False)
-            self._observe_core = torch.compile(self._observe_terms, dynamic=False)
+            # the C++ wrapper: the graph's kernel calls and buffer allocations in one C++
+            # function instead of Python (about half a graph call's fixed cost on the CPU)
+            opts = {"cpp_wrapper": True}
+            self._step_core = torch.compile(self._step_terms, dynamic=False, options=opts)
+            self._observe_core = torch.compile(self._observe_terms, dynamic=False, options=opts)
         layout = obs_terms.layout_of(self.observation_terms)
         d = cfg.depth
         layout["depth"] = {"depth": slice(0, d.height * d.width)}
@@ -553,14 +611,40 @@ class TrackingEnv:
         """{group: {term: slice}}: obs[group][..., layout[group][term]] is the term (the
         depth group's one term indexes the flattened image)."""
         self._widths = {g: max(s.stop for s in t.values()) for g, t in layout.items()}
-        self.state = None
-        """The current `SimState` (after resets)."""
-        self.step_state = None
-        """The `SimState` at the end of the last step, before done envs were reset."""
+        # the state as the backend packs it (one tensor; `state` unpacks it when read)
+        _, self._state_layout = b.packed_state()
+        self._packed: Tensor | None = None
+        self._step_packed: Tensor | None = None
+        self._unpacked: tuple[Tensor | None, SimState | None] = (None, None)
+        self._step_unpacked: tuple[Tensor | None, SimState | None] = (None, None)
         self.obs: TensorDict = TensorDict({}, batch_size=[n])
         self.reset()
 
     # -- interface ---------------------------------------------------------------------
+
+    @property
+    def state(self) -> SimState:
+        """The current `SimState` (after resets)."""
+        if self._packed is not None and self._unpacked[0] is not self._packed:
+            self._unpacked = (self._packed, self._state_layout.unpack(self._packed))
+        return self._unpacked[1]
+
+    @state.setter
+    def state(self, s: SimState) -> None:
+        """Set what `state` reads until the next step or reset (e.g. after driving the
+        backend directly); the next step takes the backend's state again."""
+        self._packed = None
+        self._unpacked = (None, s)
+
+    @property
+    def step_state(self) -> SimState | None:
+        """The `SimState` at the end of the last step, before done envs were reset (None
+        before the first step)."""
+        if self._step_packed is None:
+            return None
+        if self._step_unpacked[0] is not self._step_packed:
+            self._step_unpacked = (self._step_packed, self._state_layout.unpack(self._step_packed))
+        return self._step_unpacked[1]
 
     @property
     def episode_length(self) -> Tensor:
@@ -570,9 +654,7 @@ class TrackingEnv:
     @property
     def episode_sums(self) -> dict[str, Tensor]:
         """{reward term: (N,) its weighted sum over each env's running episode} (views)."""
-        if self._episode_sum is None:
-            return {}
-        return dict(zip(self._episode_names, self._episode_sum.unbind(0), strict=True))
+        return dict(zip(self._reward_names, self._episode_sum.unbind(0), strict=True))
 
     @property
     def obs_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -603,11 +685,11 @@ class TrackingEnv:
             raise ConfigError(f"env_ids must be in [0, {self.num_envs}), got {ids.tolist()}")
         if ids.numel():
             self._reset_envs(ids)
-        self.state = self._state()
+        self._packed, _ = self.backend.packed_state()
         # no time passed: only the reset envs' histories restart, the others keep theirs
         mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         mask[ids] = True
-        self.obs = self._observe(self.state, reset_mask=mask, advance=False)
+        self.obs = self._observe(self._packed, reset_mask=mask, advance=False)
         return self.obs
 
     def step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict]:
@@ -632,7 +714,7 @@ class TrackingEnv:
                 f"actions must have shape ({self.num_envs}, {self.num_actions}), "
                 f"got {tuple(actions.shape)}"
             )
-        if self.device.type == "cpu" and not torch.isfinite(actions).all():
+        if self.device.type == "cpu" and not np.isfinite(actions.detach().numpy()).all():
             raise ConfigError("actions must be finite")  # (on a GPU: the backend's check)
         applied = actions if self._delay is None else self._delay.delay(actions)
         self._applied = applied
@@ -644,45 +726,53 @@ class TrackingEnv:
         self.backend.step(self._to_backend(applied * self.action_scale))
         self.frame += 1
         self.episode_length_buf += 1
-        state = self._state()
-        self.state = state
-        self.step_state = state
-        out = self._step_core(state, self.frame, self.motion, actions, self._air_time)
-        terminated, time_outs, reward, weighted, self._air_time, fell, lost = out
-        self._last_terminations = {"fell": fell, "object_lost": lost}
-        self.last_actions = torch.roll(self.last_actions, 1, dims=1)
-        self.last_actions[:, 0] = actions
-        names = tuple(weighted)
-        stacked = torch.stack(list(weighted.values()))  # (T, N)
-        if self._episode_sum is None:
-            self._episode_names = names
-            self._episode_sum = torch.zeros_like(stacked)
-        self._episode_sum += stacked
-        done = terminated | time_outs
-        means = stacked.mean(1).unbind(0)
-        log = {f"/reward/{k}": v for k, v in zip(names, means, strict=True)}
-        reasons = self._last_terminations
-        fractions = torch.stack(list(reasons.values())).float().mean(1).unbind(0)
-        for k, v in zip(reasons, fractions, strict=True):
-            log[f"/termination/{k}"] = v
+        packed, _ = self.backend.packed_state()
+        self._packed = self._step_packed = packed
+        u = torch.rand((self.num_envs, 2), generator=self._gen).to(self.device)
+        o = self._step_core(
+            packed,
+            self.frame,
+            self.motion,
+            actions,
+            self._air_time,
+            self.last_actions,
+            self._episode_sum,
+            self.episode_length_buf,
+            u,
+        )
+        self._air_time, self.last_actions, self._episode_sum = (
+            o.air_time,
+            o.last_actions,
+            o.episode_sum,
+        )
+        done = o.done
+        self._last_terminations = {"fell": o.fell, "object_lost": o.object_lost}
+        log = dict(zip(self._log_keys, o.logged.unbind(0), strict=True))
         extras: dict = {
-            "time_outs": time_outs,
+            "time_outs": o.time_outs,
             "log": log,
-            "terminated": terminated,
+            "terminated": o.terminated,
             "terminations": self._last_terminations,
-            "reward_terms": weighted,
+            "reward_terms": dict(zip(self._reward_names, o.weighted.unbind(0), strict=True)),
         }
         done_ids = torch.nonzero(done).reshape(-1)
         if done_ids.numel():
-            sums = self._episode_sum[:, done_ids].mean(1).unbind(0)
-            ep = {f"/episode_reward/{k}": v for k, v in zip(self._episode_names, sums, strict=True)}
-            ep["/episode_length"] = self.episode_length_buf[done_ids].float().mean()
+            ep = dict(zip(self._episode_keys, o.finished.unbind(0), strict=True))
             extras["episode"] = ep | log
             extras["episode_length"] = ep["/episode_length"]
-            self._reset_envs(done_ids)
-            self.state = self._state()
-        self.obs = self._observe(self.state, reset_mask=done)
-        return self.obs, reward, done, extras
+            # the step's graph drew the new episodes' starts and zeroed their sums, air
+            # time and last actions: what is left is the simulator's side
+            self.motion, self.frame = o.motion, o.frame
+            self.episode_length_buf[done_ids] = 0
+            if o.qpos is None:
+                ref = self._ref(o.frame[done_ids], o.motion[done_ids], fields=self._RESET_FIELDS)
+                qpos, qvel = self.reference_state(ref)
+            else:
+                qpos, qvel = o.qpos[done_ids], o.qvel[done_ids]
+            self._restart(done_ids, qpos, qvel)
+            self._packed, _ = self.backend.packed_state()
+        self.obs = self._observe(self._packed, reset_mask=done)
+        return self.obs, o.reward, done, extras
 
     def close(self) -> None:
         self.backend.close()
@@ -806,10 +896,39 @@ class TrackingEnv:
             qvel[:, d + 3 : d + 6] = quat_apply_inverse(oq, ref["object_ang_vel_w"]).to(f64)
         return qpos, qvel
 
+    def _draw_starts(self, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Each env's next episode start from uniform draws `u` (N, 2): (motion (N,),
+        frame (N,)), a random motion and (`TaskConfig.random_start`) a random frame of it,
+        else its first."""
+        num_motions = len(self.references)
+        motion = (u[:, 0] * num_motions).long().clamp(max=num_motions - 1)
+        if self.cfg.random_start:
+            span = (self.lib.lengths[motion] - 1).clamp(min=1).float()
+            frame = torch.floor(u[:, 1] * span).long()
+        else:
+            frame = torch.zeros_like(motion)
+        return motion, frame
+
     def _reset_envs(self, ids: Tensor) -> None:
-        k = ids.numel()
+        """Start new episodes in envs `ids` (the step does the same in its graph)."""
+        u = torch.rand((self.num_envs, 2), generator=self._gen).to(self.device)
+        motion, frame = self._draw_starts(u)
+        motion, frame = motion[ids], frame[ids]
+        self.motion[ids] = motion
+        self.frame[ids] = frame
+        self.episode_length_buf[ids] = 0
+        self._episode_sum[:, ids] = 0.0
+        self.last_actions[ids] = 0.0
+        self._air_time = self._air_time.index_fill(0, ids, 0.0)
+        qpos, qvel = self.reference_state(self._ref(frame, motion, fields=self._RESET_FIELDS))
+        self._restart(ids, qpos, qvel)
+
+    def _restart(self, ids: Tensor, qpos: Tensor, qvel: Tensor) -> None:
+        """The simulator's side of new episodes in envs `ids`: new dynamics (where they
+        are redrawn per episode), the reference state `qpos` (K, nq) and `qvel` (K, nv),
+        the action delay, pushes and the depth camera."""
         dr = self.cfg.randomization
-        if dr is not None and dr.redraw_per_episode and self.state is not None:
+        if dr is not None and dr.redraw_per_episode and self._packed is not None:
             # new dynamics for the new episodes (not at construction: drawn there already)
             ids_np = ids.cpu().numpy()
             params = resample_envs(self.params, dr, self._rng, ids_np)
@@ -817,31 +936,14 @@ class TrackingEnv:
                 params, self._to_backend(ids) if self._backend_takes_torch else ids_np
             )
             self._set_params(params)
-        num_motions = len(self.references)
-        motion = torch.randint(num_motions, (k,), generator=self._gen).to(self.device)
-        if self.cfg.random_start:
-            span = (self.lib.lengths[motion] - 1).clamp(min=1).float()
-            u = torch.rand(k, generator=self._gen).to(self.device)
-            frame = torch.floor(u * span).long()
-        else:
-            frame = torch.zeros(k, dtype=torch.long, device=self.device)
-        self.motion[ids] = motion
-        self.frame[ids] = frame
-        self.episode_length_buf[ids] = 0
-        if self._episode_sum is not None:
-            self._episode_sum[:, ids] = 0.0
-        ref = self._ref(frame, motion, fields=self._RESET_FIELDS)
-        qpos, qvel = self.reference_state(ref)
         self.backend.reset(
             self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel)
         )
-        self.last_actions[ids] = 0.0
         self._applied[ids] = 0.0
         if self._delay is not None:
             self._delay.reset(ids, delays=self._delays[ids])
         self._push.reset(ids)
         self._push_dv[ids] = 0.0
-        self._air_time = self._air_time.index_fill(0, ids, 0.0)
         if self._depth_cam is not None:
             self._depth_cam.reset(ids)
 
@@ -855,11 +957,8 @@ class TrackingEnv:
         """x as the backend takes it: the tensor itself, or a numpy array on the host."""
         return x if self._backend_takes_torch else x.cpu().numpy()
 
-    def _state(self):
-        return self.backend.state()
-
     def _has_object(self, ref: dict[str, Tensor]) -> bool:
-        return self._object_body is not None and "object_pos_w" in ref
+        return self._with_object and "object_pos_w" in ref
 
     # -- terminations ------------------------------------------------------------------
 
@@ -890,12 +989,24 @@ class TrackingEnv:
         return RootFrame.of(ref["root_pos_w"], ref["root_quat_w"]), obj
 
     def _step_terms(
-        self, s, frame: Tensor, motion: Tensor, actions: Tensor, air_time: Tensor
-    ) -> tuple:
-        """The tensor work of a step after the physics (`TaskConfig.compile` compiles it):
-        state `s` at `frame` (N,) of `motion` (N,), the policy's `actions` (N, A) and the
-        feet's air time (N, 2) -> (terminated, time_outs, reward (N,), {term: weighted (N,)},
-        the new air time, fell, object_lost), all (N,) but the dict and the air time."""
+        self,
+        packed: Tensor,
+        frame: Tensor,
+        motion: Tensor,
+        actions: Tensor,
+        air_time: Tensor,
+        last_actions: Tensor,
+        episode_sum: Tensor,
+        episode_length: Tensor,
+        u: Tensor,
+    ) -> _StepOut:
+        """The tensor work of a step after the physics (`TaskConfig.compile` compiles it),
+        on the packed state `packed` at `frame` (N,) of `motion` (N,): the policy's
+        `actions` (N, A), the feet's air time (N, 2), the last actions (N, H, A), the
+        episodes' weighted reward sums (T, N) and lengths (N,), uniform draws `u` (N, 2)
+        for new episode starts. The done envs start over in the graph (their sums, air
+        time, last actions, a new start and its reference state): `_StepOut`."""
+        s = self._state_layout.unpack(packed)
         f = self._frames(s)
         ref = self._ref(frame, motion)
         fell, lost = self._terminated(f, ref)
@@ -903,7 +1014,44 @@ class TrackingEnv:
         # a fall on the clip's last frame is a failure, not a truncation to bootstrap from
         time_outs = term.clip_end(frame, self.lib.lengths[motion]) & ~terminated
         reward, weighted, air_time = self._rewards(f, s, ref, actions, terminated, air_time)
-        return terminated, time_outs, reward, weighted, air_time, fell, lost
+        done = terminated | time_outs
+        # rsl_rl's log: each term's mean over the envs, the terminations' fractions
+        logged = torch.cat([weighted.mean(1), torch.stack([fell, lost]).float().mean(1)])
+        episode_sum = episode_sum + weighted
+        w = done.float()
+        count = w.sum().clamp(min=1.0)
+        ended = torch.cat([(episode_sum * w).sum(1), (episode_length.float() * w).sum()[None]])
+        finished = ended / count
+        # the done envs start over (their reference state goes to the simulator)
+        keep = (~done).float()
+        episode_sum = episode_sum * keep
+        air_time = air_time * keep[:, None]
+        last_actions = torch.cat([actions[:, None], last_actions[:, :-1]], 1) * keep[:, None, None]
+        new_motion, new_frame = self._draw_starts(u)
+        motion = torch.where(done, new_motion, motion)
+        frame = torch.where(done, new_frame, frame)
+        qpos = qvel = None
+        if self.cfg.compile:
+            # all envs' (a fixed size, in the graph); eager, the step takes the done envs'
+            qpos, qvel = self.reference_state(self._ref(frame, motion, fields=self._RESET_FIELDS))
+        return _StepOut(
+            terminated=terminated,
+            time_outs=time_outs,
+            done=done,
+            reward=reward,
+            weighted=weighted,
+            logged=logged,
+            finished=finished,
+            air_time=air_time,
+            last_actions=last_actions,
+            episode_sum=episode_sum,
+            fell=fell,
+            object_lost=lost,
+            motion=motion,
+            frame=frame,
+            qpos=qpos,
+            qvel=qvel,
+        )
 
     def _terminated(self, f: _StepFrames, ref: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """(fell, object_lost) (N,) bool."""
@@ -925,8 +1073,9 @@ class TrackingEnv:
 
     def _rewards(
         self, f: _StepFrames, s, ref, actions: Tensor, terminated: Tensor, air_time: Tensor
-    ) -> tuple[Tensor, dict[str, Tensor], Tensor]:
-        """(reward (N,), {term: weighted (N,)}, the feet's new air time (N, 2))."""
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """(reward (N,), the weighted terms (T, N) in `_reward_names` order, the feet's new
+        air time (N, 2))."""
         dev, p = self.device, self.cfg.reward_params
         root, body_pos = f.root, f.body_pos_w
         root_pos, root_quat = root.pos_w, root.quat_w
@@ -957,7 +1106,7 @@ class TrackingEnv:
             terms["object_ori"] = rw.object_ori(obj.quat_w, ref["object_quat_w"], p.sigma_ori)
             # the reference contact points carried onto the actual object
             local = ref_obj.points(ref["effector_pos_w"])
-            targets = local @ obj.rot.transpose(-1, -2) + obj.pos_w[:, None]
+            targets = small_matmul(local, obj.rot.transpose(-1, -2)) + obj.pos_w[:, None]
             terms["phase_contact"] = rw.phase_contact(
                 ref["contact_phase"],
                 ref["effector_contact"],
@@ -996,19 +1145,21 @@ class TrackingEnv:
             "survival": rw.survival(terminated),
         }
         air_time = rw.update_air_time(air_time, foot_contact, self.step_dt_s)
-        reward, weighted = rw.compute_rewards_stacked(terms, self.cfg.rewards)
-        return reward, weighted, air_time
+        weighted = (
+            torch.stack([terms[k] for k in self._reward_names]) * self._reward_weights[:, None]
+        )
+        return weighted.sum(0), weighted, air_time
 
     # -- observations ------------------------------------------------------------------
 
-    def _observe(self, s, reset_mask: Tensor, advance: bool = True) -> TensorDict:
-        """The observations of state `s`. `advance`: a policy step passed (the histories
+    def _observe(self, packed: Tensor, reset_mask: Tensor, advance: bool = True) -> TensorDict:
+        """The observations of the packed state `packed`. `advance`: a policy step passed (the histories
         shift by one); the histories of the envs in `reset_mask` (N,) bool restart from `s`
         either way."""
         n, dev = self.num_envs, self.device
         eps = torch.randn((n, self._noise_width), generator=self._gen).to(dev)
         groups, self._hist, self._student_hist = self._observe_core(
-            s,
+            packed,
             self.frame,
             self.motion,
             self._hist,
@@ -1026,7 +1177,7 @@ class TrackingEnv:
 
     def _observe_terms(
         self,
-        s,
+        packed: Tensor,
         frame: Tensor,
         motion: Tensor,
         hist: Tensor,
@@ -1039,11 +1190,12 @@ class TrackingEnv:
         push_dv: Tensor,
     ) -> tuple[dict[str, Tensor], Tensor, Tensor]:
         """The observation's tensor work (`TaskConfig.compile` compiles it): the groups
-        teacher, student and object_state of state `s` at `frame` of `motion`, and the new
+        teacher, student and object_state of the packed state at `frame` of `motion`, and the new
         histories (N, H, P). `eps` (N, noise width): standard normal draws of the noisy terms
         (`_noise_cols`)."""
         cfg, dev = self.cfg, self.device
         n = self.num_envs
+        s = self._state_layout.unpack(packed)
         f = self._frames(s)
         root = f.root
         root_pos, rot = root.pos_w, root.rot
@@ -1076,8 +1228,9 @@ class TrackingEnv:
         root_vel_b = root_vel_b.reshape(n, 6)
         k, e = len(cfg.future_steps), len(EFFECTOR_BODIES)
         # the future reference roots in the current root frame (obs_terms.future_reference)
-        fut_rot = (
-            rot.transpose(-1, -2)[:, None] @ RootFrame.of(fut["root_pos_w"], fut["root_quat_w"]).rot
+        fut_rot = small_matmul(
+            rot.transpose(-1, -2)[:, None],
+            RootFrame.of(fut["root_pos_w"], fut["root_quat_w"]).rot,
         )  # (N, K, 3, 3)
         reference = torch.cat(
             [
@@ -1091,7 +1244,7 @@ class TrackingEnv:
         if self._has_object(ref):
             o = f.obj
             # obs_terms.object_state_b: R_b = R_root^T R_obj
-            rel = rot.transpose(-1, -2) @ o.rot
+            rel = small_matmul(rot.transpose(-1, -2), o.rot)
             pos_b = root.points(o.pos_w[:, None])[:, 0]
             obj_vel_b = root.axes(
                 torch.stack(
@@ -1107,8 +1260,10 @@ class TrackingEnv:
             points = template_from_pose_torch(pos_b, rel, self._template_env).reshape(n, -1)
             # future reference contacts carried onto the object as it is now, in the root frame
             fut_obj_rot = RootFrame.of(fut["object_pos_w"], fut["object_quat_w"]).rot
-            local = (fut["effector_pos_w"] - fut["object_pos_w"][:, :, None]) @ fut_obj_rot
-            targets_b = local.reshape(n, k * e, 3) @ rel_t + pos_b[:, None]
+            local = small_matmul(
+                fut["effector_pos_w"] - fut["object_pos_w"][:, :, None], fut_obj_rot
+            )
+            targets_b = small_matmul(local.reshape(n, k * e, 3), rel_t) + pos_b[:, None]
         else:
             obj = torch.zeros((n, 15), device=dev)
             points = torch.zeros((n, 3 * self._template_o.shape[0]), device=dev)
@@ -1164,9 +1319,14 @@ class TrackingEnv:
         return torch.cat(parts, -1)
 
     def _depth_images(self) -> Tensor:
-        cfg = self.cfg.depth
         if self._depth_cam is None:
-            return torch.zeros((self.num_envs, 1, cfg.height, cfg.width), device=self.device)
+            # `DepthCameraConfig.zero_fill`: the same zero images every step (a fresh
+            # 147 kB zero tensor per step cost 0.1-0.2 ms at 16 envs)
+            if self._zero_depth is None:
+                cfg = self.cfg.depth
+                shape = (self.num_envs, 1, cfg.height, cfg.width)
+                self._zero_depth = torch.zeros(shape, device=self.device)
+            return self._zero_depth
         return self._depth_cam.observe().to(self.device)
 
 

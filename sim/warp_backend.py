@@ -50,7 +50,7 @@ from hoidata.errors import ConfigError
 from sim.backend import BackendBase
 from sim.randomization import MESH_FIELDS, RANDOMIZED_FIELDS
 from sim.scene import SceneConfig, SimScene, build_scene
-from sim.state import SimState
+from sim.state import SimState, StateLayout
 
 if TYPE_CHECKING:
     from sim.randomization import DynamicsParams, RandomizationConfig
@@ -573,6 +573,10 @@ class WarpBackend(BackendBase):
         from sim.depth_warp import WarpTaskCamera
 
         return WarpTaskCamera(self, cfg, seed)
+
+    def packed_state(self) -> tuple[torch.Tensor, StateLayout]:
+        """`sim.backend.Backend.packed_state`: the live views packed (one copy)."""
+        return self._pack(self.state(copy=False))
 
     def state(self, dtype: torch.dtype = torch.float32, *, copy: bool = True) -> SimState:
         """The batched state as torch tensors on the device (`sim.state.SimState`).

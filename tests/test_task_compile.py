@@ -40,16 +40,21 @@ def test_compiled_task_matches_the_eager_task(cfgs):
         seq = [env.get_observations().clone()]
         for a in acts:
             obs, r, d, ex = env.step(a)
-            seq.append((obs.clone(), r.clone(), d.clone(), ex["time_outs"].clone()))
+            logged = {k: v.clone() for k, v in (ex.get("episode") or ex["log"]).items()}
+            seq.append((obs.clone(), r.clone(), d.clone(), ex["time_outs"].clone(), logged))
         env.close()
         runs.append(seq)
     eager, compiled = runs
-    assert any(bool(d.any()) for _, _, d, _ in eager[1:]), "no env was reset"
+    assert any(bool(d.any()) for _, _, d, _, _ in eager[1:]), "no env was reset"
     for group in ("teacher", "student", "object_state", "critic"):
         torch.testing.assert_close(compiled[0][group], eager[0][group], atol=1e-4, rtol=1e-4)
-    for (oe, re, de, te), (oc, rc, dc, tc) in zip(eager[1:], compiled[1:], strict=True):
+    for (oe, re, de, te, le), (oc, rc, dc, tc, lc) in zip(eager[1:], compiled[1:], strict=True):
         assert torch.equal(dc, de) and torch.equal(tc, te)
         torch.testing.assert_close(rc, re, atol=1e-4, rtol=1e-4)
+        # rsl_rl's log, and the finished episodes' sums where envs were reset
+        assert lc.keys() == le.keys()
+        for k in le:
+            torch.testing.assert_close(lc[k], le[k], atol=1e-4, rtol=1e-4)
         for group in ("teacher", "student", "object_state"):
             torch.testing.assert_close(oc[group], oe[group], atol=1e-4, rtol=1e-4)
 

@@ -513,4 +513,6 @@ def template_from_pose_torch(
     rotation matrix (..., 3, 3): the one transform behind `template_from_object_state_torch`
     (the student's s_obj_hat) and the teacher's `object_points` observation (the task's
     clean s_obj). `template` (N, 3) or (..., N, 3), object frame; returns (..., N, 3)."""
-    return template @ obj_rot_f.transpose(-1, -2) + obj_pos_f[..., None, :]
+    from hoidata.rotations_torch import small_matmul
+
+    return small_matmul(template, obj_rot_f.transpose(-1, -2)) + obj_pos_f[..., None, :]
