@@ -498,6 +498,11 @@ class _BufferLayout(StateLayout):
     """The qpos columns of the J joints."""
     joint_dof: tuple[int, ...] = ()
     """The qvel columns of the J joints."""
+    joint_qpos_span: tuple[int, int] | None = None
+    """(first, end) of `joint_qpos` where its columns are consecutive (G1: 7-36): two
+    constants for a compiled graph to check instead of J."""
+    joint_dof_span: tuple[int, int] | None = None
+    """(first, end) of `joint_dof`, as `joint_qpos_span`."""
 
     @classmethod
     def of_buffer(cls, slots: dict, width: int, joint_qpos, joint_dof) -> _BufferLayout:
@@ -512,24 +517,32 @@ class _BufferLayout(StateLayout):
             width=width,
             joint_qpos=tuple(int(i) for i in joint_qpos),
             joint_dof=tuple(int(i) for i in joint_dof),
+            joint_qpos_span=_span(joint_qpos),
+            joint_dof_span=_span(joint_dof),
         )
 
     def fields(self, data: torch.Tensor) -> dict[str, torch.Tensor]:
         f = super().fields(data)
         cvel, com = f.pop("cvel"), f.pop("subtree_com")
-        f["joint_pos"] = _columns(f["qpos"], self.joint_qpos)
-        f["joint_vel"] = _columns(f["qvel"], self.joint_dof)
+        f["joint_pos"] = _columns(f["qpos"], self.joint_qpos, self.joint_qpos_span)
+        f["joint_vel"] = _columns(f["qvel"], self.joint_dof, self.joint_dof_span)
         # the velocity of the body frame's origin: v_com + w x (x - com)
         w = cvel[..., :3]
         f["body_lin_vel_w"] = cvel[..., 3:] + torch.cross(w, f["body_pos_w"] - com, dim=-1)
         return f
 
 
-def _columns(x: torch.Tensor, cols: tuple[int, ...]) -> torch.Tensor:
-    """x[:, cols], a slice where the columns are consecutive."""
-    if cols and cols == tuple(range(cols[0], cols[0] + len(cols))):
-        return x[:, cols[0] : cols[0] + len(cols)]
-    return x[:, list(cols)]
+def _span(cols) -> tuple[int, int] | None:
+    """(first, end) of column indices where they are consecutive, else None."""
+    cols = [int(i) for i in cols]
+    if cols and cols == list(range(cols[0], cols[0] + len(cols))):
+        return cols[0], cols[0] + len(cols)
+    return None
+
+
+def _columns(x: torch.Tensor, cols: tuple[int, ...], span: tuple[int, int] | None) -> torch.Tensor:
+    """x[:, cols] (a slice where `span` gives them as one)."""
+    return x[:, list(cols)] if span is None else x[:, span[0] : span[1]]
 
 
 class _DataViews:

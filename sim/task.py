@@ -618,7 +618,9 @@ class TrackingEnv:
         self._unpacked: tuple[Tensor | None, SimState | None] = (None, None)
         self._step_unpacked: tuple[Tensor | None, SimState | None] = (None, None)
         self.obs: TensorDict = TensorDict({}, batch_size=[n])
+        self._built = False  # (the first reset: the dynamics were drawn with the backend)
         self.reset()
+        self._built = True
 
     # -- interface ---------------------------------------------------------------------
 
@@ -928,7 +930,7 @@ class TrackingEnv:
         are redrawn per episode), the reference state `qpos` (K, nq) and `qvel` (K, nv),
         the action delay, pushes and the depth camera."""
         dr = self.cfg.randomization
-        if dr is not None and dr.redraw_per_episode and self._packed is not None:
+        if dr is not None and dr.redraw_per_episode and self._built:
             # new dynamics for the new episodes (not at construction: drawn there already)
             ids_np = ids.cpu().numpy()
             params = resample_envs(self.params, dr, self._rng, ids_np)
@@ -1306,17 +1308,23 @@ class TrackingEnv:
         return groups, hist, student_hist
 
     def _assemble(self, group: str, values: dict[str, Tensor]) -> Tensor:
-        """The group's terms concatenated in their declared order (widths checked)."""
-        layout = self.observation_layout[group]
-        parts = []
-        for name, sl in layout.items():
-            v = values[name]
-            if v.shape[-1] != sl.stop - sl.start:
+        """The group's terms concatenated; `values` holds them in their declared order.
+        Eagerly the order and widths are checked against `observation_layout` (a compiled
+        graph runs the same code unchecked: reading the layout there would add a guard per
+        term and slice to every call; tests/test_task_compile.py holds it to the eager)."""
+        if not torch.compiler.is_compiling():
+            layout = self.observation_layout[group]
+            if tuple(values) != tuple(layout):
                 raise AssertionError(
-                    f"observation term {group}/{name}: width {v.shape[-1]}, declared {sl.stop - sl.start}"
+                    f"observation group {group}: terms {list(values)}, declared {list(layout)}"
                 )
-            parts.append(v)
-        return torch.cat(parts, -1)
+            for name, sl in layout.items():
+                if values[name].shape[-1] != sl.stop - sl.start:
+                    raise AssertionError(
+                        f"observation term {group}/{name}: width {values[name].shape[-1]}, "
+                        f"declared {sl.stop - sl.start}"
+                    )
+        return torch.cat(list(values.values()), -1)
 
     def _depth_images(self) -> Tensor:
         if self._depth_cam is None:
