@@ -25,6 +25,7 @@ import numpy as np
 
 from hoidata.errors import MeshError, TerrainError
 from hoidata.geometry import ConvexShape
+from hoidata.rotations import quat_to_mat
 
 TERRAIN_SUFFIXES = (".xml", ".obj", ".stl", ".ply")
 SIM_TERRAIN_TEXT = "vaic_sim_terrain"
@@ -176,22 +177,11 @@ def _column_top(shape: ConvexShape, xy: np.ndarray) -> tuple[np.ndarray, np.ndar
     return np.where(hit, top, -np.inf), n[arg]
 
 
-def _quat_to_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def box_piece(name: str, pos_w, half_m, quat_wxyz=(1.0, 0.0, 0.0, 0.0)) -> TerrainPiece:
     pos_w, half_m = np.asarray(pos_w, float), np.asarray(half_m, float)
     quat = np.asarray(quat_wxyz, float)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    verts = pos_w + (corners * half_m) @ _quat_to_mat(quat).T
+    verts = pos_w + (corners * half_m) @ quat_to_mat(quat).T
     return TerrainPiece(name, verts, ConvexShape.from_vertices(verts), half_m, pos_w, quat)
 
 

@@ -29,3 +29,17 @@ def omomo_retarget(omomo_clip):
     from retarget.pipeline import retarget_clip
 
     return retarget_clip(omomo_clip)
+
+
+@pytest.fixture(scope="session")
+def omomo_report(omomo_clip, omomo_retarget):
+    """The quality report of `omomo_retarget`, computed once per test session, with the
+    human's hand-object distances and the keypoint errors."""
+    from retarget.quality import compute_quality, human_hand_object_distance
+
+    return compute_quality(
+        omomo_retarget.scene,
+        omomo_retarget.motion,
+        human_hand_dist_m=human_hand_object_distance(omomo_clip),
+        keypoint_error_m=omomo_retarget.keypoint_error_m,
+    )

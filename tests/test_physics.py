@@ -204,6 +204,20 @@ def sole_points(scene, qpos):
     return np.array(out)
 
 
+def feet_dynamics(pmodel, qpos, fps, pts, on, **hands):
+    """`inverse_dynamics` with the G1's ankle-roll links as the feet, sole points `pts`
+    (T, 2, P, 3) in contact where `on` (T, 2, P); `hands`: the held object's keywords."""
+    return inverse_dynamics(
+        pmodel,
+        qpos,
+        fps,
+        foot_frames=("left_ankle_roll_link", "right_ankle_roll_link"),
+        foot_points_w=pts,
+        foot_points_on=on,
+        **hands,
+    )
+
+
 def test_standing_still_zmp_is_under_the_com_and_the_torques_hold(scene, g1):
     _, _, pmodel = g1
     qpos = standing(scene, 20)
@@ -215,14 +229,7 @@ def test_standing_still_zmp_is_under_the_com_and_the_torques_hold(scene, g1):
     assert report.object_load_kg is None
     assert set(report.torque_limit_ratio_per_joint) == set(scene.robot.joint_names)
     pts = sole_points(scene, qpos)
-    dyn = inverse_dynamics(
-        pmodel,
-        qpos,
-        30.0,
-        foot_frames=("left_ankle_roll_link", "right_ankle_roll_link"),
-        foot_points_w=pts,
-        foot_points_on=np.ones(pts.shape[:3], dtype=bool),
-    )
+    dyn = feet_dynamics(pmodel, qpos, 30.0, pts, np.ones(pts.shape[:3], dtype=bool))
     pdata = pmodel.createData()
     com = pin.centerOfMass(pmodel, pdata, to_pinocchio_q(qpos[0]))
     mass = pin.computeTotalMass(pmodel)
@@ -242,14 +249,7 @@ def test_accelerating_body_moves_the_zmp_by_the_linear_pendulum(scene, g1, accel
     t = np.arange(frames) / fps
     qpos[:, :2] += 0.5 * np.outer(t**2, accel)
     pts = sole_points(scene, qpos)
-    dyn = inverse_dynamics(
-        pmodel,
-        qpos,
-        fps,
-        foot_frames=("left_ankle_roll_link", "right_ankle_roll_link"),
-        foot_points_w=pts,
-        foot_points_on=np.ones(pts.shape[:3], dtype=bool),
-    )
+    dyn = feet_dynamics(pmodel, qpos, fps, pts, np.ones(pts.shape[:3], dtype=bool))
     pdata = pmodel.createData()
     com = np.array([pin.centerOfMass(pmodel, pdata, q) for q in to_pinocchio_q(qpos)])
     height = com[:, 2] - pts[..., 2].min()
@@ -272,19 +272,11 @@ def test_a_held_object_adds_its_weight_at_the_hands(scene, g1):
     hands = np.stack([data.body(f"{s}_wrist_yaw_link").xpos for s in ("left", "right")])
     pts = sole_points(scene, qpos)
     on = np.ones(pts.shape[:3], dtype=bool)
-    kw = {"foot_frames": ("left_ankle_roll_link", "right_ankle_roll_link")}
     load = np.zeros((10, 2, 3))
     load[..., 2] = -0.5 * 4.0 * GRAVITY_MPS2  # 4 kg shared by both hands
-    free = inverse_dynamics(pmodel, qpos, 30.0, foot_points_w=pts, foot_points_on=on, **kw)
-    held = inverse_dynamics(
-        pmodel,
-        qpos,
-        30.0,
-        foot_points_w=pts,
-        foot_points_on=on,
-        hand_points_w=np.tile(hands, (10, 1, 1)),
-        hand_force_w=load,
-        **kw,
+    free = feet_dynamics(pmodel, qpos, 30.0, pts, on)
+    held = feet_dynamics(
+        pmodel, qpos, 30.0, pts, on, hand_points_w=np.tile(hands, (10, 1, 1)), hand_force_w=load
     )
     gain = held.support_normal_force_n - free.support_normal_force_n
     np.testing.assert_allclose(gain, 4.0 * GRAVITY_MPS2, rtol=1e-9)
@@ -324,19 +316,8 @@ def test_effort_limits_of_the_g1_and_of_an_mjcf_that_has_them(g1):
 
 
 # -- the shared clip -----------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def clip_report(omomo_clip, omomo_retarget):
-    from retarget.quality import human_hand_object_distance
-
-    return compute_quality(
-        omomo_retarget.scene,
-        omomo_retarget.motion,
-        human_hand_dist_m=human_hand_object_distance(omomo_clip),
-    )
-
-
-def test_the_shared_clip_has_torque_and_zmp_metrics(clip_report, omomo_retarget):
-    r = clip_report
+def test_the_shared_clip_has_torque_and_zmp_metrics(omomo_report, omomo_retarget):
+    r = omomo_report
     names = omomo_retarget.scene.robot.joint_names
     assert set(r.torque_limit_ratio_per_joint) == set(names)
     assert r.torque_limit_ratio_max == max(r.torque_limit_ratio_per_joint.values())
@@ -371,14 +352,7 @@ def test_single_support_torques_match_mujoco_jacobians(scene, g1):
     pts = sole_points(scene, qpos)
     on = np.zeros(pts.shape[:3], dtype=bool)
     on[:, 0] = True  # the left foot only
-    dyn = inverse_dynamics(
-        pmodel,
-        qpos,
-        30.0,
-        foot_frames=("left_ankle_roll_link", "right_ankle_roll_link"),
-        foot_points_w=pts,
-        foot_points_on=on,
-    )
+    dyn = feet_dynamics(pmodel, qpos, 30.0, pts, on)
     model = mujoco.MjModel.from_xml_path(str(info.xml_path))
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     data = mujoco.MjData(model)

@@ -9,21 +9,14 @@ from __future__ import annotations
 
 import pytest
 
-from retarget.quality import compute_quality, human_hand_object_distance
-
 pytestmark = pytest.mark.slow
 
 HOLOSOMA_JERK_RADPS3 = 202.0
 
 
 @pytest.fixture(scope="module")
-def report(omomo_clip, omomo_retarget):
-    return compute_quality(
-        omomo_retarget.scene,
-        omomo_retarget.motion,
-        human_hand_dist_m=human_hand_object_distance(omomo_clip),
-        keypoint_error_m=omomo_retarget.keypoint_error_m,
-    )
+def report(omomo_report):
+    return omomo_report
 
 
 def test_ground_penetration(report):
