@@ -32,7 +32,7 @@ Rows, for each number of envs N (docs/sim.md, "Benchmark"):
 
 The backend rows run `--steps` policy steps, best of `--repeat` (ours and the bare loop
 interleaved); the depth and task rows
-(slow) run max(`--task-steps`, ceil(320 / N)) steps after a 3-step warm-up, best of
+(slow) run max(`--task-steps`, ceil(1600 / N)) steps after a 3-step warm-up, best of
 `--task-repeat` (default 1); each `TrackingEnv.step, no depth` run is followed by the bare
 replay of that run (best of `--repeat`), and the rows report the pair of the fastest task run. Everything runs on one thread (BLAS and torch included) unless
 stated. Steps/s are environment (policy) steps per second, N x steps / stepping seconds.
@@ -70,7 +70,7 @@ from sim.scene import SimScene, build_scene  # noqa: E402
 
 EPISODE = 25
 #: The depth and task rows run at least this many env steps (N x steps).
-MIN_ENV_STEPS = 320
+MIN_ENV_STEPS = 1600
 WARMUP_STEPS = 3
 DEFAULT_CLIP = REPO.parent / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
 TARGET = 0.7

@@ -123,10 +123,10 @@ class TrainConfig:
     randomize: bool = True
     """Domain randomization (`tab:domain_rand`) as `sim.task.training_config` sets it."""
     compile: bool = False
-    """`torch.compile` the task's per-step tensor work (`sim.task.TaskConfig.compile`): a
-    one-time compile of about a minute, then the task's torch overhead is a fraction of the
-    eager one (docs/sim.md); worth it on the CPU backend for any run longer than a few
-    minutes (`bench/train.py` turns it on)."""
+    """Compile the task's per-step tensor work ahead of time (`sim.task.TaskConfig.compile`):
+    a one-time compile of about a minute and a half (cached per task and machine), then the
+    task's torch overhead is a fraction of the eager one (docs/sim.md); worth it on the CPU
+    backend for any run longer than a few minutes (`bench/train.py` turns it on)."""
     object_kind: str = "box"
     """The object's kind for the randomization ranges: box, cart, skateboard, mesh."""
     ppo: PPOConfig = PPOConfig()

@@ -45,6 +45,10 @@ if TYPE_CHECKING:
     from sim.randomization import DynamicsParams, RandomizationConfig
 
 
+#: What `CpuBackend._reset_data` keeps of a freshly reset MjData.
+_RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
 class CpuBackend(BackendBase):
     """`num_envs` copies of one scene, stepped on the CPU (`sim.backend.Backend`)."""
 
@@ -119,6 +123,8 @@ class CpuBackend(BackendBase):
         # envs whose data holds `mj_step1`'s results for their current model and state (the
         # next step starts with `mj_step2`; see `_advance_envs`)
         self._step1_done = np.zeros(num_envs, dtype=bool)
+        # each env's state right after `mj_resetData` on its model (`_reset_data`)
+        self._fresh_state: list[tuple[mujoco.MjModel, np.ndarray] | None] = [None] * num_envs
         self._torque = self._view("joint_torque")
         self._time = self._buf[:, self._slots["time_s"][0]]  # (N, 1): a view of the buffer
         self._layout = _BufferLayout.of_buffer(
@@ -268,7 +274,7 @@ class CpuBackend(BackendBase):
             raise ConfigError("reset qpos / qvel must be finite")
         for k, i in enumerate(ids):
             d, mi = self.datas[i], self.models[i]
-            mujoco.mj_resetData(mi, d)
+            self._reset_data(i, mi, d)
             d.qpos[:] = mi.qpos0 if default else qpos[k]
             d.qvel[:] = qvel[k]
             self._targets[i] = d.qpos[self._jq]
@@ -283,6 +289,23 @@ class CpuBackend(BackendBase):
             self._time[i] = d.time
         self._contacts_stale[ids] = True
         self._step1_done[ids] = True  # mj_forward did what mj_step1 does
+
+    def _reset_data(self, i: int, mi: mujoco.MjModel, d: mujoco.MjData) -> None:
+        """`mj_resetData` for env `i`: its first reset on a model runs it and keeps the
+        integration state it leaves (`mjSTATE_INTEGRATION`: time, qpos, qvel, act, warm
+        start, controls, applied forces, mocap, equality flags, plugin and user data); later
+        resets on the same model set that state back (`mj_setState`), a few arrays instead
+        of `mj_resetData`'s clearing of the whole MjData (0.13 ms per reset for the G1 and a
+        box). Every other array of MjData is derived from that state and recomputed by the
+        `mj_forward` that follows (tests/test_sim.py compares both resets bit for bit)."""
+        fresh = self._fresh_state[i]
+        if fresh is not None and fresh[0] is mi:
+            mujoco.mj_setState(mi, d, fresh[1], _RESET_STATE)
+            return
+        mujoco.mj_resetData(mi, d)
+        state = np.empty(mujoco.mj_stateSize(mi, _RESET_STATE))
+        mujoco.mj_getState(mi, d, state, _RESET_STATE)
+        self._fresh_state[i] = (mi, state)
 
     def step(self, actions: np.ndarray) -> None:
         """One policy step (decimation physics substeps) with `actions` (N, A): joint
@@ -329,7 +352,13 @@ class CpuBackend(BackendBase):
         taken from the last substep before that `mj_step1`."""
         models, n, datas, io = self.models, self.decimation, self.datas, self._io
         qpos, qvel, targets = self._qpos, self._qvel, self._targets
-        take_bodies = self._take_bodies
+        xpos, xquat, cvel, com, root = (
+            self._xpos,
+            self._xquat,
+            self._cvel,
+            self._subtree_com,
+            self._root,
+        )
         cfrc, ncon, torque, time_s = self._cfrc, self._ncon, self._torque, self._time
         step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
         post = mujoco.mj_rnePostConstraint
@@ -351,7 +380,11 @@ class CpuBackend(BackendBase):
             step1(mi, d)
             qpos[i] = v.qpos
             qvel[i] = v.qvel
-            take_bodies(i, v)
+            xpos[i] = v.xpos  # (`_take_bodies`, inline)
+            xquat[i] = v.xquat
+            cvel[i] = v.cvel
+            v.subtree_com.take(root, axis=0, out=com[i])
+        self._bodies_stale[ids] = False
         done1[ids] = True
         self._contacts_stale[ids] = False
 
@@ -405,7 +438,7 @@ class CpuBackend(BackendBase):
         self._xpos[i] = v.xpos
         self._xquat[i] = v.xquat
         self._cvel[i] = v.cvel
-        np.take(v.subtree_com, self._root, axis=0, out=self._subtree_com[i])
+        v.subtree_com.take(self._root, axis=0, out=self._subtree_com[i])
         self._bodies_stale[i] = False
 
     @property

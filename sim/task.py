@@ -45,6 +45,7 @@ from hoidata.rotations_torch import quat_apply_inverse, small_matmul
 from sim import observations as obs_terms
 from sim import rewards as rw
 from sim import terminations as term
+from sim.aot import AotFunction, used_inputs
 from sim.backend import Backend
 from sim.depth import DepthCameraConfig
 from sim.frames import RootFrame, rot6d_of, tilt_from_gravity
@@ -208,10 +209,13 @@ class TaskConfig:
     scale: unscaled, std 1.0 is 1 rad of noise on every target (docs/task.md). None:
     dq = a in radians."""
     compile: bool = False
-    """`torch.compile` the per-step tensor work (terminations, rewards and observations, two
-    graphs): the same values (float rounding aside) in a few fused kernels instead of some
-    600 small torch calls, after a one-time compile (about a minute on 2 CPU cores, cached
-    on disk by torch). The training presets and `bench/sim.py` turn it on (docs/sim.md)."""
+    """Compile the per-step tensor work (terminations, rewards and observations, two
+    graphs) ahead of time (`sim.aot`: `torch.export`, then AOTInductor): the same values
+    (float rounding aside) in a few fused C++ kernels instead of some 600 small torch
+    calls, and no guard checks per call. The first env of a task compiles them (about a
+    minute and a half on 2 CPU cores; gcc is needed); they are cached under
+    `<cache_dir>/graphs`, so later envs and processes of the same task and shapes load them
+    in milliseconds. The training presets and `bench/sim.py` turn it on (docs/sim.md)."""
 
     def __post_init__(self) -> None:
         if self.history_steps < 1 or self.action_history < 0:
@@ -595,14 +599,12 @@ class TrackingEnv:
             self._noise_cols[key] = slice(start, start + w)
             start += w
         self._noise_width = start
+        # the step's tensor work; `TaskConfig.compile` replaces it and the observation's
+        # (`_observe_core`) by graphs compiled ahead of time once the first reset made
+        # every input
         self._step_core = self._step_terms
-        self._observe_core = self._observe_terms
-        if cfg.compile:
-            # the C++ wrapper: the graph's kernel calls and buffer allocations in one C++
-            # function instead of Python (about half a graph call's fixed cost on the CPU)
-            opts = {"cpp_wrapper": True}
-            self._step_core = torch.compile(self._step_terms, dynamic=False, options=opts)
-            self._observe_core = torch.compile(self._observe_terms, dynamic=False, options=opts)
+        self.graphs: dict[str, AotFunction] = {}
+        """The ahead-of-time compiled graphs ("step", "observe"; empty when eager)."""
         layout = obs_terms.layout_of(self.observation_terms)
         d = cfg.depth
         layout["depth"] = {"depth": slice(0, d.height * d.width)}
@@ -621,6 +623,8 @@ class TrackingEnv:
         self._built = False  # (the first reset: the dynamics were drawn with the backend)
         self.reset()
         self._built = True
+        if cfg.compile:
+            self._compile_graphs()
 
     # -- interface ---------------------------------------------------------------------
 
@@ -709,8 +713,8 @@ class TrackingEnv:
 
     def _step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict]:
         actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
-        if self.cfg.compile and not actions.is_inference():
-            actions = actions.clone()  # (an inference tensor, like every input of the graphs)
+        if self.graphs:
+            actions = actions.contiguous()  # (the compiled graph's layout)
         if actions.shape != (self.num_envs, self.num_actions):
             raise ConfigError(
                 f"actions must have shape ({self.num_envs}, {self.num_actions}), "
@@ -778,6 +782,98 @@ class TrackingEnv:
 
     def close(self) -> None:
         self.backend.close()
+
+    # -- compiled graphs -----------------------------------------------------------------
+
+    def _compile_graphs(self) -> None:
+        """`TaskConfig.compile`: `_step_terms` and `_observe_terms` (advancing; an explicit
+        `reset` observes eagerly) as `sim.aot.AotFunction`s. Each is a function of its
+        arguments and of the env's and the motion library's tensors it reads (the
+        randomized dynamics among them, redrawn per episode), passed in every call; the
+        rest of what it reads (the configuration, the layouts) is fixed for the env's
+        life and baked in."""
+        n, dev = self.num_envs, self.device
+        packed = self._packed
+        step_args = (
+            packed,
+            self.frame,
+            self.motion,
+            torch.zeros((n, self.num_actions), device=dev),
+            self._air_time,
+            self.last_actions,
+            self._episode_sum,
+            self.episode_length_buf,
+            torch.zeros((n, 2), device=dev),
+        )
+        observe_args = (
+            packed,
+            self.frame,
+            self.motion,
+            self._hist,
+            self._student_hist,
+            torch.zeros(n, dtype=torch.bool, device=dev),
+            torch.zeros((n, self._noise_width), device=dev),
+            self.last_actions,
+            self._applied,
+            self._push_dv,
+        )
+
+        def observe(env: TrackingEnv, *a: Tensor):
+            return TrackingEnv._observe_terms(env, *a[:6], True, *a[6:])
+
+        self._step_core = self._aot("step", TrackingEnv._step_terms, step_args)
+        self._observe_core = self._aot("observe", observe, observe_args)
+
+    def _graph_tensors(self) -> list[tuple[str, str]]:
+        """("env" | "lib", name) of every tensor attribute of the env and its library."""
+        found = [("env", k) for k, v in vars(self).items() if isinstance(v, Tensor)]
+        found += [("lib", k) for k, v in vars(self.lib).items() if isinstance(v, Tensor)]
+        return found
+
+    def _tensors_named(self, names: Sequence[tuple[str, str]]) -> list[Tensor]:
+        return [getattr(self if o == "env" else self.lib, a) for o, a in names]
+
+    def _graph_view(
+        self, names: Sequence[tuple[str, str]], tensors: Sequence[Tensor]
+    ) -> TrackingEnv:
+        """A shallow copy of the env whose tensor attributes `names` are `tensors`: what a
+        graph's trace reads instead of the env's own."""
+        view = object.__new__(TrackingEnv)
+        view.__dict__.update(self.__dict__)
+        lib = {}
+        for (owner, name), t in zip(names, tensors, strict=True):
+            if owner == "env":
+                view.__dict__[name] = t
+            else:
+                lib[name] = t
+        view.lib = dataclasses.replace(self.lib, **lib)
+        return view
+
+    def _aot(self, name: str, fn, args: tuple[Tensor, ...]):
+        """`fn(env, *args)` compiled ahead of time as a function of `args` and of the env's
+        tensors it reads (found by tracing it once on all of them); returns
+        `core(*args)`, which passes those tensors as they are at each call."""
+        k = len(args)
+
+        def traced(names):
+            return lambda *flat: fn(self._graph_view(names, flat[k:]), *flat[:k])
+
+        every = self._graph_tensors()
+        used = used_inputs(traced(every), (*args, *self._tensors_named(every)))[k:]
+        names = tuple(c for c, u in zip(every, used, strict=True) if u)
+        graph = AotFunction(
+            traced(names),
+            (*args, *self._tensors_named(names)),
+            cache_dir=_cache_dir(self.cfg) / "graphs",
+            name=f"task-{name}",
+        )
+        self.graphs[name] = graph
+        tensors_named = self._tensors_named
+
+        def core(*a: Tensor):
+            return graph(*a, *tensors_named(names))
+
+        return core
 
     # -- dynamics ----------------------------------------------------------------------
 
@@ -1160,19 +1256,13 @@ class TrackingEnv:
         either way."""
         n, dev = self.num_envs, self.device
         eps = torch.randn((n, self._noise_width), generator=self._gen).to(dev)
-        groups, self._hist, self._student_hist = self._observe_core(
-            packed,
-            self.frame,
-            self.motion,
-            self._hist,
-            self._student_hist,
-            reset_mask,
-            advance,
-            eps,
-            self.last_actions,
-            self._applied,
-            self._push_dv,
-        )
+        args = (packed, self.frame, self.motion, self._hist, self._student_hist, reset_mask)
+        rest = (eps, self.last_actions, self._applied, self._push_dv)
+        if advance and self.graphs:
+            out = self._observe_core(*args, *rest)  # (compiled advancing)
+        else:
+            out = self._observe_terms(*args, advance, *rest)
+        groups, self._hist, self._student_hist = out
         groups["critic"] = groups["teacher"]
         groups["depth"] = self._depth_images()
         return TensorDict(groups, batch_size=[n], device=dev)

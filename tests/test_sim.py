@@ -212,6 +212,38 @@ def test_deterministic(scene):
     assert a.rng.random() == b.rng.random()
 
 
+def test_a_second_reset_is_mj_reset_data_bit_for_bit(box_asset):
+    """`CpuBackend.reset` after the first sets the fresh state back instead of clearing
+    the whole MjData: a pushed, stepped env (contacts, warm start, applied forces) reset
+    a second time steps exactly like a fresh MjData after `mj_resetData`."""
+    pos = (0.45, 0.2, box_asset.rest_height_m + 0.002)
+    scene = build_scene(SceneConfig(object_folder=box_asset.folder, object_pos=pos))
+    m = scene.model
+    backend = CpuBackend(2, scene=scene, seed=3)
+    rng = np.random.default_rng(4)
+    qpos = m.qpos0.copy()
+    qpos[2] += 0.02
+    targets = np.tile(qpos[scene.joint_qpos_adr], (2, 1))
+    for _ in range(2):  # the first reset takes the state, the second sets it back
+        for _ in range(8):
+            backend.apply_push(None, rng.normal(0, 0.3, (2, 3)))
+            backend.step(rng.normal(0, 0.2, (2, 23)))
+        backend.reset([0], qpos=qpos)
+    for _ in range(6):
+        backend.step_targets(targets)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetData(m, d)
+    d.qpos[:] = qpos
+    d.ctrl[:] = qpos[scene.joint_qpos_adr]
+    mujoco.mj_forward(m, d)
+    for _ in range(6 * backend.decimation):
+        d.ctrl[:] = targets[0]
+        mujoco.mj_step(m, d)
+    np.testing.assert_array_equal(backend.qpos[0], d.qpos)
+    np.testing.assert_array_equal(backend.qvel[0], d.qvel)
+    assert backend.time_s[0] == d.time
+
+
 def _geom(model, name):
     g = model.geom(name)
     return model.geom_pos[g.id], model.geom_size[g.id], model.geom_quat[g.id]

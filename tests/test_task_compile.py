@@ -1,5 +1,6 @@
-"""`TaskConfig.compile`: the compiled task computes what the eager task computes, and
-compiles once whether it is stepped in or out of inference mode (rsl_rl steps in it)."""
+"""`TaskConfig.compile`: the compiled task computes what the eager task computes, its
+graphs run without guards in or out of inference mode (rsl_rl steps in it), and they are
+compiled once per task and machine (`sim.aot`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import dataclasses
 import pytest
 import torch
 
+from hoidata.errors import ConfigError
 from sim.reference import load_reference
 from sim.task import TrackingEnv, training_config
 
@@ -59,22 +61,37 @@ def test_compiled_task_matches_the_eager_task(cfgs):
             torch.testing.assert_close(oc[group], oe[group], atol=1e-4, rtol=1e-4)
 
 
-def test_compiled_task_compiles_once_in_and_out_of_inference_mode(cfgs):
+def test_compiled_task_runs_without_dynamo_and_reuses_its_graphs(cfgs):
+    """The graphs are compiled ahead of time: no dynamo frame in a step (in or out of
+    inference mode, through resets), a second env of the same task loads them from the
+    cache, and an input of another shape is a clear error, not a crash."""
     _, compiled_cfg, ref = cfgs
     env = TrackingEnv(compiled_cfg, 3, seed=1, references=[ref])
     acts = _actions(12, 3)
     try:
-        for a in acts[:6]:  # the graphs (with and without advancing) are built here
-            env.step(a)
-        env.reset(torch.tensor([1]))
-        with torch._dynamo.config.patch(error_on_recompile=True):
-            for k, a in enumerate(acts[6:]):
-                if k % 2:
-                    with torch.inference_mode():
-                        obs, *_ = env.step(a)
-                else:
+        counters = torch._dynamo.utils.counters
+        counters.clear()
+        for k, a in enumerate(acts):
+            if k % 2:
+                with torch.inference_mode():
                     obs, *_ = env.step(a)
-            env.reset()
+            else:
+                obs, *_ = env.step(a)
+            if k == 6:
+                env.reset(torch.tensor([1]))
+        env.reset()
+        obs, *_ = env.step(acts[0])
+        assert not counters["frames"], dict(counters["frames"])
         assert obs["teacher"].is_inference()
+        again = TrackingEnv(compiled_cfg, 3, seed=2, references=[ref])
+        try:
+            assert set(again.graphs) == {"step", "observe"}
+            assert not any(g.compiled for g in again.graphs.values())
+            assert {g.path for g in again.graphs.values()} == {g.path for g in env.graphs.values()}
+        finally:
+            again.close()
+        env._air_time = torch.zeros(3, 5)
+        with pytest.raises(ConfigError, match=r"task-step: input 4 .*\[3, 5\].*\[3, 2\]"):
+            env.step(acts[0])
     finally:
         env.close()
