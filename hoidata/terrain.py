@@ -88,6 +88,24 @@ class Terrain:
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         return self.surface_at(xy)[0]
 
+    def scaled(self, factor: float, origin_xy) -> Terrain:
+        """The terrain scaled uniformly by `factor` about the floor point `origin_xy` (2,)
+        (heights about z = 0): a clip's terrain in the world of its scaled human."""
+        o = np.array([*np.asarray(origin_xy, dtype=np.float64)[:2], 0.0])
+        pieces = []
+        for p in self.pieces:
+            if p.box_half_m is not None:
+                pos = o + factor * (p.box_pos_w - o)
+                pieces.append(box_piece(p.name, pos, factor * p.box_half_m, p.box_quat_wxyz))
+            else:
+                v = o + factor * (p.vertices_w - o)
+                pieces.append(TerrainPiece(p.name, v, ConvexShape.from_vertices(v)))
+        return Terrain(
+            tuple(pieces),
+            f"{self.source} (scaled by {factor:.6g} about {o[:2].tolist()})",
+            None,
+        )
+
     def closest(self, points_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(signed distance (N,), outward normal (N, 3)) of points (N, 3) to the nearest
         piece (inf and up where there is none)."""

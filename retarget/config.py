@@ -10,6 +10,8 @@ from retarget.terrain_config import OntoConfig
 
 IK_SOLVERS: tuple[str, ...] = ("daqp", "quadprog", "osqp", "proxqp")
 METHODS: tuple[str, ...] = ("batch", "mink", "placo")
+#: The worlds a terrain file can be given in (`RetargetConfig.terrain_frame`).
+TERRAIN_FRAMES = ("robot", "human")
 #: Object mass the torque metrics assume when none is given, kg: the centre of the VAIC
 #: paper's box-mass randomization range (1-2 kg, tab:domain_rand).
 DEFAULT_OBJECT_MASS_KG = 1.5
@@ -158,6 +160,11 @@ class RetargetConfig:
     """A terrain file (MJCF of static box/mesh geoms, or a mesh whose components are
     convex) in the motion's world frame: support for the feet, contact surface for the
     hands, measured by the report (`vaic retarget --terrain FILE`)."""
+    terrain_frame: str = "robot"
+    """The world `terrain` is given in: "robot", the motion's (robot's) world, for a
+    clip recorded on flat ground lifted onto the terrain; "human", the clip's own world,
+    for a clip recorded on that terrain (the human stands on it; the terrain is scaled with
+    the human into the robot's world, `retarget.terrain_human`)."""
     onto: OntoConfig = dataclasses.field(default_factory=OntoConfig)
     """A generated staircase or slope to lift the clip onto (`vaic retarget --onto`)."""
 
@@ -178,6 +185,11 @@ class RetargetConfig:
             raise ConfigError(f"object_mass_kg must lie in [0, 1000], got {self.object_mass_kg}")
         if self.terrain is not None and self.onto.kind is not None:
             raise ConfigError("give --terrain FILE or --onto, not both")
+        if self.terrain_frame not in TERRAIN_FRAMES:
+            raise ConfigError(
+                f"unknown terrain_frame '{self.terrain_frame}'; valid frames: "
+                f"{', '.join(TERRAIN_FRAMES)}"
+            )
         if (self.terrain is not None or self.onto.kind is not None) and self.method != "batch":
             raise ConfigError("terrain (--terrain, --onto) needs the batch method")
         if self.ik_iterations < 1:

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from hoidata.clip import HOIClip
+from hoidata.errors import ConfigError
 from hoidata.kinematics import KinematicTree
 from hoidata.motion import RobotMotion
 from hoidata.robot import RobotSource
@@ -188,6 +189,14 @@ def prepare(
     scene, hand_radius = ik_scene(robot, frame_map, obj.mesh_vertices if with_object else None)
     timings = {"scene_s": time.perf_counter() - tick}
     tick = time.perf_counter()
+    if cfg.terrain is None and cfg.terrain_frame == "human":
+        raise ConfigError("terrain_frame 'human' needs a terrain file (RetargetConfig.terrain)")
+    if cfg.terrain is not None and cfg.terrain_frame == "human":
+        # recorded on the terrain: brought to flat ground first, in the human's world
+        from retarget.terrain_human import flatten_clip
+        from retarget.terrain_setup import read_terrain
+
+        clip = flatten_clip(clip, read_terrain(cfg.terrain), cfg)
     targets = build_targets(
         clip,
         cfg,

@@ -50,6 +50,8 @@ def terrain_targets(
     )
     if cfg.terrain is not None:
         terrain = read_terrain(cfg.terrain)
+        if cfg.terrain_frame == "human":  # the human's world, scaled with the human
+            terrain = terrain.scaled(targets.scale, targets.origin_xy)
         onto = None
     else:
         terrain = onto_terrain(targets, cfg.onto, fp)

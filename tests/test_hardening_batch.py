@@ -138,7 +138,7 @@ def _alive(pid: int) -> bool:
 def _start_worker_batch(tmp_path: Path) -> tuple[subprocess.Popen, list[int], Path]:
     clips = tmp_path / "clips"
     clips.mkdir()
-    for k in range(4):
+    for k in range(12):  # (enough that the batch is still running when signalled)
         shutil.copy(OMOMO_CLIP, clips / f"sub3_largebox_{k:03d}.pt")
     out = tmp_path / "out"
     proc = subprocess.Popen(
@@ -169,7 +169,11 @@ def _start_worker_batch(tmp_path: Path) -> tuple[subprocess.Popen, list[int], Pa
         time.sleep(0.2)
         workers = _children(proc.pid)
     assert len(workers) == 2, "the batch did not start its workers"
-    time.sleep(3.0)  # the workers are importing and retargeting
+    # the workers are importing and retargeting: wait for the first finished clip (a
+    # fixed sleep let a warm, quiet machine finish a small batch before the signal)
+    while not list(out.glob("*.manifest.json")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, "the batch ended before the test could signal it"
     return proc, workers, out
 
 

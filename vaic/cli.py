@@ -88,7 +88,8 @@ class RetargetCommand:
     """batch (default), mink or placo: the solver, shorthand for --config.method (placo runs in
     an interpreter of its own: --config.placo-python, docs/retargeting.md)."""
     terrain: Path | None = None
-    """Terrain in the motions' world frame: an MJCF of static box/mesh geoms, or a mesh
+    """Terrain in the motions' world frame (with --config.terrain-frame human: in the clips'
+    own world, for clips recorded on it): an MJCF of static box/mesh geoms, or a mesh
     (.obj/.stl/.ply) whose connected components are convex. Support for the feet, contact
     surface for the hands, measured by the report; written as OUT/<clip>.terrain.xml."""
     onto: str | None = None
@@ -171,6 +172,10 @@ def run_retarget(cmd: RetargetCommand) -> int:
         from retarget.terrain_cli import with_terrain
 
         config = with_terrain(config, cmd.terrain, cmd.onto)
+    if config.terrain_frame == "human" and config.terrain is None:
+        raise VaicError(
+            "--config.terrain-frame human needs --terrain FILE (the terrain the clips were recorded on)"
+        )
     options = ClipOptions(
         spec=cmd.spec,
         units=cmd.units,
@@ -388,8 +393,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     cls, runner = _load(COMMANDS[name])
-    cmd = tyro.cli(cls, args=rest, prog=f"vaic {name}", config=TYRO_CONFIG)
     try:
+        # (a config's own checks run while tyro builds it: --config.method foo, say)
+        cmd = tyro.cli(cls, args=rest, prog=f"vaic {name}", config=TYRO_CONFIG)
         return runner(cmd)
     except VaicError as exc:
         print(f"vaic: error: {exc}", file=sys.stderr)

@@ -1,0 +1,173 @@
+"""A clip recorded on terrain (`--terrain FILE --config.terrain-frame human`,
+`retarget.terrain_human`): the shared clip put onto a platform and up a ramp in the
+human's own world (every joint and the object raised by the terrain under it, a clip
+"recorded" there), retargeted with that terrain: every quality target of the report, the
+soles on the scaled terrain, the box set down on it. On the platform the robot moves as on
+flat ground, raised by the scaled height; the same ramp clip read as a flat-ground clip
+has both feet in the air half the time (the issue's climbing clip)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hoidata.errors import ConfigError
+from hoidata.terrain import load_terrain
+from retarget.config import RetargetConfig
+from tests.test_terrain_retarget import check_on_terrain
+
+pytestmark = pytest.mark.slow
+
+PLATFORM_M = 0.15
+#: The ramp along the walk (-y, after the box is picked up at y = 0.73): it rises from
+#: y = RAMP_Y0_M over RAMP_LEN_M to RAMP_TOP_M (8 degrees), a platform continues at its top.
+#: Its two kinks lie between the recorded footsteps (a sole across a kink cannot lie flat
+#: on both faces; the report's foot_edge_share flags such a stance).
+RAMP_Y0_M, RAMP_LEN_M = 0.3, 1.05
+RAMP_TOP_M = RAMP_LEN_M * float(np.tan(np.radians(8.0)))
+
+
+def _platform_mjcf() -> str:
+    h = PLATFORM_M / 2
+    return f"""<mujoco><worldbody>
+  <geom name="platform" type="box" pos="1 0 {h}" size="3 3 {h}"/>
+</worldbody></mujoco>
+"""
+
+
+def _ramp_mjcf() -> str:
+    y0, y1, top = RAMP_Y0_M, RAMP_Y0_M - RAMP_LEN_M, RAMP_TOP_M
+    verts = []
+    for x in (-0.5, 2.5):
+        verts += [(x, y0, 0.0), (x, y1, 0.0), (x, y1, top)]
+    v = " ".join(f"{c:.9g}" for p in verts for c in p)
+    return f"""<mujoco>
+  <asset><mesh name="wedge" vertex="{v}"/></asset>
+  <worldbody>
+    <geom name="ramp" type="mesh" mesh="wedge"/>
+    <geom name="top" type="box" pos="1 {y1 - 1.0} {top / 2}" size="1.5 1.0 {top / 2}"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _ramp_height(xy: np.ndarray) -> np.ndarray:
+    return RAMP_TOP_M * np.clip((RAMP_Y0_M - xy[..., 1]) / RAMP_LEN_M, 0.0, 1.0)
+
+
+def recorded_on(clip, height):
+    """The clip as if recorded on a terrain of height `height(xy)`: each joint and the
+    object raised by the terrain under it."""
+    pos = clip.joint_pos_w.copy()
+    pos[..., 2] += height(pos[..., :2])
+    obj = clip.object
+    opos = obj.pos_w.copy()
+    opos[:, 2] += height(opos[:, :2])
+    return clip.replace(
+        name=f"{clip.name}_on_terrain",
+        joint_pos_w=pos,
+        objects=(dataclasses.replace(obj, pos_w=opos), *clip.objects[1:]),
+    )
+
+
+@pytest.fixture(autouse=True)
+def _one_blas_thread():
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
+def _run(clip, cfg):
+    from retarget.pipeline import retarget_clip
+    from retarget.quality import compute_quality, human_hand_object_distance
+
+    result = retarget_clip(clip, cfg)
+    report = compute_quality(
+        result.scene,
+        result.motion,
+        human_hand_dist_m=human_hand_object_distance(clip),
+        keypoint_error_m=result.keypoint_error_m,
+        terrain=result.targets.terrain,
+    )
+    return result, report.to_dict()
+
+
+def test_clip_recorded_on_a_platform_moves_as_on_the_floor(omomo_clip, omomo_retarget, tmp_path):
+    path = tmp_path / "platform.xml"
+    path.write_text(_platform_mjcf())
+    clip = recorded_on(omomo_clip, lambda xy: np.full(xy.shape[:-1], PLATFORM_M))
+    result, quality = _run(clip, RetargetConfig(terrain=str(path), terrain_frame="human"))
+    s = result.targets.scale
+    terrain = result.targets.terrain
+    assert terrain.height_at(np.array([[1.0, 0.0]]))[0] == pytest.approx(s * PLATFORM_M)
+    found = check_on_terrain(result.motion, terrain, quality)
+    assert found["stance_heights"] == pytest.approx(s * PLATFORM_M, abs=1e-9)
+    flat, motion = omomo_retarget.motion, result.motion
+    # The same targets raised by the scaled platform (the box a few mm more: its recorded
+    # corners dip under the floor, and nothing may be inside the terrain) ...
+    up = np.array([0.0, 0.0, s * PLATFORM_M])
+    for name, want in omomo_retarget.targets.positions.items():
+        got = result.targets.positions[name]
+        assert np.abs(got - want - up).max() < 0.006, name
+    # ... and so the same motion: legs and waist joint for joint, the root and every body
+    # where it was (the arms' elbows swivel a little: the 6 mm move the box's target)
+    assert np.abs(motion.qpos[:, 7:22] - flat.qpos[:, 7:22]).max() < 0.03
+    assert np.abs(motion.qpos[:, :3] - flat.qpos[:, :3] - up).max() < 0.005
+    err = np.linalg.norm(motion.body_pos_w - flat.body_pos_w - up, axis=-1)
+    assert err.max() < 0.05
+    wrists = [motion.body_names.index(f"{side}_wrist_yaw_link") for side in ("left", "right")]
+    assert err[:, wrists].max() < 0.015
+
+
+def test_clip_recorded_on_a_ramp(omomo_clip, tmp_path):
+    path = tmp_path / "ramp.xml"
+    path.write_text(_ramp_mjcf())
+    human_terrain = load_terrain(path)
+    xy = np.stack(np.meshgrid(np.linspace(0.5, 1.5, 5), np.linspace(-1.5, 1.0, 26)), -1)
+    assert np.abs(human_terrain.height_at(xy) - _ramp_height(xy)).max() < 1e-6
+    clip = recorded_on(omomo_clip, _ramp_height)
+    result, quality = _run(clip, RetargetConfig(terrain=str(path), terrain_frame="human"))
+    s = result.targets.scale
+    terrain = result.targets.terrain
+    found = check_on_terrain(result.motion, terrain, quality)
+    h = found["stance_heights"]
+    assert h.min() == pytest.approx(0.0, abs=1e-6)  # from the floor ...
+    assert h.max() == pytest.approx(s * RAMP_TOP_M, abs=1e-6)  # ... to the scaled top
+    on_ramp = (h > 0.01) & (h < s * RAMP_TOP_M - 0.01)
+    assert on_ramp.sum() > 5
+    assert found["foot_tilt_deg"][on_ramp].max() < 3.0  # soles along the ramp
+    assert found["object_low_end"] == pytest.approx(s * RAMP_TOP_M, abs=0.01)  # set down on top
+    report = found["report"]
+    assert report.stance_slip_mps <= 0.02
+    assert report.contact_kept_left >= 0.98 and report.contact_kept_right >= 0.98
+    motion = result.motion
+    assert np.array_equal(motion.human_joint_pos_w, clip.joint_pos_w)  # as recorded
+    # Read as a flat-ground clip (no terrain), the same recording has the robot in the air
+    # half the time: the feet on the ramp and the platform are never in stance.
+    _, flat_quality = _run(clip, RetargetConfig())
+    assert flat_quality["both_feet_airborne_share"] > 0.3, flat_quality
+    assert report.both_feet_airborne_share < 0.05
+
+
+def test_terrain_frame_is_checked(omomo_clip, tmp_path):
+    from retarget.pipeline import retarget_clip
+    from tests.cli_run import run_vaic
+
+    with pytest.raises(ConfigError, match="valid frames: robot, human"):
+        RetargetConfig(terrain="x.xml", terrain_frame="world")
+    with pytest.raises(ConfigError, match="needs a terrain file"):
+        retarget_clip(omomo_clip, RetargetConfig(terrain_frame="human"))
+    clip = (
+        Path(__file__).resolve().parents[2] / "shared" / "data" / "omomo" / "sub3_largebox_003.pt"
+    )
+    for args, message in (
+        (["--config.terrain-frame", "human"], "needs --terrain FILE"),
+        (["--config.terrain-frame", "world"], "valid frames: robot, human"),
+    ):
+        proc = run_vaic("retarget", clip, "--out", tmp_path, *args)
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        assert message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
