@@ -40,6 +40,13 @@ MOMENT_SCALE_M = 0.1
 ZMP_TOLERANCE_M = 0.01
 #: A joint is over its limit in a frame when |tau| exceeds the limit by this fraction.
 TORQUE_TOLERANCE = 1e-6
+#: Support points whose heights differ by more than this lie on several planes (a foot on a
+#: step, the other below it): the frame's support is checked by `wrench_supported` (a
+#: contact-force LP) instead of the single-plane ZMP, metres.
+MULTIPLANE_M = 0.01
+#: Friction coefficient of that check's contact pyramids (MuJoCo's default sliding
+#: friction; the simulator's floor draws its own, docs/randomization.md).
+SUPPORT_FRICTION = 1.0
 
 
 @functools.lru_cache(maxsize=4)
@@ -177,6 +184,10 @@ class Dynamics:
     base_residual: np.ndarray
     """(T, 6) the base rows the feet's wrenches leave unbalanced (0 where a foot is in
     contact; the whole base wrench in airborne frames), pinocchio base frame."""
+    contact_force_w: np.ndarray
+    """(T, 3) the feet's total contact force (world, N; zero where no foot is in contact)."""
+    contact_moment_w: np.ndarray
+    """(T, 3) its moment about the world origin (N m)."""
 
 
 def inverse_dynamics(
@@ -242,7 +253,68 @@ def inverse_dynamics(
     zmp[ok, 0] = (pz[ok] * force[ok, 0] - moment[ok, 1]) / force[ok, 2]
     zmp[ok, 1] = (moment[ok, 0] + pz[ok] * force[ok, 1]) / force[ok, 2]
     zmp[ok, 2] = pz[ok]
-    return Dynamics(tau[:, 6:], zmp, np.where(supported, force[:, 2], 0.0), tau[:, :6].copy())
+    return Dynamics(
+        tau[:, 6:],
+        zmp,
+        np.where(supported, force[:, 2], 0.0),
+        tau[:, :6].copy(),
+        force,
+        moment,
+    )
+
+
+def wrench_supported(
+    points_w: np.ndarray,
+    normals_w: np.ndarray,
+    force_w: np.ndarray,
+    moment_w: np.ndarray,
+    *,
+    friction: float = SUPPORT_FRICTION,
+    tolerance_m: float = ZMP_TOLERANCE_M,
+) -> bool:
+    """Whether contact forces at the support points `points_w` (P, 3), pushing along their
+    surface normals `normals_w` (P, 3) within friction pyramids of coefficient `friction`,
+    can supply the total wrench `force_w` (3,), `moment_w` (3,) (about the origin). The
+    horizontal moment may be off by up to `tolerance_m` times the vertical force (the sole
+    reaching past its points, as `ZMP_TOLERANCE_M` for the ZMP). One linear program
+    (HiGHS). On one plane with ample friction this is the ZMP in the support polygon; on
+    several planes (stairs) the single-plane ZMP has no such meaning."""
+    from scipy.optimize import linprog
+
+    p = np.asarray(points_w, dtype=np.float64)
+    n = np.asarray(normals_w, dtype=np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    count = len(p)
+    dirs = np.concatenate([n, t1, t2])  # (3P, 3): the columns' force directions
+    arms = np.concatenate([p, p, p])
+    a_force = dirs.T  # (3, 3P)
+    a_moment = np.cross(arms, dirs).T  # (3, 3P)
+    fz = max(float(force_w[2]), 0.0)
+    slack = tolerance_m * fz
+    a_eq = np.vstack([a_force, a_moment[2:3]])
+    b_eq = np.concatenate([force_w, moment_w[2:3]])
+    eye = np.eye(count)
+    zero = np.zeros((count, count))
+    pyramid = np.vstack(
+        [
+            np.hstack([-friction * eye, eye, zero]),
+            np.hstack([-friction * eye, -eye, zero]),
+            np.hstack([-friction * eye, zero, eye]),
+            np.hstack([-friction * eye, zero, -eye]),
+        ]
+    )
+    a_ub = np.vstack([pyramid, a_moment[:2], -a_moment[:2]])
+    b_ub = np.concatenate([np.zeros(4 * count), moment_w[:2] + slack, -(moment_w[:2] - slack)])
+    bounds = [(0.0, None)] * count + [(None, None)] * (2 * count)
+    res = linprog(
+        np.zeros(3 * count), A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds,
+        method="highs",
+    )  # fmt: skip
+    return bool(res.status == 0)
 
 
 # -- support polygon ----------------------------------------------------------------------
@@ -278,13 +350,17 @@ def plausibility(
     object_mass_kg: float | None,
     foot_frames: tuple[str, str] = ("left_ankle_roll_link", "right_ankle_roll_link"),
     hand_frames: tuple[str, str] = ("left_wrist_yaw_link", "right_wrist_yaw_link"),
+    terrain=None,
 ) -> dict:
     """The report's torque and ZMP fields (`QualityReport`) of a motion in its scene.
 
     sole_points_w[f]: (T, G, 2, 3) the lowest points under the ends of foot f's collision
     capsules; sole_near[f]: (T, G) which of them touch the floor. hand_points_w (T, 2, 3):
     where the object's load acts on each hand; holding (T, 2): which hands carry it. The
-    object's weight and inertia, m (g - a), are shared equally by the holding hands."""
+    object's weight and inertia, m (g - a), are shared equally by the holding hands.
+    `terrain` (`hoidata.terrain.Terrain`): frames whose support points stand on surfaces of
+    different heights (more than `MULTIPLANE_M` apart: stairs, a slope) are checked by
+    `wrench_supported` with the surfaces' normals instead of the single-plane ZMP."""
     from hoidata.motors import joint_effort_limits
 
     model = pinocchio_model(str(scene.robot.xml_path))
@@ -326,6 +402,22 @@ def plausibility(
     pulls = supported & ~np.isfinite(dyn.zmp_w[:, 0])  # the floor would have to pull
     distance[pulls] = np.nan
     outside = pulls | (np.nan_to_num(distance) > ZMP_TOLERANCE_M)
+    multi = np.zeros(t_count, dtype=bool)
+    if terrain is not None:
+        pts3, on_all = points.reshape(t_count, -1, 3), points_on.reshape(t_count, -1)
+        surface, normal = terrain.surface_at(pts3[..., :2])  # (T, P), (T, P, 3)
+        lo = np.where(on_all, surface, np.inf).min(axis=1)
+        hi = np.where(on_all, surface, -np.inf).max(axis=1)
+        multi = supported & (hi - lo > MULTIPLANE_M)
+        for t in np.flatnonzero(multi):
+            sel = on_all[t]
+            outside[t] = not (
+                dyn.contact_force_w[t, 2] > 1e-6
+                and wrench_supported(
+                    pts3[t, sel], normal[t, sel], dyn.contact_force_w[t], dyn.contact_moment_w[t]
+                )
+            )
+        distance[multi] = np.nan  # (no single-plane distance there)
     finite = distance[supported & np.isfinite(distance)]
     return {
         "torque_limit_ratio_max": float(ratio.max()) if ratio.size else math.nan,
@@ -340,5 +432,8 @@ def plausibility(
         if supported.any()
         else math.nan,
         "zmp_outside_support_max_m": float(finite.max()) if finite.size else math.nan,
+        "support_multiplane_share": float(np.mean(multi[supported]))
+        if supported.any()
+        else math.nan,
         "object_load_kg": None if object_mass_kg is None else float(object_mass_kg),
     }

@@ -141,7 +141,14 @@ class QualityReport:
     (from the whole-body dynamics) lies more than 1 cm outside the support polygon of the
     soles on the floor, or that would need the floor to pull (NaN: no such frames)."""
     zmp_outside_support_max_m: float | None = None
-    """Largest distance of the ZMP outside the support polygon (metres, >= 0; NaN: none)."""
+    """Largest distance of the ZMP outside the support polygon (metres, >= 0; NaN: none),
+    over the single-plane frames."""
+    support_multiplane_share: float | None = None
+    """Among the frames with a foot on the support surface, the share (0..1) whose support
+    points stand on terrain surfaces of different heights (stairs, slopes): there
+    `zmp_outside_support_share` counts the frames in which no contact forces within
+    friction pyramids (mu = 1) at those points supply the motion's wrench
+    (`retarget.physics.wrench_supported`), not a single-plane ZMP. 0 on flat ground."""
     object_load_kg: float | None = None
     """Object mass assumed at the robot's hands while they hold it off the floor (kg);
     None without an object."""
@@ -522,6 +529,7 @@ def compute_quality(
             hand_points_w=hand_pts,
             holding=holding,
             object_mass_kg=object_mass_kg if with_object else None,
+            terrain=terrain if len(scene.terrain_geom_ids) else None,
         )
     # Joints.
     violation = joint_limit_violation(motion.joint_pos, scene.robot.joint_range)

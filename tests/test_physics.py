@@ -20,6 +20,7 @@ from hoidata.robot import load_robot
 from hoidata.scene import build_scene
 from retarget.physics import (
     GRAVITY_MPS2,
+    ZMP_TOLERANCE_M,
     distance_outside_hull,
     inverse_dynamics,
     local_polynomial_weights,
@@ -28,6 +29,7 @@ from retarget.physics import (
     pinocchio_model,
     pinocchio_state,
     to_pinocchio_q,
+    wrench_supported,
 )
 from retarget.quality import QualityReport, compute_quality
 
@@ -140,6 +142,51 @@ def test_distance_outside_hull():
     d = distance_outside_hull(points[:3], on2, np.array([[0.5, 0.2], [1.0, 1.5], [0, 0]]))
     np.testing.assert_allclose(d[:2], [0.2, 0.5], atol=1e-4)
     assert math.isnan(d[2])
+
+
+def _wrench_at(point: np.ndarray, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The wrench (force, moment about the origin) of `force` acting at `point`."""
+    return force, np.cross(point, force)
+
+
+def test_wrench_supported_is_the_zmp_in_the_polygon_on_one_plane():
+    """On one plane, with ample friction, the contact-force LP says what the ZMP says: a
+    wrench is supported exactly when its ZMP is inside the hull (plus the tolerance)."""
+    sole = np.array([[0, 0, 0], [0.2, 0, 0], [0.2, 0.1, 0], [0, 0.1, 0]], dtype=float)
+    points = np.concatenate([sole, sole + [0.0, 0.25, 0.0]])  # two feet side by side
+    up = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    rng = np.random.default_rng(0)
+    force = np.array([20.0, -10.0, 400.0])
+    for _ in range(60):
+        zmp = np.array([rng.uniform(-0.15, 0.35), rng.uniform(-0.15, 0.5), 0.0])
+        # (a force through the ZMP: its moment about the ZMP has no horizontal part)
+        f, m = _wrench_at(zmp, force)
+        gap = max(-0.0 - zmp[0], zmp[0] - 0.2, -0.0 - zmp[1], zmp[1] - 0.35, 0.0)
+        if abs(gap - ZMP_TOLERANCE_M) < 0.002:
+            continue  # (too close to the boundary to call)
+        assert wrench_supported(points, up, f, m) == (gap <= ZMP_TOLERANCE_M), zmp
+    # the floor cannot pull
+    f, m = _wrench_at(np.array([0.1, 0.05, 0.0]), np.array([0.0, 0.0, -100.0]))
+    assert not wrench_supported(points, up, f, m)
+
+
+def test_wrench_supported_on_two_levels_and_with_friction():
+    """A foot on the floor, the other on a 15 cm step: a body whose weight falls between
+    them is supported, one whose weight falls beyond both is not; a push along the floor
+    beyond what friction holds is not."""
+    sole = np.array([[0, 0, 0], [0.2, 0, 0], [0.2, 0.1, 0], [0, 0.1, 0]], dtype=float)
+    points = np.concatenate([sole, sole + [0.3, -0.3, 0.15]])
+    up = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    weight = np.array([0.0, 0.0, 350.0])
+    com_between = np.array([0.25, -0.1, 0.8])
+    assert wrench_supported(points, up, *_wrench_at(com_between, weight))
+    com_beyond = np.array([0.9, 0.4, 0.8])
+    assert not wrench_supported(points, up, *_wrench_at(com_beyond, weight))
+    # a low push along x (its line meets the floor inside the support): friction decides
+    low = np.array([0.25, -0.1, 0.075])
+    shove = np.array([500.0, 0.0, 350.0])  # |f_x| > mu f_z with mu = 1
+    assert not wrench_supported(points, up, *_wrench_at(low, shove))
+    assert wrench_supported(points, up, *_wrench_at(low, shove), friction=1.5)
 
 
 # -- known dynamics on the real G1 ---------------------------------------------------------

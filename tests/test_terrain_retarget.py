@@ -137,6 +137,10 @@ def test_onto_stairs_end_to_end(stairs_out):
     assert h.max() == pytest.approx(top, abs=1e-9)
     np.testing.assert_allclose(h / 0.12, np.round(h / 0.12), atol=1e-6)
     assert found["report"].foot_edge_share <= 0.02
+    # Frames with the feet on two treads are checked by the contact-force LP, not a
+    # single-plane ZMP (retarget.physics.wrench_supported).
+    assert 0.0 < quality["support_multiplane_share"] < 1.0
+    assert 0.0 <= quality["zmp_outside_support_share"] <= 1.0
     # The box is set down on the platform, on it.
     assert found["object_low_end"] == pytest.approx(top, abs=0.01)
     # The terrain file is vouched for by the manifest: a changed one is not skipped.

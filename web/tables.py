@@ -53,6 +53,7 @@ QUALITY_NAMES = {
     "torque_over_limit_share": "frames with a torque over its limit",
     "zmp_outside_support_share": "ZMP outside the support polygon",
     "zmp_outside_support_max_m": "ZMP's largest distance outside the support",
+    "support_multiplane_share": "frames supported on several planes (force LP)",
     "object_load_kg": "object mass at the hands",
 }
 # The per-joint torque tables are in the JSON; the viewer shows their summaries above.
