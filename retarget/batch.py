@@ -146,10 +146,18 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             hand_dist = result.targets.human_wrist_dist_m
             if hand_dist is None:
                 hand_dist = human_hand_object_distance(clip)
+        terrain_dist = None
+        if job.retarget.terrain is not None and job.retarget.terrain_frame == "human":
+            # the hands against the terrain the clip was recorded on, in its own world
+            from retarget.terrain_human import human_hand_terrain_distance
+            from retarget.terrain_setup import read_terrain
+
+            terrain_dist = human_hand_terrain_distance(clip, read_terrain(job.retarget.terrain))
         report = compute_quality(
             result.scene,
             result.motion,
             human_hand_dist_m=hand_dist,
+            human_hand_terrain_dist_m=terrain_dist,
             keypoint_error_m=result.keypoint_error_m,
             object_mass_kg=job.retarget.object_mass_kg,
             terrain=result.targets.terrain,

@@ -160,6 +160,14 @@ class QualityReport:
     """Share (0..1) of near-surface foot frames in which the terrain under the sole is not
     one plane (an edge under it: more than 1 cm off the plane at its centre), averaged over
     the feet; None without terrain."""
+    terrain_contact_kept: float | None = None
+    """With a terrain in the clip's own world (`--config.terrain-frame human`): among the
+    frames in which a human hand touches the terrain (its nearest hand joint within
+    HUMAN_HAND_CONTACT_M of a piece, as recorded), the share (0..1, both hands pooled) in
+    which that robot hand's collision geoms are within 1 cm of the scaled terrain. NaN: no
+    hand touches it; None: not measured (no terrain, or one in the robot's world)."""
+    terrain_contact_frames: int | None = None
+    """Frames in which a human hand touches the terrain (None: not measured)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The report as JSON-safe Python values (NaN and inf become None)."""
@@ -342,6 +350,7 @@ def compute_quality(
     motion: RobotMotion,
     *,
     human_hand_dist_m: np.ndarray | None = None,
+    human_hand_terrain_dist_m: np.ndarray | None = None,
     human_wrist_dist_m: np.ndarray | None = None,
     keypoint_error_m: np.ndarray | None = None,
     physics: bool = True,
@@ -359,7 +368,9 @@ def compute_quality(
     `object_mass_kg` at the hands while they hold the object off the floor.
     A scene with terrain geoms (`Scene.terrain_geom_ids`) is measured against the floor
     and the terrain; `terrain` (the `hoidata.terrain.Terrain` of those geoms) adds
-    foot_edge_share."""
+    foot_edge_share. human_hand_terrain_dist_m: (T, 2) distances of the human's hands to
+    the terrain in the clip's own world (`retarget.terrain_human.human_hand_terrain_distance`),
+    for terrain_contact_kept."""
     model = scene.model
     t_frames = motion.num_frames
     if motion.qpos.shape[1] != model.nq:
@@ -488,6 +499,13 @@ def compute_quality(
     airborne = _share(~near.any(axis=1))
     if terrain is not None and has_terrain:
         edge_share = _foot_edge_share(scene, terrain, site_pos, site_mat, near)
+    terrain_kept = terrain_frames = None
+    if human_hand_terrain_dist_m is not None and terrain_dist is not None:
+        on_h = np.asarray(human_hand_terrain_dist_m) <= HUMAN_HAND_CONTACT_M  # (T, 2)
+        cols = [np.flatnonzero(np.isin(scene.robot_geom_ids, _hand_geoms(scene, s))) for s in SIDES]
+        on_r = np.stack([terrain_dist[:, c].min(axis=1) for c in cols], axis=1) <= ROBOT_CONTACT_M
+        terrain_frames = int(on_h.any(axis=1).sum())
+        terrain_kept = float(np.mean(on_r[on_h])) if on_h.any() else math.nan
     # Object.
     obj_max = obj_share = None
     contact_kept: float | None = None
@@ -562,6 +580,8 @@ def compute_quality(
         **phys,
         terrain_penetration_max_m=terrain_max,
         foot_edge_share=edge_share,
+        terrain_contact_kept=terrain_kept,
+        terrain_contact_frames=terrain_frames,
     )
 
 

@@ -148,3 +148,15 @@ def flatten_clip(clip: HOIClip, terrain: Terrain, cfg: RetargetConfig) -> HOICli
         moved[:, 2] -= obj_off
         objects = (dataclasses.replace(first, pos_w=moved), *clip.objects[1:])
     return clip.replace(joint_pos_w=pos, objects=objects)
+
+
+def human_hand_terrain_distance(clip: HOIClip, terrain: Terrain) -> np.ndarray:
+    """(T, 2) signed distance (m, < 0 inside) of the human's left and right hand to the
+    terrain in the clip's own world: per hand and frame, the smallest over its joints
+    (`hand_joint_indices`), as `human_hand_object_distance` does for the object."""
+    out = np.empty((clip.num_frames, 2))
+    for k, side in enumerate(SIDES):
+        pts = clip.joint_pos_w[:, hand_joint_indices(clip, side)]  # (T, H, 3)
+        dist, _ = terrain.closest(pts.reshape(-1, 3))
+        out[:, k] = dist.reshape(pts.shape[:2]).min(axis=1)
+    return out

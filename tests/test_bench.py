@@ -66,7 +66,12 @@ def test_baseline_on_30_frames(bench, short_clip):
         value = getattr(report, field.name)
         if field.name == "contact_kept" and value is not None and math.isnan(value):
             continue  # no contact frames in the window
-        if field.name in ("terrain_penetration_max_m", "foot_edge_share"):
+        if field.name in (
+            "terrain_penetration_max_m",
+            "foot_edge_share",
+            "terrain_contact_kept",
+            "terrain_contact_frames",
+        ):
             assert value is None, field.name  # no terrain given
             continue
         assert value is not None, field.name

@@ -86,10 +86,16 @@ def _run(clip, cfg):
     from retarget.quality import compute_quality, human_hand_object_distance
 
     result = retarget_clip(clip, cfg)
+    on_terrain = None
+    if cfg.terrain_frame == "human":
+        from retarget.terrain_human import human_hand_terrain_distance
+
+        on_terrain = human_hand_terrain_distance(clip, load_terrain(cfg.terrain))
     report = compute_quality(
         result.scene,
         result.motion,
         human_hand_dist_m=human_hand_object_distance(clip),
+        human_hand_terrain_dist_m=on_terrain,
         keypoint_error_m=result.keypoint_error_m,
         terrain=result.targets.terrain,
     )
@@ -106,6 +112,7 @@ def test_clip_recorded_on_a_platform_moves_as_on_the_floor(omomo_clip, omomo_ret
     assert terrain.height_at(np.array([[1.0, 0.0]]))[0] == pytest.approx(s * PLATFORM_M)
     found = check_on_terrain(result.motion, terrain, quality)
     assert found["stance_heights"] == pytest.approx(s * PLATFORM_M, abs=1e-9)
+    assert quality["terrain_contact_frames"] == 0  # (no hand on the platform)
     flat, motion = omomo_retarget.motion, result.motion
     # The same targets raised by the scaled platform (the box a few mm more: its recorded
     # corners dip under the floor, and nothing may be inside the terrain) ...
@@ -171,3 +178,65 @@ def test_terrain_frame_is_checked(omomo_clip, tmp_path):
         proc = run_vaic("retarget", clip, "--out", tmp_path, *args)
         assert proc.returncode == 2, proc.stdout + proc.stderr
         assert message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_terrain_contact_kept_measures_the_robot_hand_on_the_terrain(omomo_retarget):
+    """terrain_contact_kept: in the frames the human's left hand is on the terrain, whether
+    the robot's left hand geoms are within 1 cm of it. A post put under the robot's left
+    hand where it moves least (10 frames) is touched; the same post 5 cm lower is not; no
+    human contact, nothing measured."""
+    import mujoco
+
+    from hoidata.scene import build_scene
+    from hoidata.terrain import Terrain, box_piece
+    from retarget.quality import _hand_geoms, compute_quality
+
+    motion = omomo_retarget.motion
+    probe = build_scene(
+        object_vertices=motion.object_mesh_vertices, object_faces=motion.object_mesh_faces
+    )
+    model, data = probe.model, probe.new_data()
+    geoms = _hand_geoms(probe, "left")
+    t_count, win = motion.num_frames, 10
+    xy, height = np.zeros((t_count, 2)), np.zeros(t_count)  # the hand's lowest geom
+    for t in range(t_count):
+        data.qpos[:] = motion.qpos[t]
+        mujoco.mj_kinematics(model, data)
+        above = [
+            mujoco.mj_geomDistance(model, data, int(g), probe.floor_geom_id, 2.0, None)
+            for g in geoms
+        ]
+        height[t] = min(above)
+        xy[t] = data.geom_xpos[geoms[int(np.argmin(above))], :2]
+    # the 10 frames in which that height varies least: a post under the hand there
+    spans = [
+        np.ptp(height[a : a + win]) + np.ptp(xy[a : a + win], axis=0).max()
+        for a in range(t_count - win)
+    ]
+    a = int(np.argmin(spans))
+    frames = slice(a, a + win)
+    centre = xy[frames].mean(axis=0)
+    top = float(height[frames].min() - 0.003)
+    human = np.full((t_count, 2), 1.0)
+    human[frames, 0] = 0.0  # the human's left hand on the post in those frames
+    kept = {}
+    for drop in (0.0, 0.05):
+        h = top - drop
+        post = Terrain((box_piece("post", [*centre, h / 2], [0.05, 0.05, h / 2]),), "test")
+        scene = build_scene(
+            object_vertices=motion.object_mesh_vertices,
+            object_faces=motion.object_mesh_faces,
+            terrain=post,
+        )
+        report = compute_quality(
+            scene, motion, human_hand_terrain_dist_m=human, physics=False, terrain=post
+        )
+        assert report.terrain_contact_frames == win
+        kept[drop] = report.terrain_contact_kept
+    assert kept[0.0] >= 0.9, kept
+    assert kept[0.05] == 0.0, kept
+    report = compute_quality(
+        scene, motion, human_hand_terrain_dist_m=np.ones((motion.num_frames, 2)), physics=False
+    )
+    assert report.terrain_contact_frames == 0 and np.isnan(report.terrain_contact_kept)
+    assert compute_quality(scene, motion, physics=False).terrain_contact_kept is None

@@ -54,6 +54,8 @@ QUALITY_NAMES = {
     "zmp_outside_support_share": "ZMP outside the support polygon",
     "zmp_outside_support_max_m": "ZMP's largest distance outside the support",
     "support_multiplane_share": "frames supported on several planes (force LP)",
+    "terrain_contact_kept": "hand contact kept on the terrain",
+    "terrain_contact_frames": "frames with a hand on the terrain",
     "object_load_kg": "object mass at the hands",
 }
 # The per-joint torque tables are in the JSON; the viewer shows their summaries above.
