@@ -40,9 +40,10 @@ MOMENT_SCALE_M = 0.1
 ZMP_TOLERANCE_M = 0.01
 #: A joint is over its limit in a frame when |tau| exceeds the limit by this fraction.
 TORQUE_TOLERANCE = 1e-6
-#: Support points whose heights differ by more than this lie on several planes (a foot on a
-#: step, the other below it): the frame's support is checked by `wrench_supported` (a
-#: contact-force LP) instead of the single-plane ZMP, metres.
+#: Support points over terrain surfaces whose heights differ by more than this lie on
+#: several planes (a foot on a step, the other below it; a sole on a slope): the frame's
+#: support is checked by `wrench_supported` (a contact-force LP) instead of the
+#: single-plane ZMP, metres.
 MULTIPLANE_M = 0.01
 #: Friction coefficient of that check's contact pyramids (MuJoCo's default sliding
 #: friction; the simulator's floor draws its own, docs/randomization.md).
