@@ -42,7 +42,7 @@ from hoidata.clip import HOIClip
 from hoidata.rotations import quat_to_mat
 from hoidata.terrain import Terrain
 from retarget.config import RetargetConfig
-from retarget.hands import hand_joint_indices
+from retarget.hands import hand_joint_indices, human_hand_object_distance
 from retarget.targets import SIDES, _drop_short, _frames_at, _segments
 from retarget.terrain import BODY_SIGMA_S, OBJECT_RAMP_S, _piecewise
 
@@ -130,8 +130,6 @@ def flatten_clip(clip: HOIClip, terrain: Terrain, cfg: RetargetConfig) -> HOICli
             off[:, clip.joint_index(clip.roles[f"{side}_{role}"])] = support[:, k]
         off[:, clip.joint_index(clip.roles[f"{side}_knee"])] = 0.5 * (body + support[:, k])
     if obj_off is not None and clip.object.has_mesh:
-        from retarget.hands import human_hand_object_distance
-
         near = human_hand_object_distance(clip) < HAND_NEAR_M  # (T, 2), recorded
         for k, side in enumerate(SIDES):
             beta = _ramp(near[:, k], 0.25 * fps)
