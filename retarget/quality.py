@@ -417,12 +417,10 @@ def compute_quality(
         np.flatnonzero(np.isin(scene.robot_geom_ids, _body_geoms(scene, b))) for b in FOOT_BODIES
     ]
     foot_sites = [_site_id(scene, s) for s in FOOT_SITES]
-    want_contact = with_object and human_on is not None
-    hand_cols = (
-        [np.flatnonzero(np.isin(scene.robot_geom_ids, _hand_geoms(scene, s))) for s in SIDES]
-        if want_contact
-        else []
-    )
+    # each hand's columns among the robot geoms (contact kept on the object and the terrain)
+    hand_cols = [
+        np.flatnonzero(np.isin(scene.robot_geom_ids, _hand_geoms(scene, s))) for s in SIDES
+    ]
 
     floor = int(scene.floor_geom_id)
     obj_geom = int(scene.object_geom_id) if with_object else -1
@@ -502,8 +500,8 @@ def compute_quality(
     terrain_kept = terrain_frames = None
     if human_hand_terrain_dist_m is not None and terrain_dist is not None:
         on_h = np.asarray(human_hand_terrain_dist_m) <= HUMAN_HAND_CONTACT_M  # (T, 2)
-        cols = [np.flatnonzero(np.isin(scene.robot_geom_ids, _hand_geoms(scene, s))) for s in SIDES]
-        on_r = np.stack([terrain_dist[:, c].min(axis=1) for c in cols], axis=1) <= ROBOT_CONTACT_M
+        on_r = np.stack([terrain_dist[:, c].min(axis=1) for c in hand_cols], axis=1)
+        on_r = on_r <= ROBOT_CONTACT_M
         terrain_frames = int(on_h.any(axis=1).sum())
         terrain_kept = float(np.mean(on_r[on_h])) if on_h.any() else math.nan
     # Object.

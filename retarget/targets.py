@@ -117,6 +117,17 @@ def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
 
 
+def _frames_to(mask: np.ndarray) -> np.ndarray:
+    """(T,) how many frames each frame is from the nearest True frame of `mask` (which has
+    at least one)."""
+    frames = np.arange(len(mask))
+    idx = np.flatnonzero(mask)
+    pos = np.searchsorted(idx, frames)
+    before = np.abs(frames - idx[np.clip(pos - 1, 0, len(idx) - 1)])
+    after = np.abs(idx[np.clip(pos, 0, len(idx) - 1)] - frames)
+    return np.minimum(before, after)
+
+
 def _frames_at(fps: float, frames_at_30: int) -> int:
     """A span given in frames at 30 fps, in frames at `fps` (the same duration)."""
     return max(int(round(frames_at_30 * fps / 30.0)), 1 if frames_at_30 > 0 else 0)
@@ -209,12 +220,7 @@ def _swing_floor(stance: np.ndarray, clearance_m: float, rise_frames: int) -> np
     t_count = len(stance)
     if not stance.any() or clearance_m <= 0:
         return np.zeros(t_count)
-    frames = np.arange(t_count)
-    idx = frames[stance]
-    pos = np.searchsorted(idx, frames)
-    before = np.abs(frames - idx[np.clip(pos - 1, 0, len(idx) - 1)])
-    after = np.abs(idx[np.clip(pos, 0, len(idx) - 1)] - frames)
-    gap = np.minimum(before, after)  # frames to the nearest stance frame
+    gap = _frames_to(stance)  # frames to the nearest stance frame
     return clearance_m * np.clip(gap / max(rise_frames, 1), 0.0, 1.0)
 
 

@@ -40,7 +40,7 @@ from hoidata.clip import HOIClip
 from hoidata.errors import ConfigError
 from hoidata.rotations import frame_from_axes, mat_to_quat, quat_from_yaw, quat_mul, quat_to_mat
 from hoidata.terrain import Terrain, generated_terrain
-from retarget.targets import SIDES, Targets, _segments
+from retarget.targets import SIDES, Targets, _frames_to, _segments
 from retarget.terrain_config import OntoConfig
 
 SWING_RISE = 0.35
@@ -401,11 +401,7 @@ def _object_offset(
         z_low = float(v[:, 2].min())
         offs.append(float(terrain.height_at(grid).max()) - (z_low if z_low < 0.02 else 0.0))
     rest = _piecewise(rest_segs, offs, t_count)
-    frames = np.arange(t_count)
-    rest_frames = frames[~handled]
-    gap = np.abs(frames[:, None] - rest_frames[None, :]).min(axis=1)
-    w = np.clip(gap / max(OBJECT_RAMP_S * fps, 1.0), 0.0, 1.0)
-    w = w * w * (3 - 2 * w)
+    w = _smoothstep(_frames_to(~handled) / max(OBJECT_RAMP_S * fps, 1.0))
     off = w * body + (1 - w) * rest
     # Never inside the terrain: lift by the deepest vertex under the surface, smoothly.
     for _ in range(3):

@@ -43,8 +43,8 @@ from hoidata.rotations import quat_to_mat
 from hoidata.terrain import Terrain
 from retarget.config import RetargetConfig
 from retarget.hands import hand_joint_indices, human_hand_object_distance
-from retarget.targets import SIDES, _drop_short, _frames_at, _segments
-from retarget.terrain import BODY_SIGMA_S, OBJECT_RAMP_S, _piecewise
+from retarget.targets import SIDES, _drop_short, _frames_at, _frames_to, _segments
+from retarget.terrain import BODY_SIGMA_S, OBJECT_RAMP_S, _piecewise, _smoothstep
 
 #: An object rests where its centre is slower than this (m/s) ...
 REST_SPEED_MPS = 0.05
@@ -80,15 +80,9 @@ def support_heights(clip: HOIClip, terrain: Terrain, cfg: RetargetConfig) -> np.
 
 def _ramp(active: np.ndarray, frames: float) -> np.ndarray:
     """(T,) 1 inside `active` frames, falling smoothly to 0 over `frames` outside."""
-    t_count = len(active)
     if not active.any():
-        return np.zeros(t_count)
-    idx = np.flatnonzero(active)
-    t = np.arange(t_count)
-    pos = np.clip(np.searchsorted(idx, t), 0, len(idx) - 1)
-    gap = np.minimum(np.abs(t - idx[pos]), np.abs(t - idx[np.clip(pos - 1, 0, len(idx) - 1)]))
-    w = np.clip(1.0 - gap / max(frames, 1.0), 0.0, 1.0)
-    return w * w * (3 - 2 * w)
+        return np.zeros(len(active))
+    return 1.0 - _smoothstep(_frames_to(active) / max(frames, 1.0))
 
 
 def _object_offset(clip: HOIClip, terrain: Terrain, body: np.ndarray) -> np.ndarray | None:
