@@ -517,7 +517,10 @@ class CpuBackend(BackendBase):
         """The state buffer as one fresh `dtype` (N, width) tensor and its layout
         (`sim.backend.Backend.packed_state`): one copy; the joint states and the bodies'
         linear velocities are computed from it in `unpack` (`_BufferLayout`)."""
-        return torch.from_numpy(self._fill()).to(dtype, copy=True), self._layout
+        buf = self._fill()
+        if dtype == torch.float32:  # (numpy's cast is one pass and a fresh array)
+            return torch.from_numpy(buf.astype(np.float32)), self._layout
+        return torch.from_numpy(buf).to(dtype, copy=True), self._layout
 
 
 @dataclasses.dataclass(frozen=True)

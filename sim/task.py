@@ -48,6 +48,7 @@ from sim import terminations as term
 from sim.aot import AotFunction, used_inputs
 from sim.backend import Backend
 from sim.depth import DepthCameraConfig
+from sim.draws import DrawBlock
 from sim.frames import RootFrame, rot6d_of, tilt_from_gravity
 from sim.randomization import (
     GRAVITY_M_S2,
@@ -98,7 +99,12 @@ class _StepOut(NamedTuple):
     motion: Tensor
     """(N,) each env's motion (a new one for the done envs)."""
     frame: Tensor
-    """(N,) each env's frame (the new start for the done envs)."""
+    """(N,) each env's frame, advanced by the step (the new start for the done envs)."""
+    episode_length: Tensor
+    """(N,) policy steps of each env's episode, advanced by the step (0 for the done envs)."""
+    num_done: Tensor
+    """() int64: how many envs are done (`done.sum()`: one read, no index search, tells the
+    step whether any env starts over)."""
     qpos: Tensor | None
     """(N, nq) float64 the reference state at `motion` / `frame` (compiled; eager None:
     the step computes the done envs' only)."""
@@ -599,6 +605,10 @@ class TrackingEnv:
             self._noise_cols[key] = slice(start, start + w)
             start += w
         self._noise_width = start
+        # the step's draws, in blocks (`sim.draws`): new episode starts (N, 2) uniform, the
+        # observation noise (N, noise width) standard normal
+        self._start_draws = DrawBlock("uniform", (n, 2), self._gen, dev)
+        self._noise_draws = DrawBlock("normal", (n, self._noise_width), self._gen, dev)
         # the step's tensor work; `TaskConfig.compile` replaces it and the observation's
         # (`_observe_core`) by graphs compiled ahead of time once the first reset made
         # every input
@@ -695,6 +705,10 @@ class TrackingEnv:
         # no time passed: only the reset envs' histories restart, the others keep theirs
         mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         mask[ids] = True
+        # no action applied, no push yet in the new episodes (new tensors: `_applied` may be
+        # the caller's actions)
+        self._applied = self._applied.masked_fill(mask[:, None], 0.0)
+        self._push_dv = self._push_dv.masked_fill(mask[:, None], 0.0)
         self.obs = self._observe(self._packed, reset_mask=mask, advance=False)
         return self.obs
 
@@ -722,6 +736,8 @@ class TrackingEnv:
             )
         if self.device.type == "cpu" and not np.isfinite(actions.detach().numpy()).all():
             raise ConfigError("actions must be finite")  # (on a GPU: the backend's check)
+        # (the caller's tensor is never written: the observation zeroes the reset envs'
+        # applied actions in its own copy)
         applied = actions if self._delay is None else self._delay.delay(actions)
         self._applied = applied
         if self._push.enabled:
@@ -730,11 +746,11 @@ class TrackingEnv:
             self._push_dv = dv
             self.backend.apply_push(None, self._to_backend(dv))
         self.backend.step(self._to_backend(applied * self.action_scale))
-        self.frame += 1
-        self.episode_length_buf += 1
         packed, _ = self.backend.packed_state()
         self._packed = self._step_packed = packed
-        u = torch.rand((self.num_envs, 2), generator=self._gen).to(self.device)
+        u = self._start_draws.next()
+        # (the graph advances the frames and the episode lengths, and starts the done
+        # envs over)
         o = self._step_core(
             packed,
             self.frame,
@@ -751,6 +767,7 @@ class TrackingEnv:
             o.last_actions,
             o.episode_sum,
         )
+        self.motion, self.frame, self.episode_length_buf = o.motion, o.frame, o.episode_length
         done = o.done
         self._last_terminations = {"fell": o.fell, "object_lost": o.object_lost}
         log = dict(zip(self._log_keys, o.logged.unbind(0), strict=True))
@@ -761,15 +778,13 @@ class TrackingEnv:
             "terminations": self._last_terminations,
             "reward_terms": dict(zip(self._reward_names, o.weighted.unbind(0), strict=True)),
         }
-        done_ids = torch.nonzero(done).reshape(-1)
-        if done_ids.numel():
+        if int(o.num_done):
+            done_ids = torch.nonzero(done).reshape(-1)
             ep = dict(zip(self._episode_keys, o.finished.unbind(0), strict=True))
             extras["episode"] = ep | log
             extras["episode_length"] = ep["/episode_length"]
-            # the step's graph drew the new episodes' starts and zeroed their sums, air
-            # time and last actions: what is left is the simulator's side
-            self.motion, self.frame = o.motion, o.frame
-            self.episode_length_buf[done_ids] = 0
+            # the step's graph drew the new episodes' starts and zeroed their sums, lengths,
+            # air time and last actions: what is left is the simulator's side
             if o.qpos is None:
                 ref = self._ref(o.frame[done_ids], o.motion[done_ids], fields=self._RESET_FIELDS)
                 qpos, qvel = self.reference_state(ref)
@@ -1009,8 +1024,7 @@ class TrackingEnv:
 
     def _reset_envs(self, ids: Tensor) -> None:
         """Start new episodes in envs `ids` (the step does the same in its graph)."""
-        u = torch.rand((self.num_envs, 2), generator=self._gen).to(self.device)
-        motion, frame = self._draw_starts(u)
+        motion, frame = self._draw_starts(self._start_draws.next())
         motion, frame = motion[ids], frame[ids]
         self.motion[ids] = motion
         self.frame[ids] = frame
@@ -1037,11 +1051,10 @@ class TrackingEnv:
         self.backend.reset(
             self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel)
         )
-        self._applied[ids] = 0.0
+        # (the observation zeroes the applied actions and the push of the envs it restarts)
         if self._delay is not None:
             self._delay.reset(ids, delays=self._delays[ids])
         self._push.reset(ids)
-        self._push_dv[ids] = 0.0
         if self._depth_cam is not None:
             self._depth_cam.reset(ids)
 
@@ -1102,8 +1115,11 @@ class TrackingEnv:
         on the packed state `packed` at `frame` (N,) of `motion` (N,): the policy's
         `actions` (N, A), the feet's air time (N, 2), the last actions (N, H, A), the
         episodes' weighted reward sums (T, N) and lengths (N,), uniform draws `u` (N, 2)
-        for new episode starts. The done envs start over in the graph (their sums, air
-        time, last actions, a new start and its reference state): `_StepOut`."""
+        for new episode starts. `frame` and `episode_length` are those before the step: the
+        step advances both by one. The done envs start over in the graph (their sums,
+        lengths, air time, last actions, a new start and its reference state): `_StepOut`."""
+        frame = frame + 1
+        episode_length = episode_length + 1
         s = self._state_layout.unpack(packed)
         f = self._frames(s)
         ref = self._ref(frame, motion)
@@ -1128,6 +1144,7 @@ class TrackingEnv:
         new_motion, new_frame = self._draw_starts(u)
         motion = torch.where(done, new_motion, motion)
         frame = torch.where(done, new_frame, frame)
+        episode_length = torch.where(done, torch.zeros_like(episode_length), episode_length)
         qpos = qvel = None
         if self.cfg.compile:
             # all envs' (a fixed size, in the graph); eager, the step takes the done envs'
@@ -1147,6 +1164,8 @@ class TrackingEnv:
             object_lost=lost,
             motion=motion,
             frame=frame,
+            episode_length=episode_length,
+            num_done=done.sum(),
             qpos=qpos,
             qvel=qvel,
         )
@@ -1255,7 +1274,7 @@ class TrackingEnv:
         shift by one); the histories of the envs in `reset_mask` (N,) bool restart from `s`
         either way."""
         n, dev = self.num_envs, self.device
-        eps = torch.randn((n, self._noise_width), generator=self._gen).to(dev)
+        eps = self._noise_draws.next()
         args = (packed, self.frame, self.motion, self._hist, self._student_hist, reset_mask)
         rest = (eps, self.last_actions, self._applied, self._push_dv)
         if advance and self.graphs:
@@ -1306,6 +1325,9 @@ class TrackingEnv:
             hist = torch.cat([proprio[:, None], hist[:, :-1]], 1)
             student_hist = torch.cat([noisy_proprio[:, None], student_hist[:, :-1]], 1)
         restart = reset_mask[:, None, None]
+        # no action applied and no push yet in a new episode
+        applied = torch.where(reset_mask[:, None], torch.zeros_like(applied), applied)
+        push_dv = torch.where(reset_mask[:, None], torch.zeros_like(push_dv), push_dv)
         hist = torch.where(restart, proprio[:, None].expand_as(hist), hist)
         student_hist = torch.where(restart, noisy_proprio[:, None].expand_as(hist), student_hist)
         ref = self._ref(frame, motion)

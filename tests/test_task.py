@@ -292,6 +292,24 @@ def test_fall_terminates_and_clip_end_times_out(task_cfg, reference):
         e.close()
 
 
+def test_a_reset_in_the_step_leaves_the_callers_actions_alone(task_cfg, reference):
+    # rsl_rl stores the actions it passed to step() after the step: a reset env's row must
+    # keep what the policy chose, while its first observation shows no applied action
+    e = TrackingEnv(task_cfg, 2, seed=0, references=[reference])
+    try:
+        qpos = e.backend.qpos
+        qpos[0, 2] -= 0.4  # env 0 falls in the next step
+        e.backend.reset([0], qpos=qpos[:1])
+        actions = torch.full((2, 23), 0.25)
+        obs, _, done, _ = e.step(actions)
+        assert done.tolist() == [True, False]
+        assert (actions == 0.25).all()
+        applied = obs["teacher"][:, e.observation_layout["teacher"]["applied_actions"]]
+        assert (applied[0] == 0).all() and torch.allclose(applied[1], actions[1])
+    finally:
+        e.close()
+
+
 def test_same_seed_same_rollout(task_cfg, reference):
     cfg = dataclasses.replace(task_cfg, randomization=RandomizationConfig())
     outs = []
