@@ -146,13 +146,9 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             hand_dist = result.targets.human_wrist_dist_m
             if hand_dist is None:
                 hand_dist = human_hand_object_distance(clip)
-        terrain_dist = None
-        if job.retarget.terrain is not None and job.retarget.terrain_frame == "human":
-            # the hands against the terrain the clip was recorded on, in its own world
-            from retarget.terrain_human import human_hand_terrain_distance
-            from retarget.terrain_setup import read_terrain
-
-            terrain_dist = human_hand_terrain_distance(clip, read_terrain(job.retarget.terrain))
+        # the hands against the terrain the clip was recorded on, in its own world (the
+        # targets measured it: `terrain_frame = "human"`)
+        terrain_dist = result.targets.human_hand_terrain_dist_m
         report = compute_quality(
             result.scene,
             result.motion,

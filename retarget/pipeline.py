@@ -77,8 +77,18 @@ def solve_batch(
         body, local = points[spec.target]
         if spec.target in targets.positions and spec.position_cost > 0:
             weight = spec.position_cost * targets.position_weights[spec.target]
-            if spec.target.endswith("_hand_b") and targets.object_pos_w is not None:
-                beta = targets.hand_contact_weight[:, 0 if spec.target.startswith("left") else 1]
+            on_terrain = targets.hand_terrain_weight
+            if spec.target.endswith("_hand_b") and (
+                targets.object_pos_w is not None or on_terrain is not None
+            ):
+                # in contact (the object's or the terrain's surface target) the hand's end
+                # weighs hands_contact, free hands_free
+                k = 0 if spec.target.startswith("left") else 1
+                beta = np.zeros(len(weight))
+                if targets.object_pos_w is not None:
+                    beta = targets.hand_contact_weight[:, k]
+                if on_terrain is not None:
+                    beta = beta + on_terrain[:, k]  # (zero where the object's is one)
                 weight = (
                     beta * w.hands_contact + (1 - beta) * w.hands_free
                 ) * targets.position_weights[spec.target]
@@ -191,12 +201,16 @@ def prepare(
     tick = time.perf_counter()
     if cfg.terrain is None and cfg.terrain_frame == "human":
         raise ConfigError("terrain_frame 'human' needs a terrain file (RetargetConfig.terrain)")
+    hand_terrain = None
     if cfg.terrain is not None and cfg.terrain_frame == "human":
-        # recorded on the terrain: brought to flat ground first, in the human's world
-        from retarget.terrain_human import flatten_clip
+        # recorded on the terrain: brought to flat ground first, in the human's world (the
+        # hands' distances to the terrain measured before, for their terrain targets)
+        from retarget.terrain_human import flatten_clip, human_hand_terrain_distance
         from retarget.terrain_setup import read_terrain
 
-        clip = flatten_clip(clip, read_terrain(cfg.terrain), cfg)
+        recorded_terrain = read_terrain(cfg.terrain)
+        hand_terrain = human_hand_terrain_distance(clip, recorded_terrain)
+        clip = flatten_clip(clip, recorded_terrain, cfg)
     targets = build_targets(
         clip,
         cfg,
@@ -207,7 +221,9 @@ def prepare(
     if cfg.terrain is not None or cfg.onto.kind is not None:
         from retarget.terrain_setup import terrain_targets
 
-        scene, targets = terrain_targets(scene, targets, cfg, clip, obj, robot, frame_map)
+        scene, targets = terrain_targets(
+            scene, targets, cfg, clip, obj, robot, frame_map, hand_terrain_dist_m=hand_terrain
+        )
     timings["targets_s"] = time.perf_counter() - tick
     return scene, targets, timings
 
@@ -318,19 +334,15 @@ def retarget_clip(
             # --onto: the clip was turned by -yaw about origin_xy (its first pelvis).
             "travel_frame": travel,
         }
+    extras = {
+        "human_stance": targets.stance,
+        "object_handled": targets.handled,
+        "hand_contact_weight": targets.hand_contact_weight,
+    }
+    if targets.hand_terrain_weight is not None:
+        extras["hand_terrain_weight"] = targets.hand_terrain_weight
     motion = build_motion(
-        clip,
-        scene,
-        targets,
-        qpos,
-        body_pos,
-        body_quat,
-        settings=settings,
-        extras={
-            "human_stance": targets.stance,
-            "object_handled": targets.handled,
-            "hand_contact_weight": targets.hand_contact_weight,
-        },
+        clip, scene, targets, qpos, body_pos, body_quat, settings=settings, extras=extras
     )
     timings["post_s"] = time.perf_counter() - tick
     return RetargetResult(motion, scene, targets, errors, names, timings)

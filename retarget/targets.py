@@ -71,6 +71,12 @@ class Targets:
     terrain: object | None = None
     """The `hoidata.terrain.Terrain` the targets stand on (`retarget.terrain`); None: the
     floor z = 0 only."""
+    human_hand_terrain_dist_m: np.ndarray | None = None
+    """(T, 2) the human's hands' distances to the terrain in the clip's own world (a clip
+    recorded on terrain, `terrain_frame = "human"`; else None)."""
+    hand_terrain_weight: np.ndarray | None = None
+    """(T, 2) blend of each hand towards the terrain's surface
+    (`retarget.terrain_human.hands_on_terrain`; None without a recorded terrain)."""
 
 
 def object_scale_base(obj) -> np.ndarray:

@@ -27,6 +27,9 @@ point, so the scaled body stands on the scaled terrain):
    wrist, hand and finger joints; the elbow half way), so the hands' distances to the
    object, what the contact detection reads, are the recorded ones.
 
+4. Hands on the terrain: after the lift, where the recorded hand touches the terrain,
+   the robot's hand target is laid on the scaled terrain (`hands_on_terrain`).
+
 The motion file keeps the recorded human joints (`human_joint_pos_w`); the terrain written
 beside it is the scaled one the robot stands on.
 """
@@ -42,8 +45,8 @@ from hoidata.clip import HOIClip
 from hoidata.rotations import quat_to_mat
 from hoidata.terrain import Terrain
 from retarget.config import RetargetConfig
-from retarget.hands import hand_joint_indices, human_hand_object_distance
-from retarget.targets import SIDES, _drop_short, _frames_at, _frames_to, _segments
+from retarget.hands import HUMAN_HAND_CONTACT_M, hand_joint_indices, human_hand_object_distance
+from retarget.targets import SIDES, Targets, _drop_short, _frames_at, _frames_to, _segments
 from retarget.terrain import BODY_SIGMA_S, OBJECT_RAMP_S, _piecewise, _smoothstep
 
 #: An object rests where its centre is slower than this (m/s) ...
@@ -152,3 +155,55 @@ def human_hand_terrain_distance(clip: HOIClip, terrain: Terrain) -> np.ndarray:
         dist, _ = terrain.closest(pts.reshape(-1, 3))
         out[:, k] = dist.reshape(pts.shape[:2]).min(axis=1)
     return out
+
+
+#: A human hand this close to the terrain (its nearest joint, m; inside counts) is on it:
+#: the robot's hand is laid on the scaled terrain's surface (the report's contact
+#: threshold, `retarget.hands.HUMAN_HAND_CONTACT_M`) ...
+TERRAIN_HAND_NEAR_M = HUMAN_HAND_CONTACT_M
+#: ... and beyond this it follows the scaled human hand alone (smoothstep between). Tighter
+#: than the object's band (`RetargetConfig.contact_far_m`, 10 cm): a hand passing a few
+#: centimetres over a step is not reaching for it.
+TERRAIN_HAND_FAR_M = 0.05
+
+
+def hands_on_terrain(
+    targets: Targets,
+    terrain: Terrain,
+    human_dist_m: np.ndarray,
+    cfg: RetargetConfig,
+    fps: float,
+    hand_radius_m: float,
+) -> Targets:
+    """The hands' targets laid on the terrain where the human's hands touch it.
+
+    `terrain` is the robot's (scaled) terrain, `human_dist_m` (T, 2) the human's hands'
+    distances to the terrain in the clip's own world (`human_hand_terrain_distance`). Per
+    hand, a blend b in [0, 1] (1 within `TERRAIN_HAND_NEAR_M`, 0 beyond
+    `TERRAIN_HAND_FAR_M`, leading and lagging by `cfg.contact_lead_frames` as the object's
+    does; a hand on the object is the object's first) moves the hand's capsule end target
+    ('<side>_hand_b') onto the terrain's nearest surface, one capsule radius plus
+    `cfg.hand_surface_margin_m` off it along the surface normal. The blends are kept in
+    `Targets.hand_terrain_weight`, and the solver weighs the target as the object's
+    contact (`BatchWeights.hands_contact` at b = 1)."""
+    from scipy.ndimage import maximum_filter1d
+
+    d = np.asarray(human_dist_m, dtype=np.float64)
+    u = np.clip((TERRAIN_HAND_FAR_M - d) / (TERRAIN_HAND_FAR_M - TERRAIN_HAND_NEAR_M), 0.0, 1.0)
+    beta = _smoothstep(u)
+    n_lead = _frames_at(fps, cfg.contact_lead_frames)
+    if n_lead > 0:
+        beta = maximum_filter1d(beta, size=2 * n_lead + 1, axis=0, mode="nearest")
+    beta = beta * (1.0 - targets.hand_contact_weight)
+    pos = dict(targets.positions)
+    off = hand_radius_m + cfg.hand_surface_margin_m
+    for k, side in enumerate(SIDES):
+        name = f"{side}_hand_b"
+        if not beta[:, k].any():
+            continue
+        p = pos[name]
+        dist, normal = terrain.closest(p)
+        dist = np.where(np.isfinite(dist), dist, off)  # (no piece at all: stays)
+        on = p + (off - dist)[:, None] * normal
+        pos[name] = p + beta[:, k, None] * (on - p)
+    return dataclasses.replace(targets, positions=pos, hand_terrain_weight=beta)

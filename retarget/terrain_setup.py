@@ -37,7 +37,12 @@ def terrain_targets(
     obj,
     robot,
     frame_map: RobotFrameMap,
+    hand_terrain_dist_m: np.ndarray | None = None,
 ) -> tuple[Scene, Targets]:
+    """The IK scene with the terrain's geoms and the targets lifted onto it.
+    `hand_terrain_dist_m` (T, 2): the human's hands' distances to a terrain recorded in the
+    clip's own world; where a hand touches it the robot's is laid on the scaled terrain
+    (`retarget.terrain_human.hands_on_terrain`)."""
     from retarget.cache import convex_shape
     from retarget.pipeline import ik_scene
 
@@ -61,5 +66,13 @@ def terrain_targets(
     if with_object and targets.object_pos_w is not None:
         verts = np.unique(convex_shape(obj.mesh_vertices).triangles.reshape(-1, 3), axis=0)
     lifted = lift_targets(targets, terrain, clip.fps, fp, verts, onto)
-    scene_t, _ = ik_scene(robot, frame_map, obj.mesh_vertices if with_object else None, terrain)
-    return scene_t, dataclasses.replace(lifted, terrain=terrain)
+    scene_t, hand_radius = ik_scene(
+        robot, frame_map, obj.mesh_vertices if with_object else None, terrain
+    )
+    lifted = dataclasses.replace(lifted, terrain=terrain)
+    if hand_terrain_dist_m is not None:
+        from retarget.terrain_human import hands_on_terrain
+
+        lifted = hands_on_terrain(lifted, terrain, hand_terrain_dist_m, cfg, clip.fps, hand_radius)
+        lifted = dataclasses.replace(lifted, human_hand_terrain_dist_m=hand_terrain_dist_m)
+    return scene_t, lifted

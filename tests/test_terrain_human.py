@@ -240,3 +240,123 @@ def test_terrain_contact_kept_measures_the_robot_hand_on_the_terrain(omomo_retar
     )
     assert report.terrain_contact_frames == 0 and np.isnan(report.terrain_contact_kept)
     assert compute_quality(scene, motion, physics=False).terrain_contact_kept is None
+
+
+def _box_as_terrain(clip, frame: int, path: Path) -> Path:
+    """The clip's box, where it rests at `frame`, as a static terrain piece (its hull, in
+    the human's world, its lowest corner on the floor)."""
+    from hoidata.rotations import quat_apply
+    from retarget.cache import convex_shape
+
+    obj = clip.object
+    v = np.unique(convex_shape(obj.mesh_vertices).triangles.reshape(-1, 3), axis=0)
+    v_w = quat_apply(obj.quat_wxyz[frame][None], v) + obj.pos_w[frame]
+    v_w[:, 2] -= v_w[:, 2].min()
+    verts = " ".join(f"{c:.9g}" for p in v_w for c in p)
+    path.write_text(
+        f'<mujoco><asset><mesh name="box" vertex="{verts}"/></asset>'
+        '<worldbody><geom name="box" type="mesh" mesh="box"/></worldbody></mujoco>'
+    )
+    return path
+
+
+#: The shared clip's frames in which the box rests on the floor while the hands reach it
+#: (it starts moving at frame 24) and after it is set down (from frame 164).
+REACH, RELEASE = slice(0, 26), slice(160, None)
+
+
+def _hands_on_box_terrain(clip, frames: slice, rest_frame: int, tmp_path: Path):
+    """The clip's frames `frames` without its object, and the box resting there as terrain
+    in the clip's own world: real hands reaching for (or leaving) a real surface."""
+    from retarget.terrain_human import human_hand_terrain_distance
+
+    terrain = _box_as_terrain(clip, rest_frame, tmp_path / f"box_{rest_frame}.xml")
+    free = clip.replace(joint_pos_w=clip.joint_pos_w[frames], objects=())
+    touching = human_hand_terrain_distance(free, load_terrain(terrain)) <= 0.02
+    return free, terrain, touching
+
+
+def _report_of(result, human_terrain_dist):
+    from retarget.quality import compute_quality
+
+    return compute_quality(
+        result.scene,
+        result.motion,
+        human_hand_terrain_dist_m=human_terrain_dist,
+        keypoint_error_m=result.keypoint_error_m,
+        terrain=result.targets.terrain,
+        physics=False,
+    )
+
+
+def test_recorded_hands_on_the_terrain_stay_on_it(omomo_clip, tmp_path):
+    """Where the recorded hand touches the terrain the robot's hand is laid on the scaled
+    terrain (`retarget.terrain_human.hands_on_terrain`). Real contact: the shared clip's
+    box, while it rests on the floor, made a static terrain; the person's hands reach for
+    it (the first 26 frames) and leave it (the last 36). On the clip, its mirror image and
+    a 15 % taller subject, the robot's hands touch the terrain in every frame the human's
+    do, with nothing inside it. Without the hand targets (the same scaled terrain given in
+    the robot's frame) the taller subject's robot misses it in some of those frames."""
+    from retarget.pipeline import retarget_clip
+    from retarget.terrain_human import human_hand_terrain_distance
+    from retarget.variants import mirrored, rescaled_subject
+
+    last = omomo_clip.num_frames - 1
+    for name, clip in (
+        ("clip", omomo_clip),
+        ("mirror", mirrored(omomo_clip)),
+        ("taller", rescaled_subject(omomo_clip, 1.15)),
+    ):
+        for frames, rest in ((REACH, 0), (RELEASE, last)):
+            free, path, touching = _hands_on_box_terrain(clip, frames, rest, tmp_path)
+            assert touching.any(axis=1).sum() >= 8, name  # the person touches the box
+            result = retarget_clip(free, RetargetConfig(terrain=str(path), terrain_frame="human"))
+            dist = result.targets.human_hand_terrain_dist_m
+            np.testing.assert_allclose(dist, human_hand_terrain_distance(free, load_terrain(path)))
+            w = result.targets.hand_terrain_weight
+            assert (w[touching] == 1.0).all(), name
+            assert np.array_equal(result.motion.extras["hand_terrain_weight"], w)
+            report = _report_of(result, dist)
+            assert report.terrain_contact_frames == touching.any(axis=1).sum()
+            assert report.terrain_contact_kept == 1.0, (name, rest, report.terrain_contact_kept)
+            assert report.terrain_penetration_max_m < 0.002, (
+                name,
+                report.terrain_penetration_max_m,
+            )
+            if name == "taller" and rest == 0:
+                robot_frame = tmp_path / "box_robot.xml"
+                robot_frame.write_text(result.targets.terrain.to_mjcf())
+                plain = retarget_clip(free, RetargetConfig(terrain=str(robot_frame)))
+                assert plain.targets.hand_terrain_weight is None
+                assert _report_of(plain, dist).terrain_contact_kept < 0.9
+
+
+def test_hands_on_the_terrain_through_the_cli(omomo_clip, tmp_path):
+    """`vaic retarget` on a clip file recorded at a terrain: the report counts the frames
+    the human's hands touch the terrain, and the robot's touch it in each."""
+    import json
+
+    from tests.cli_run import run_vaic
+
+    free, terrain, touching = _hands_on_box_terrain(omomo_clip, REACH, 0, tmp_path)
+    take = tmp_path / "reach.npz"
+    np.savez(take, joint_pos=free.joint_pos_w)
+    spec = {
+        "joint_names": list(free.joint_names),
+        "fps": free.fps,
+        "up_axis": "z",
+        "units": "m",
+        "roles": dict(free.roles),
+        "subject_height_m": float(free.subject_height_m),
+    }
+    (tmp_path / "reach.skeleton.json").write_text(json.dumps(spec))
+    out = tmp_path / "out"
+    proc = run_vaic(
+        "retarget", take, "--out", out, "--terrain", terrain, "--config.terrain-frame", "human"
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    quality = json.loads((out / "reach.quality.json").read_text())
+    with np.load(out / "reach.npz") as motion:
+        assert motion["extra/hand_terrain_weight"][touching].min() == 1.0
+    assert quality["terrain_contact_frames"] == touching.any(axis=1).sum()
+    assert quality["terrain_contact_kept"] == 1.0
