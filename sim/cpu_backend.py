@@ -120,6 +120,9 @@ class CpuBackend(BackendBase):
         # envs whose body states / contact forces are older than their qpos / qvel
         self._bodies_stale = np.ones(num_envs, dtype=bool)
         self._contacts_stale = np.ones(num_envs, dtype=bool)
+        self._maybe_stale = True
+        """False only when no env's bodies or contacts are stale (one Python test instead of
+        two array searches in every `packed_state`)."""
         # envs whose data holds `mj_step1`'s results for their current model and state (the
         # next step starts with `mj_step2`; see `_advance_envs`)
         self._step1_done = np.zeros(num_envs, dtype=bool)
@@ -170,6 +173,7 @@ class CpuBackend(BackendBase):
             ids = slice(None)
         self._bodies_stale[ids] = True
         self._contacts_stale[ids] = True
+        self._maybe_stale = True
         self._step1_done[ids] = False
 
     def close(self) -> None:
@@ -288,6 +292,7 @@ class CpuBackend(BackendBase):
             self._torque[i] = d.actuator_force
             self._time[i] = d.time
         self._contacts_stale[ids] = True
+        self._maybe_stale = True
         self._step1_done[ids] = True  # mj_forward did what mj_step1 does
 
     def _reset_data(self, i: int, mi: mujoco.MjModel, d: mujoco.MjData) -> None:
@@ -337,6 +342,7 @@ class CpuBackend(BackendBase):
         else:
             for _ in self._pool.map(self._advance_envs, self._chunks):
                 pass
+        self._maybe_stale = False  # (every env stepped: bodies and contacts fresh)
 
     def _advance_envs(self, ids: np.ndarray) -> None:
         """Step envs `ids` `decimation` substeps and take their state, in one loop.
@@ -467,10 +473,10 @@ class CpuBackend(BackendBase):
         return self._cvel[..., 3:] + np.cross(w, self._xpos - self._subtree_com)
 
     def _refresh_contacts(self) -> None:
+        if not self._maybe_stale:
+            return
         self._refresh_bodies()
         ids = np.flatnonzero(self._contacts_stale)
-        if not ids.size:
-            return
         cfrc, ncon, post = self._cfrc, self._ncon, mujoco.mj_rnePostConstraint
         for i in ids.tolist():
             d = self.datas[i]
@@ -478,6 +484,7 @@ class CpuBackend(BackendBase):
             cfrc[i] = d.cfrc_ext[1:, 3:]
             ncon[i] = d.ncon
         self._contacts_stale[ids] = False
+        self._maybe_stale = False
 
     @property
     def contact_force_w(self) -> np.ndarray:
