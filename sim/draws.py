@@ -9,6 +9,7 @@ draws, in the order the steps take them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -16,16 +17,21 @@ from torch import Tensor
 
 from hoidata.errors import ConfigError
 
-#: Steps per block: large enough to amortize the draw, small enough to stay in cache
-#: (16 envs x 127 noise columns x 64 steps: 0.5 MB).
+#: Most steps per block: enough to amortize the draw (16 envs x 127 noise columns x 64
+#: steps: 0.5 MB) ...
 DEFAULT_BLOCK_STEPS = 64
+#: ... and at most this many values per block, so that thousands of envs draw a few steps
+#: at a time (4096 x 127: 2 steps, 4 MB) instead of holding a 133 MB block on the device
+#: and pausing for it every 64th step.
+MAX_BLOCK_VALUES = 1 << 20
 
 _KINDS: dict[str, Callable[..., Tensor]] = {"uniform": torch.rand, "normal": torch.randn}
 
 
 class DrawBlock:
-    """Draws of `shape` from `generator`, `steps` per block: `next()` is the next
-    `shape` tensor (a view of the block, on `device`; contiguous)."""
+    """Draws of `shape` from `generator`, `steps` per block (fewer where a block would
+    exceed `MAX_BLOCK_VALUES`; at least one): `next()` is the next `shape` tensor (a view of
+    the block, on `device`; contiguous)."""
 
     def __init__(
         self,
@@ -39,7 +45,9 @@ class DrawBlock:
             raise ConfigError(f"draw kind must be one of {sorted(_KINDS)}, got {kind!r}")
         if steps < 1:
             raise ConfigError(f"steps must be >= 1, got {steps}")
-        self.kind, self.shape, self.steps = kind, tuple(shape), int(steps)
+        self.kind, self.shape = kind, tuple(shape)
+        per_step = max(1, math.prod(self.shape))
+        self.steps = max(1, min(int(steps), MAX_BLOCK_VALUES // per_step))
         self._draw = _KINDS[kind]
         self._gen = generator
         self._device = torch.device(device)

@@ -547,7 +547,10 @@ class TrackingEnv:
         self.motion = torch.zeros(n, dtype=torch.long, device=dev)
         self.frame = torch.zeros(n, dtype=torch.long, device=dev)
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
-        """(N,) policy steps since each env's reset (rsl_rl's `episode_length_buf`)."""
+        """(N,) policy steps since each env's reset (rsl_rl's `episode_length_buf`). Each
+        step replaces it (and `frame`, `motion`) by a new tensor; with `TaskConfig.compile`
+        that is an inference tensor: assign a new tensor to change it (rsl_rl does), or
+        write into it inside `torch.inference_mode()`."""
         self.last_actions = torch.zeros((n, max(cfg.action_history, 1), a), device=dev)
         self._applied = torch.zeros((n, a), device=dev)
         self._proprio_dim = 2 * j + 3
@@ -705,10 +708,7 @@ class TrackingEnv:
         # no time passed: only the reset envs' histories restart, the others keep theirs
         mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         mask[ids] = True
-        # no action applied, no push yet in the new episodes (new tensors: `_applied` may be
-        # the caller's actions)
-        self._applied = self._applied.masked_fill(mask[:, None], 0.0)
-        self._push_dv = self._push_dv.masked_fill(mask[:, None], 0.0)
+        # (the observation zeroes the new episodes' applied actions and push)
         self.obs = self._observe(self._packed, reset_mask=mask, advance=False)
         return self.obs
 
@@ -1281,7 +1281,8 @@ class TrackingEnv:
             out = self._observe_core(*args, *rest)  # (compiled advancing)
         else:
             out = self._observe_terms(*args, advance, *rest)
-        groups, self._hist, self._student_hist = out
+        # (new tensors: `_applied` may have been the caller's actions, never written)
+        groups, self._hist, self._student_hist, self._applied, self._push_dv = out
         groups["critic"] = groups["teacher"]
         groups["depth"] = self._depth_images()
         return TensorDict(groups, batch_size=[n], device=dev)
@@ -1299,11 +1300,13 @@ class TrackingEnv:
         last_actions: Tensor,
         applied: Tensor,
         push_dv: Tensor,
-    ) -> tuple[dict[str, Tensor], Tensor, Tensor]:
+    ) -> tuple[dict[str, Tensor], Tensor, Tensor, Tensor, Tensor]:
         """The observation's tensor work (`TaskConfig.compile` compiles it): the groups
-        teacher, student and object_state of the packed state at `frame` of `motion`, and the new
-        histories (N, H, P). `eps` (N, noise width): standard normal draws of the noisy terms
-        (`_noise_cols`)."""
+        teacher, student and object_state of the packed state at `frame` of `motion`, the new
+        histories (N, H, P), and the applied actions (N, A) and push (N, 3) with the envs of
+        `reset_mask` zeroed (no action applied, no push yet in a new episode; kept, so that a
+        later explicit reset observes them as zero too). `eps` (N, noise width): standard
+        normal draws of the noisy terms (`_noise_cols`)."""
         cfg, dev = self.cfg, self.device
         n = self.num_envs
         s = self._state_layout.unpack(packed)
@@ -1417,7 +1420,7 @@ class TrackingEnv:
             "object_state": {"object_state": obj},
         }
         groups = {g: self._assemble(g, v) for g, v in values.items()}
-        return groups, hist, student_hist
+        return groups, hist, student_hist, applied, push_dv
 
     def _assemble(self, group: str, values: dict[str, Tensor]) -> Tensor:
         """The group's terms concatenated; `values` holds them in their declared order.

@@ -17,6 +17,16 @@ def test_blocks_are_the_generators_sequence(kind, draw):
     assert all(block.next().is_contiguous() for _ in range(5))
 
 
+def test_blocks_shrink_for_many_envs():
+    from sim.draws import MAX_BLOCK_VALUES
+
+    assert DrawBlock("normal", (16, 127), torch.Generator()).steps == 64
+    many = DrawBlock("normal", (4096, 127), torch.Generator().manual_seed(2))
+    assert many.steps == MAX_BLOCK_VALUES // (4096 * 127) == 2
+    huge = DrawBlock("uniform", (MAX_BLOCK_VALUES + 1,), torch.Generator())
+    assert huge.steps == 1 and huge.next().shape == (MAX_BLOCK_VALUES + 1,)
+
+
 def test_same_seed_same_draws_and_errors():
     a = DrawBlock("normal", (5,), torch.Generator().manual_seed(1))
     b = DrawBlock("normal", (5,), torch.Generator().manual_seed(1))

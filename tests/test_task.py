@@ -306,6 +306,10 @@ def test_a_reset_in_the_step_leaves_the_callers_actions_alone(task_cfg, referenc
         assert (actions == 0.25).all()
         applied = obs["teacher"][:, e.observation_layout["teacher"]["applied_actions"]]
         assert (applied[0] == 0).all() and torch.allclose(applied[1], actions[1])
+        # an explicit reset of the other env before the next step: env 0 still starts over
+        obs = e.reset([1])
+        applied = obs["teacher"][:, e.observation_layout["teacher"]["applied_actions"]]
+        assert (applied == 0).all()
     finally:
         e.close()
 
