@@ -43,11 +43,14 @@ def _sync(wp, device) -> None:
 
 def run_ours(backend: WarpBackend, actions: torch.Tensor, record: bool = False):
     """(seconds stepping, recorded targets (steps, N, J) or None)."""
-    wp = backend._wp
+    import warp as wp
+
     total = 0.0
     targets = None
     if record:
-        targets = torch.empty((len(actions), *backend._targets.shape), device=actions.device)
+        targets = torch.empty(
+            (len(actions), backend.num_envs, len(backend.joint_names)), device=actions.device
+        )
     for t0 in range(0, len(actions), EPISODE):
         backend.reset()
         _sync(wp, backend.device)
@@ -55,7 +58,7 @@ def run_ours(backend: WarpBackend, actions: torch.Tensor, record: bool = False):
         for t in range(t0, min(t0 + EPISODE, len(actions))):
             backend.step(actions[t])
             if record:
-                targets[t] = backend._targets
+                targets[t] = backend.joint_targets
         _sync(wp, backend.device)
         total += time.perf_counter() - start
     return total, targets
@@ -65,7 +68,9 @@ class Bare:
     """N worlds of the same scene and a bare substep loop (graph-captured on a GPU)."""
 
     def __init__(self, backend: WarpBackend) -> None:
-        wp, mjw = backend._wp, backend._mjw
+        import mujoco_warp as mjw
+        import warp as wp
+
         self.wp, self.mjw, self.device = wp, mjw, backend.device
         self.m = backend.wp_model
         with wp.ScopedDevice(self.device):
@@ -130,7 +135,7 @@ def bench(envs, steps: int, repeat: int, device: str, nconmax: int, njmax: int) 
         bare = Bare(backend)
         bare.run(ctrl[: min(steps, 5)])  # warm-up
         bare_s = min(bare.run(ctrl) for _ in range(repeat))
-        same = torch.allclose(bare.qpos, backend._qpos, atol=1e-4)
+        same = torch.allclose(bare.qpos, backend.qpos, atol=1e-4)
         rows.append(
             {
                 "envs": num_envs,
