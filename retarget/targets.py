@@ -134,6 +134,23 @@ def _frames_to(mask: np.ndarray) -> np.ndarray:
     return np.minimum(before, after)
 
 
+def contact_blend(
+    dist_m: np.ndarray, near_m: float, far_m: float, fps: float, lead_frames: int
+) -> np.ndarray:
+    """How much each hand is in contact with a surface, from the human hand's distances
+    `dist_m` (T, K) to it: 1 within `near_m`, 0 beyond `far_m`, smoothstep between; then
+    reached `lead_frames` (at 30 fps; the same duration at `fps`) before the human's and
+    kept as long after, so that a smoothed motion is in contact in every frame the human
+    is. The object's blend (`RetargetConfig.contact_near_m` / `contact_far_m`) and the
+    terrain's (`retarget.terrain_human.hands_on_terrain`)."""
+    b = np.clip((far_m - np.asarray(dist_m, dtype=np.float64)) / (far_m - near_m), 0.0, 1.0)
+    beta = b * b * (3 - 2 * b)
+    n_lead = _frames_at(fps, lead_frames)
+    if n_lead > 0:
+        beta = maximum_filter1d(beta, size=2 * n_lead + 1, axis=0, mode="nearest")
+    return beta
+
+
 def _frames_at(fps: float, frames_at_30: int) -> int:
     """A span given in frames at 30 fps, in frames at `fps` (the same duration)."""
     return max(int(round(frames_at_30 * fps / 30.0)), 1 if frames_at_30 > 0 else 0)
@@ -307,7 +324,7 @@ def _hand_targets(
     if shape is not None:
         recorded = shape if recorded_shape is None else recorded_shape
         dist = human_hand_object_distance(clip, recorded)
-    for k, side in enumerate(SIDES):
+    for side in SIDES:
         wrist = clip.role_pos_w(f"{side}_wrist")
         elbow = clip.role_pos_w(f"{side}_elbow")
         hand = (
@@ -333,15 +350,10 @@ def _hand_targets(
         b_o = sh + nh * off
         out[f"{side}_hand_a"] = obj_pos_r + quat_apply(obj_quat_r, a_o)
         out[f"{side}_hand_b"] = obj_pos_r + quat_apply(obj_quat_r, b_o)
-        dw = dist[:, k]
-        b = np.clip((cfg.contact_far_m - dw) / (cfg.contact_far_m - cfg.contact_near_m), 0.0, 1.0)
-        beta[:, k] = b * b * (3 - 2 * b)  # smoothstep
-    # Lead and lag: the robot's hand reaches the surface a little before the human's does
-    # and leaves it a little after, so that a smoothed motion is in contact in every frame
-    # the human is.
-    n_lead = _frames_at(clip.fps, cfg.contact_lead_frames)
-    if n_lead > 0:
-        beta = maximum_filter1d(beta, size=2 * n_lead + 1, axis=0, mode="nearest")
+    if dist is not None:
+        beta = contact_blend(
+            dist, cfg.contact_near_m, cfg.contact_far_m, clip.fps, cfg.contact_lead_frames
+        )
     return out, beta, dist
 
 

@@ -46,7 +46,15 @@ from hoidata.rotations import quat_to_mat
 from hoidata.terrain import Terrain
 from retarget.config import RetargetConfig
 from retarget.hands import HUMAN_HAND_CONTACT_M, hand_joint_indices, human_hand_object_distance
-from retarget.targets import SIDES, Targets, _drop_short, _frames_at, _frames_to, _segments
+from retarget.targets import (
+    SIDES,
+    Targets,
+    _drop_short,
+    _frames_at,
+    _frames_to,
+    _segments,
+    contact_blend,
+)
 from retarget.terrain import BODY_SIGMA_S, OBJECT_RAMP_S, _piecewise, _smoothstep
 
 #: An object rests where its centre is slower than this (m/s) ...
@@ -186,14 +194,9 @@ def hands_on_terrain(
     `cfg.hand_surface_margin_m` off it along the surface normal. The blends are kept in
     `Targets.hand_terrain_weight`, and the solver weighs the target as the object's
     contact (`BatchWeights.hands_contact` at b = 1)."""
-    from scipy.ndimage import maximum_filter1d
-
-    d = np.asarray(human_dist_m, dtype=np.float64)
-    u = np.clip((TERRAIN_HAND_FAR_M - d) / (TERRAIN_HAND_FAR_M - TERRAIN_HAND_NEAR_M), 0.0, 1.0)
-    beta = _smoothstep(u)
-    n_lead = _frames_at(fps, cfg.contact_lead_frames)
-    if n_lead > 0:
-        beta = maximum_filter1d(beta, size=2 * n_lead + 1, axis=0, mode="nearest")
+    beta = contact_blend(
+        human_dist_m, TERRAIN_HAND_NEAR_M, TERRAIN_HAND_FAR_M, fps, cfg.contact_lead_frames
+    )
     beta = beta * (1.0 - targets.hand_contact_weight)
     pos = dict(targets.positions)
     off = hand_radius_m + cfg.hand_surface_margin_m
