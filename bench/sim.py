@@ -18,8 +18,10 @@ Rows, for each number of envs N (docs/sim.md, "Benchmark"):
   `sim.depth.DepthSensor(DepthCameraConfig())` (the noisy 64x36 camera) is updated and
   read, as `sim.task.TrackingEnv._depth_images` does.
 - `bare mj_step loop (task scene)`: the task's scene (the G1 and the object), replaying the
-  ctrl of the timed `TrackingEnv.step, no depth` run from the same states (the task's
-  resets are restored untimed), so the task rows compare like with like.
+  ctrl of the timed `TrackingEnv.step, no depth` runs from the same states, chunk by chunk:
+  every 25 task steps are followed by their bare replay (the task's resets restored
+  untimed), so the task rows compare like with like under the same load
+  (`run_task_paired`).
 - `TrackingEnv.step, no depth` / `TrackingEnv.step + depth`: the full task (every
   observation term of tab:obs_space, the 21 reward terms of tab:rewards, terminations and
   resets in torch) on the sub3_largebox_003 motion, retargeted once into a temporary folder,
@@ -31,10 +33,10 @@ Rows, for each number of envs N (docs/sim.md, "Benchmark"):
   the fixed per-step cost of the task around the physics (all envs together).
 
 The backend rows run `--steps` policy steps, best of `--repeat` (ours and the bare loop
-interleaved); the depth and task rows
-(slow) run max(`--task-steps`, ceil(1600 / N)) steps after a 3-step warm-up, best of
-`--task-repeat` (default 1); each `TrackingEnv.step, no depth` run is followed by the bare
-replay of that run (best of `--repeat`), and the rows report the pair of the fastest task run. Everything runs on one thread (BLAS and torch included) unless
+interleaved); the depth and task rows (slow) run max(`--task-steps`, ceil(1600 / N)) steps
+after a 3-step warm-up, `--task-repeat` runs (default 1). The paired rows (`TrackingEnv.step,
+no depth` and its eager row) report the mean of their runs against the mean of the runs'
+bare replays; the depth row the best of its runs against the no-depth row's replay. Everything runs on one thread (BLAS and torch included) unless
 stated. Steps/s are environment (policy) steps per second, N x steps / stepping seconds.
 The exit status is 0 when `CpuBackend.step` reaches >= 70% of the bare loop for every N
 (the issue's target); the line below the table also says whether `TrackingEnv.step, no
@@ -145,60 +147,91 @@ def _get_state(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
     return out
 
 
-def run_task(env, steps: int, seed: int = 0, record: bool = False):
-    """Step `env` (a TrackingEnv) `steps` times with random actions: (seconds stepping,
-    recording or None). The recording, for a bare replay: the envs' states before the first
-    step, the ctrl of every step (N, nu) and the states the task reset envs to after it."""
+def run_task(env, steps: int, seed: int = 0) -> float:
+    """Step `env` (a TrackingEnv) `steps` times with random actions: seconds stepping."""
     import torch
 
-    b = env.backend
-    m = b.scene.model
     rng = np.random.default_rng(seed)
     actions = torch.as_tensor(
         rng.normal(0.0, 0.05, (steps, env.num_envs, env.num_actions)), dtype=torch.float32
     )
-    rec = None
-    if record:
-        rec = {"start": [_get_state(m, d) for d in b.datas], "ctrl": [], "resets": []}
-        inner = b.step
-
-        def step(a):  # the ctrl before the task's resets overwrite it (an (N, nu) copy)
-            inner(a)
-            rec["ctrl"].append(np.stack([d.ctrl for d in b.datas]))
-
-        b.step = step
     total = 0.0
+    for t in range(steps):
+        start = time.perf_counter()
+        env.step(actions[t])
+        total += time.perf_counter() - start
+    return total
+
+
+#: Task steps per paired chunk (`run_task_paired`).
+PAIR_CHUNK = 25
+
+
+def run_task_paired(
+    env, datas: list, steps: int, seed: int = 0, chunk: int = PAIR_CHUNK
+) -> tuple[float, float, bool]:
+    """Step `env` (a TrackingEnv) `steps` times with random actions, every `chunk` steps
+    followed by the bare replay of those steps on `datas` (one MjData per env of the task's
+    scene, set to the envs' states first): per step and env, the ctrl the task's step used
+    and `decimation` bare `mj_step` calls, then the states the task reset envs to restored
+    (untimed). Returns (seconds of the task's steps, seconds of their bare replays, whether
+    the final states are the same).
+
+    Pairing chunk by chunk puts the two measurements a fraction of a second apart, so the
+    machine's drift (this shared host's speed moves by 20-50% within seconds) slows both
+    alike, while each replay runs as a bare loop does, warm after its first step (replayed
+    step by step, every bare step would follow the task's torch work and run 1-15% slower
+    than a bare loop: that flatters the task). Reading the ctrl for the replay is not
+    counted in the task's time."""
+    import torch
+
+    b = env.backend
+    m, n = b.scene.model, b.scene.decimation
+    for d, src in zip(datas, b.datas, strict=True):
+        mujoco.mj_setState(m, d, _get_state(m, src), STATE)
+        mujoco.mj_forward(m, d)
+    rng = np.random.default_rng(seed)
+    actions = torch.as_tensor(
+        rng.normal(0.0, 0.05, (steps, env.num_envs, env.num_actions)), dtype=torch.float32
+    )
+    inner = b.step
+    ctrl: list[np.ndarray] = []
+    reading = [0.0]
+
+    def step(a):  # the ctrl before the task's resets overwrite it (an (N, nu) copy)
+        inner(a)
+        start = time.perf_counter()
+        ctrl.append(np.stack([d.ctrl for d in b.datas]))
+        reading[0] += time.perf_counter() - start
+
+    def replay() -> float:
+        seconds = 0.0
+        for c, reset in zip(ctrl, resets, strict=True):
+            seconds += _bare_step(m, datas, c, n)
+            for i, state in reset.items():
+                mujoco.mj_setState(m, datas[i], state, STATE)
+        ctrl.clear()
+        resets.clear()
+        return seconds
+
+    b.step = step
+    task = bare = 0.0
+    resets: list[dict[int, np.ndarray]] = []
     try:
         for t in range(steps):
+            reading[0] = 0.0
             start = time.perf_counter()
             _, _, done, _ = env.step(actions[t])
-            total += time.perf_counter() - start
-            if record:
-                ids = torch.nonzero(done).reshape(-1).tolist()
-                rec["resets"].append({i: _get_state(m, b.datas[i]) for i in ids})
+            task += time.perf_counter() - start - reading[0]
+            ids = torch.nonzero(done).reshape(-1).tolist()
+            resets.append({i: _get_state(m, b.datas[i]) for i in ids})
+            if len(ctrl) == chunk:
+                bare += replay()
+        bare += replay()
     finally:
-        if record:
-            del b.step
-    if record:
-        rec["ctrl"] = np.stack(rec["ctrl"])
-        rec["final_qpos"] = b.qpos
-    return total, rec
-
-
-def run_task_bare(scene: SimScene, datas: list, rec: dict) -> float:
-    """The bare loop on the task's scene replaying `run_task`'s recording (the ctrl timed,
-    the start and reset states restored untimed)."""
-    m, n = scene.model, scene.decimation
-    for d, s in zip(datas, rec["start"], strict=True):
-        mujoco.mj_setState(m, d, s, STATE)
-        mujoco.mj_forward(m, d)
-    ctrl = rec["ctrl"]
-    total = 0.0
-    for t in range(len(ctrl)):
-        total += _bare_step(m, datas, ctrl[t], n)
-        for i, s in rec["resets"][t].items():
-            mujoco.mj_setState(m, datas[i], s, STATE)
-    return total
+        del b.step
+    same = np.array_equal(b.qpos, np.stack([d.qpos for d in datas]))
+    return task, bare, same
 
 
 def task_motion(folder: Path, clip: Path = DEFAULT_CLIP) -> Path:
@@ -290,7 +323,6 @@ def bench(
     if task:
         rows += bench_task(
             envs,
-            repeat,
             depth=depth,
             task_steps=task_steps,
             task_repeat=task_repeat,
@@ -303,7 +335,6 @@ def bench(
 
 def bench_task(
     envs=(1, 16, 64),
-    repeat: int = 3,
     *,
     depth: bool = True,
     task_steps: int = 20,
@@ -337,29 +368,24 @@ def bench_task(
                     motions=(motion,), cache_dir=Path(tmp), depth=cam, compile=compiled
                 )
                 env = TrackingEnv(cfg, num_envs, seed=0)
-                run_task(env, WARMUP_STEPS, seed=1)
                 scene = env.backend.scene
                 datas = [mujoco.MjData(scene.model) for _ in range(num_envs)]
-                best, pairs = math.inf, []
-                for r in range(task_repeat):
-                    s, rec = run_task(env, k, seed=2 + r, record=what in paired)
-                    best = min(best, s)
-                    if what in paired:
-                        # the bare replay of this very run right after it: a pair measured
-                        # under the same load (other processes' load drifts between runs)
-                        if not pairs:
-                            run_task_bare(scene, datas, rec)  # warm-up
-                        bare = min(run_task_bare(scene, datas, rec) for _ in range(repeat))
-                        same = np.array_equal(rec["final_qpos"], np.stack([d.qpos for d in datas]))
-                        pairs.append((s, bare, same))
-                measured[what] = best
                 if what in paired:
-                    # the pair of the fastest task run (the least disturbed one)
-                    measured[what], bare_of[what], same_of = min(pairs)
-                    # every pair's % (the spread a loaded machine gives), for the JSON
+                    run_task_paired(env, datas, WARMUP_STEPS, seed=1)  # warm-up
+                    # each run's steps paired with their bare replays; the row is the mean
+                    # run (the sums over the runs: their ratio is the row's %; every run's %
+                    # goes to the JSON, the spread of the load)
+                    pairs = [run_task_paired(env, datas, k, seed=2 + r) for r in range(task_repeat)]
+                    measured[what] = sum(t for t, _, _ in pairs) / len(pairs)
+                    bare_of[what] = sum(b for _, b, _ in pairs) / len(pairs)
                     pair_pct[what] = [round(100.0 * b / t, 1) for t, b, _ in pairs]
                     if what == TASK:
-                        measured[TASK_BARE], same = bare_of[what], same_of
+                        measured[TASK_BARE] = bare_of[what]
+                        same = all(ok for _, _, ok in pairs)
+                else:
+                    run_task(env, WARMUP_STEPS, seed=1)
+                    # (no replay of its own: against the no-depth row's mean run)
+                    measured[what] = min(run_task(env, k, seed=2 + r) for r in range(task_repeat))
                 env.close()
             n_steps = num_envs * k
             limit = n_steps / measured[TASK_BARE]

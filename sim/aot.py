@@ -24,6 +24,7 @@ import hashlib
 import os
 import platform
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,11 @@ class _Wrap(torch.nn.Module):
 
 
 def _export(fn: Callable[..., Any], example: Sequence[Tensor]) -> torch.export.ExportedProgram:
-    return torch.export.export(_Wrap(fn), tuple(example), strict=False)
+    with warnings.catch_warnings():
+        # torch 2.13's export copies its own pytree specs with a deprecated isinstance
+        # check (a FutureWarning per graph, about torch's code, not ours)
+        warnings.filterwarnings("ignore", message=".*LeafSpec.*", category=FutureWarning)
+        return torch.export.export(_Wrap(fn), tuple(example), strict=False)
 
 
 def _meta(tensors: Sequence[Tensor]) -> _Meta:

@@ -97,7 +97,16 @@ class Backend(Protocol):
     @property
     def model_info(self) -> ModelInfo: ...
 
-    def reset(self, env_ids, qpos=None, qvel=None) -> None: ...
+    def reset(self, env_ids, qpos=None, qvel=None) -> None:
+        """Envs `env_ids` (default all) to `qpos` (K, nq) and `qvel` (K, nv) (defaults:
+        qpos0, zero velocity), the joint targets at the reset joint positions. No substep
+        has run in a reset env: its joint torques, contact forces and contact count read
+        zero until its next step."""
+
+    def reset_where(self, mask, qpos, qvel) -> None:
+        """`reset` of the envs where `mask` (N,) bool is set, each to its own row of `qpos`
+        (N, nq) and `qvel` (N, nv) (finite; the other rows are not read): the task's
+        restart of the envs a step finished, without index lists or host syncs."""
 
     def step(self, actions) -> None: ...
 

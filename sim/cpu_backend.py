@@ -117,12 +117,12 @@ class CpuBackend(BackendBase):
         self._cfrc = self._view("contact_force_w")
         self._subtree_com = self._view("subtree_com")  # (of each body's root: v_body from cvel)
         self._ncon = np.zeros(num_envs, dtype=np.int64)
-        # envs whose body states / contact forces are older than their qpos / qvel
+        # envs whose body states are older than their qpos / qvel (the contact forces and
+        # torques are the last substep's, taken in the step; zero after a reset)
         self._bodies_stale = np.ones(num_envs, dtype=bool)
-        self._contacts_stale = np.ones(num_envs, dtype=bool)
         self._maybe_stale = True
-        """False only when no env's bodies or contacts are stale (one Python test instead of
-        two array searches in every `packed_state`)."""
+        """False only when no env's bodies are stale (one Python test instead of an array
+        search in every `packed_state`)."""
         # envs whose data holds `mj_step1`'s results for their current model and state (the
         # next step starts with `mj_step2`; see `_advance_envs`)
         self._step1_done = np.zeros(num_envs, dtype=bool)
@@ -168,11 +168,11 @@ class CpuBackend(BackendBase):
         return buf[:, sl].reshape((buf.shape[0], *shape))
 
     def _mark_stale(self, ids=None) -> None:
-        """Body states and contact forces of envs `ids` (None: all) must be recomputed."""
+        """Body states of envs `ids` (None: all) must be recomputed (a new model or a
+        push: the last substep's contact forces and torques stay what they were)."""
         if ids is None:
             ids = slice(None)
         self._bodies_stale[ids] = True
-        self._contacts_stale[ids] = True
         self._maybe_stale = True
         self._step1_done[ids] = False
 
@@ -263,37 +263,74 @@ class CpuBackend(BackendBase):
         qvel: np.ndarray | None = None,
     ) -> None:
         """Reset envs `env_ids` (default all) to `qpos` (K, nq) or (nq,) and `qvel`
-        (K, nv) or (nv,) (defaults: the scene's qpos0, zero velocity). The joint targets
-        become the reset joint positions."""
+        (K, nv) or (nv,) (defaults: each env's model's qpos0, zero velocity). The joint
+        targets become the reset joint positions. No substep has run in a reset env yet:
+        its joint torques, contact forces and contact count read zero until its next step
+        (`sim.backend.Backend.reset`)."""
         ids = self._ids(env_ids)
         m = self.model
-        default = qpos is None
-        qpos = np.broadcast_to(
-            m.qpos0 if qpos is None else np.asarray(qpos, float), (len(ids), m.nq)
-        )
+        if qpos is None:
+            qpos = np.array([self.models[i].qpos0 for i in ids.tolist()]).reshape(-1, m.nq)
+        qpos = np.broadcast_to(np.asarray(qpos, float), (len(ids), m.nq))
         qvel = np.broadcast_to(
             np.zeros(m.nv) if qvel is None else np.asarray(qvel, float), (len(ids), m.nv)
         )
         if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
             raise ConfigError("reset qpos / qvel must be finite")
-        for k, i in enumerate(ids):
-            d, mi = self.datas[i], self.models[i]
+        self._reset_rows(ids.tolist(), qpos, qvel, rows=range(len(ids)))
+
+    def reset_where(self, mask: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """`reset` of the envs where `mask` (N,) bool is set, each to its own row of `qpos`
+        (N, nq) and `qvel` (N, nv) (the other rows are not read): the task's restart of
+        the envs a step finished, with the reference states it computed for every env.
+        The rows must be finite (the task's references are: motions are checked finite
+        when they are loaded); the shapes are checked."""
+        m = self.model
+        if (
+            mask.shape != (self.num_envs,)
+            or qpos.shape != (self.num_envs, m.nq)
+            or qvel.shape != (self.num_envs, m.nv)
+        ):
+            raise ConfigError(
+                f"reset_where takes mask ({self.num_envs},), qpos ({self.num_envs}, {m.nq}) "
+                f"and qvel ({self.num_envs}, {m.nv}); got {mask.shape}, {qpos.shape}, "
+                f"{qvel.shape}"
+            )
+        ids = np.flatnonzero(mask).tolist()
+        self._reset_rows(ids, qpos, qvel, rows=ids)
+
+    def _reset_rows(self, ids: list[int], qpos: np.ndarray, qvel: np.ndarray, rows) -> None:
+        """Env `ids[k]` to `qpos[rows[k]]`, `qvel[rows[k]]`.
+
+        Only the kinematics run (`mj_kinematics`, `mj_comPos`, `mj_comVel`: the body
+        states the observation reads), not `mj_forward`: the env's next step is a whole
+        `mj_step`, as in a bare loop restarted with `mj_setState`, so a reset costs no
+        collision detection or constraint solve of its own (0.13 ms per env for the G1 and
+        a box, against 0.01 ms). Without a solve there are no contact forces or torques
+        of the reset state to report: they read zero until the next step (IsaacLab's
+        contact sensor zeroes its forces on reset the same way)."""
+        kin, com_pos, com_vel = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel
+        datas, models, io, jq = self.datas, self.models, self._io, self._jq
+        targets, cfrc, ncon, torque = self._targets, self._cfrc, self._ncon, self._torque
+        time_s, done1 = self._time, self._step1_done
+        for i, k in zip(ids, rows, strict=True):
+            d, mi, v = datas[i], models[i], io[i]
             self._reset_data(i, mi, d)
-            d.qpos[:] = mi.qpos0 if default else qpos[k]
-            d.qvel[:] = qvel[k]
-            self._targets[i] = d.qpos[self._jq]
-            d.ctrl[:] = self._targets[i]
-            mujoco.mj_forward(mi, d)
-            self._qpos[i] = d.qpos
-            self._qvel[i] = d.qvel
-            self._take_bodies(
-                i, self._io[i]
-            )  # mj_forward computed them (what _refresh_bodies would)
-            self._torque[i] = d.actuator_force
-            self._time[i] = d.time
-        self._contacts_stale[ids] = True
-        self._maybe_stale = True
-        self._step1_done[ids] = True  # mj_forward did what mj_step1 does
+            v.qpos[:] = qpos[k]
+            v.qvel[:] = qvel[k]
+            targets[i] = v.qpos[jq]
+            v.ctrl[:] = targets[i]
+            kin(mi, d)
+            com_pos(mi, d)
+            com_vel(mi, d)
+            self._qpos[i] = v.qpos
+            self._qvel[i] = v.qvel
+            self._take_bodies(i, v)
+            cfrc[i] = 0.0
+            ncon[i] = 0
+            torque[i] = 0.0
+            time_s[i] = 0.0
+            done1[i] = False  # (its next step is a whole mj_step)
 
     def _reset_data(self, i: int, mi: mujoco.MjModel, d: mujoco.MjData) -> None:
         """`mj_resetData` for env `i`: its first reset on a model runs it and keeps the
@@ -321,7 +358,10 @@ class CpuBackend(BackendBase):
             raise ConfigError(
                 f"actions must have shape ({self.num_envs}, {self.num_actions}), got {actions.shape}"
             )
-        self._targets[:, self._act] = self._qpos[:, self._act_q] + actions
+        targets = self._qpos[:, self._act_q] + actions
+        if not np.isfinite(targets).all():  # (q is finite: the actions are not)
+            raise ConfigError("actions must be finite")
+        self._targets[:, self._act] = targets
         self._advance()
 
     def step_targets(self, q_target: np.ndarray) -> None:
@@ -331,12 +371,12 @@ class CpuBackend(BackendBase):
             raise ConfigError(
                 f"q_target must have shape {self._targets.shape}, got {q_target.shape}"
             )
+        if not np.isfinite(q_target).all():
+            raise ConfigError("joint targets must be finite")
         self._targets[:] = q_target
         self._advance()
 
     def _advance(self) -> None:
-        if not np.isfinite(self._targets).all():
-            raise ConfigError("joint targets must be finite")
         if self._pool is None:
             self._advance_envs(self._chunks[0])
         else:
@@ -392,7 +432,6 @@ class CpuBackend(BackendBase):
             v.subtree_com.take(root, axis=0, out=com[i])
         self._bodies_stale[ids] = False
         done1[ids] = True
-        self._contacts_stale[ids] = False
 
     # -- state ----------------------------------------------------------------------
 
@@ -427,16 +466,16 @@ class CpuBackend(BackendBase):
         return self._time[:, 0].copy()
 
     def _refresh_bodies(self) -> None:
-        ids = np.flatnonzero(self._bodies_stale)
-        if not ids.size:
+        if not self._maybe_stale:
             return
         kin, com_pos, com_vel = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel
-        for i in ids.tolist():
+        for i in np.flatnonzero(self._bodies_stale).tolist():
             d, mi = self.datas[i], self.models[i]
             kin(mi, d)
             com_pos(mi, d)
             com_vel(mi, d)
             self._take_bodies(i, self._io[i])
+        self._maybe_stale = False
 
     def _take_bodies(self, i: int, v: _DataViews) -> None:
         """Env `i`'s body states from its data's views `v`, fresh after `mj_forward` or
@@ -472,31 +511,17 @@ class CpuBackend(BackendBase):
         w = self._cvel[..., :3]
         return self._cvel[..., 3:] + np.cross(w, self._xpos - self._subtree_com)
 
-    def _refresh_contacts(self) -> None:
-        if not self._maybe_stale:
-            return
-        self._refresh_bodies()
-        ids = np.flatnonzero(self._contacts_stale)
-        cfrc, ncon, post = self._cfrc, self._ncon, mujoco.mj_rnePostConstraint
-        for i in ids.tolist():
-            d = self.datas[i]
-            post(self.models[i], d)
-            cfrc[i] = d.cfrc_ext[1:, 3:]
-            ncon[i] = d.ncon
-        self._contacts_stale[ids] = False
-        self._maybe_stale = False
-
     @property
     def contact_force_w(self) -> np.ndarray:
         """(N, B, 3) net contact force on each body, world, N (from the last physics
-        substep's constraint solve; `mj_rnePostConstraint`'s `cfrc_ext`)."""
-        self._refresh_contacts()
+        substep's constraint solve; `mj_rnePostConstraint`'s `cfrc_ext`; zero after a
+        reset)."""
         return self._cfrc.copy()
 
     @property
     def num_contacts(self) -> np.ndarray:
-        """(N,) number of active contacts in each env after the last substep."""
-        self._refresh_contacts()
+        """(N,) number of active contacts in each env after the last substep (zero after a
+        reset)."""
         return self._ncon.copy()
 
     @property
@@ -511,7 +536,7 @@ class CpuBackend(BackendBase):
 
     def _fill(self) -> np.ndarray:
         """Bring every field of the state buffer up to date; the buffer (N, width)."""
-        self._refresh_contacts()
+        self._refresh_bodies()
         return self._buf
 
     def state(self, dtype: torch.dtype = torch.float32) -> SimState:

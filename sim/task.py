@@ -734,8 +734,16 @@ class TrackingEnv:
                 f"actions must have shape ({self.num_envs}, {self.num_actions}), "
                 f"got {tuple(actions.shape)}"
             )
-        if self.device.type == "cpu" and not np.isfinite(actions.detach().numpy()).all():
-            raise ConfigError("actions must be finite")  # (on a GPU: the backend's check)
+        # Non-finite actions are refused before anything changes: by the CPU backend
+        # itself when nothing comes before its step (the same check, made once), here when
+        # a delay would buffer them or a push would go first (on a GPU: the backend's
+        # `check_finite`).
+        if (
+            (self._delay is not None or self._push.enabled)
+            and self.device.type == "cpu"
+            and not np.isfinite(actions.detach().numpy()).all()
+        ):
+            raise ConfigError("actions must be finite")
         # (the caller's tensor is never written: the observation zeroes the reset envs'
         # applied actions in its own copy)
         applied = actions if self._delay is None else self._delay.delay(actions)
@@ -779,18 +787,17 @@ class TrackingEnv:
             "reward_terms": dict(zip(self._reward_names, o.weighted.unbind(0), strict=True)),
         }
         if int(o.num_done):
-            done_ids = torch.nonzero(done).reshape(-1)
             ep = dict(zip(self._episode_keys, o.finished.unbind(0), strict=True))
             extras["episode"] = ep | log
             extras["episode_length"] = ep["/episode_length"]
             # the step's graph drew the new episodes' starts and zeroed their sums, lengths,
             # air time and last actions: what is left is the simulator's side
-            if o.qpos is None:
+            if o.qpos is None:  # (eager: the done envs' reference states only)
+                done_ids = torch.nonzero(done).reshape(-1)
                 ref = self._ref(o.frame[done_ids], o.motion[done_ids], fields=self._RESET_FIELDS)
-                qpos, qvel = self.reference_state(ref)
+                self._restart(done_ids, *self.reference_state(ref))
             else:
-                qpos, qvel = o.qpos[done_ids], o.qvel[done_ids]
-            self._restart(done_ids, qpos, qvel)
+                self._restart_where(done, o.qpos, o.qvel)
             self._packed, _ = self.backend.packed_state()
         self.obs = self._observe(self._packed, reset_mask=done)
         return self.obs, o.reward, done, extras
@@ -1039,19 +1046,48 @@ class TrackingEnv:
         """The simulator's side of new episodes in envs `ids`: new dynamics (where they
         are redrawn per episode), the reference state `qpos` (K, nq) and `qvel` (K, nv),
         the action delay, pushes and the depth camera."""
+        self._redraw_dynamics(ids)
+        self.backend.reset(
+            self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel)
+        )
+        self._restart_schedules(ids)
+
+    def _restart_where(self, mask: Tensor, qpos: Tensor, qvel: Tensor) -> None:
+        """`_restart` of the envs in `mask` (N,) bool to their rows of `qpos` (N, nq) and
+        `qvel` (N, nv): the backend takes the mask (`Backend.reset_where`), and the env
+        indices are found only when dynamics, delays, pushes or depth restart with them."""
+        ids = torch.nonzero(mask).reshape(-1) if self._restart_uses_ids else None
+        if ids is not None:
+            self._redraw_dynamics(ids)
+        self.backend.reset_where(
+            self._to_backend(mask), self._to_backend(qpos), self._to_backend(qvel)
+        )
+        if ids is not None:
+            self._restart_schedules(ids)
+
+    @property
+    def _restart_uses_ids(self) -> bool:
+        dr = self.cfg.randomization
+        redraw = dr is not None and dr.redraw_per_episode
+        return (
+            redraw or self._delay is not None or self._push.enabled or self._depth_cam is not None
+        )
+
+    def _redraw_dynamics(self, ids: Tensor) -> None:
+        """New dynamics for new episodes in envs `ids`, where they are redrawn per episode
+        (not at construction: drawn there already)."""
         dr = self.cfg.randomization
         if dr is not None and dr.redraw_per_episode and self._built:
-            # new dynamics for the new episodes (not at construction: drawn there already)
             ids_np = ids.cpu().numpy()
             params = resample_envs(self.params, dr, self._rng, ids_np)
             self.backend.set_dynamics(
                 params, self._to_backend(ids) if self._backend_takes_torch else ids_np
             )
             self._set_params(params)
-        self.backend.reset(
-            self._to_backend(ids), qpos=self._to_backend(qpos), qvel=self._to_backend(qvel)
-        )
-        # (the observation zeroes the applied actions and the push of the envs it restarts)
+
+    def _restart_schedules(self, ids: Tensor) -> None:
+        """The action delay, pushes and the depth camera of new episodes in envs `ids` (the
+        observation zeroes the applied actions and the push of the envs it restarts)."""
         if self._delay is not None:
             self._delay.reset(ids, delays=self._delays[ids])
         self._push.reset(ids)

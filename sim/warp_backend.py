@@ -424,8 +424,10 @@ class WarpBackend(BackendBase):
     ) -> None:
         """Reset envs `env_ids` (default all) to `qpos` (K, nq) or (nq,) and `qvel`
         (K, nv) or (nv,) (defaults: each env's model qpos0, zero velocity), then `forward`.
-        The joint targets become the reset joint positions. The other envs keep their
-        state, and their joint torques and contact forces still read the last substep's."""
+        The joint targets become the reset joint positions. No substep has run in a reset
+        env: its joint torques, contact forces and contact count read zero until its next
+        step, as on the CPU. The other envs keep their state, and their joint torques and
+        contact forces still read the last substep's."""
         ids = self._ids(env_ids)
         k = len(ids)
         if k == 0:
@@ -438,25 +440,54 @@ class WarpBackend(BackendBase):
         assert qpos_t.shape[-1] == m.nq and qvel_t.shape[-1] == m.nv
         mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.torch_device)
         mask[ids] = True
+
+        def write() -> None:
+            self._qpos[ids] = qpos_t
+            self._qvel[ids] = qvel_t
+
+        self._reset_masked(mask, write)
+
+    def reset_where(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """`reset` of the envs where `mask` (N,) bool is set, to their rows of `qpos`
+        (N, nq) and `qvel` (N, nv) (finite; the other rows are not read), with no host
+        sync (`sim.backend.Backend.reset_where`)."""
+        n, m = self.num_envs, self.model
+        mask = torch.as_tensor(mask, dtype=torch.bool, device=self.torch_device)
+        qpos = torch.as_tensor(qpos, dtype=torch.float32, device=self.torch_device)
+        qvel = torch.as_tensor(qvel, dtype=torch.float32, device=self.torch_device)
+        if mask.shape != (n,) or qpos.shape != (n, m.nq) or qvel.shape != (n, m.nv):
+            raise ConfigError(
+                f"reset_where takes mask ({n},), qpos ({n}, {m.nq}) and qvel ({n}, {m.nv}); "
+                f"got {tuple(mask.shape)}, {tuple(qpos.shape)}, {tuple(qvel.shape)}"
+            )
+
+        def write() -> None:
+            self._qpos.copy_(torch.where(mask[:, None], qpos, self._qpos))
+            self._qvel.copy_(torch.where(mask[:, None], qvel, self._qvel))
+
+        self._reset_masked(mask, write)
+
+    def _reset_masked(self, mask: torch.Tensor, write) -> None:
+        """`mjw.reset_data` of the envs in `mask`, `write()` of their qpos and qvel, their
+        joint targets at the new joint positions, `forward`; the last-substep outputs of
+        the others kept, those of the reset envs zeroed."""
         keep = ~mask
-        partial = bool(keep.any())
-        if partial:
-            # `forward` recomputes every world: keep the others' last-substep outputs.
-            self._refresh()
-            saved = [(t, t.clone()) for t in (self._act_force, self._cfrc_ext, self._ncon)]
+        # `forward` recomputes every world: keep the others' last-substep outputs.
+        self._refresh()
+        saved = [(t, t.clone()) for t in (self._act_force, self._cfrc_ext, self._ncon)]
         wp, mjw = self._wp, self._mjw
         with wp.ScopedDevice(self.device):
             mjw.reset_data(self.wp_model, self.wp_data, reset=wp.from_torch(mask))
-            self._qpos[ids] = qpos_t
-            self._qvel[ids] = qvel_t
-            self._targets[ids] = qpos_t[:, self._jq]
-            self._ctrl[ids] = self._targets[ids]
+            write()
+            rows = mask[:, None]
+            self._targets.copy_(torch.where(rows, self._qpos[:, self._jq], self._targets))
+            self._ctrl.copy_(torch.where(rows, self._targets, self._ctrl))
             mjw.forward(self.wp_model, self.wp_data)
         self._fresh = False
-        if partial:
-            self._refresh()
-            for live, old in saved:
-                live[keep] = old[keep]
+        self._refresh()
+        for live, old in saved:
+            # (no substep has run in a reset env: zero, as on the CPU)
+            live.copy_(torch.where(keep.reshape(-1, *([1] * (old.dim() - 1))), old, 0))
 
     def _as_device(self, x: Any, shape: tuple[int, int], name: str) -> torch.Tensor:
         x = torch.as_tensor(x, dtype=torch.float32, device=self.torch_device)

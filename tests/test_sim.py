@@ -316,3 +316,48 @@ def test_terrain_scale_randomization():
         TerrainConfig("lava")
     with pytest.raises(ConfigError, match="method"):
         TerrainConfig("stairs", method="voxels")
+
+
+def test_reset_where_is_reset_of_the_masked_rows(box_asset):
+    """`reset_where(mask, qpos, qvel)` (the task's restart: a mask and every env's row) puts
+    the masked envs where `reset(ids, qpos[ids], qvel[ids])` does, bit for bit, and leaves
+    the others; no substep has run in a reset env, so its torques and contact forces read
+    zero until its next step, and a push before that step does not change them."""
+    pos = (0.45, 0.2, box_asset.rest_height_m + 0.002)
+    scene = build_scene(SceneConfig(object_folder=box_asset.folder, object_pos=pos))
+    m = scene.model
+    rng = np.random.default_rng(5)
+    qpos = np.tile(m.qpos0, (3, 1))
+    qpos[:, 2] += rng.uniform(0.0, 0.03, 3)
+    qvel = rng.normal(0.0, 0.1, (3, m.nv))
+    mask = np.array([True, False, True])
+    a, b = CpuBackend(3, scene=scene, seed=1), CpuBackend(3, scene=scene, seed=1)
+    acts = rng.normal(0, 0.2, (6, 3, 23))
+    for x in acts[:3]:
+        a.step(x)
+        b.step(x)
+    torque, force = a.joint_torque, a.contact_force_w
+    assert (torque[1] != 0).any() and (force[1] != 0).any()
+    a.reset_where(mask, qpos, qvel)
+    b.reset([0, 2], qpos=qpos[mask], qvel=qvel[mask])
+    for x, y in ((a.qpos, b.qpos), (a.qvel, b.qvel), (a.body_pos_w, b.body_pos_w)):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.qpos[mask], qpos[mask])
+    np.testing.assert_array_equal(a.body_lin_vel_w, b.body_lin_vel_w)
+    for name in ("joint_torque", "contact_force_w", "num_contacts"):
+        new = getattr(a, name)
+        assert (new[mask] == 0).all(), name
+    np.testing.assert_array_equal(a.joint_torque[1], torque[1])  # env 1 goes on
+    np.testing.assert_array_equal(a.contact_force_w[1], force[1])
+    a.apply_push([0], np.array([0.3, 0.0, 0.0]))
+    b.apply_push([0], np.array([0.3, 0.0, 0.0]))
+    assert (a.contact_force_w[0] == 0).all() and a.body_lin_vel_w[0, 0, 0] > qvel[0, 0] + 0.29
+    for x in acts[3:]:
+        a.step(x)
+        b.step(x)
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    assert (a.joint_torque[mask] != 0).any() and (a.contact_force_w[mask] != 0).any()
+    with pytest.raises(ConfigError, match=r"reset_where takes mask \(3,\)"):
+        a.reset_where(mask[:2], qpos, qvel)
+    with pytest.raises(ConfigError, match="reset_where takes"):
+        a.reset_where(mask, qpos[:, :5], qvel)

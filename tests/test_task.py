@@ -4,6 +4,7 @@ rewards, terminations, randomization and the standing controller."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -348,6 +349,14 @@ def test_randomized_task_observes_its_dynamics(task_cfg, reference):
         kp = [i for i, n in enumerate(e.dynamics_names) if n.startswith("kp_scale/")]
         assert ((dyn[:, kp] >= 0.9 - 1e-6) & (dyn[:, kp] <= 1.1 + 1e-6)).all()
         assert e._delay is not None and e._delay.delays.min() >= 2 and e._delay.delays.max() <= 6
+        # a non-finite action is refused before the delay buffers it (or a push goes first)
+        qpos = e.backend.qpos
+        a = torch.zeros(3, 23)
+        a[2, 0] = math.nan
+        with pytest.raises(ConfigError, match="actions must be finite"):
+            e.step(a)
+        assert np.array_equal(e.backend.qpos, qpos)
+        e.step(torch.zeros(3, 23))
     finally:
         e.close()
 
@@ -390,6 +399,40 @@ def test_task_config_errors(task_cfg, reference):
     try:
         with pytest.raises(ConfigError, match=r"shape \(2, 23\)"):
             e.step(torch.zeros(2, 29))
+        for bad in (math.nan, math.inf, -math.inf):
+            a = torch.zeros(2, 23)
+            a[1, 5] = bad
+            with pytest.raises(ConfigError, match="actions must be finite"):
+                e.step(a)
+        a = torch.zeros(2, 23)
+        a[0, 0], a[1, 1] = math.inf, -math.inf  # (their sum is nan, not 0)
+        with pytest.raises(ConfigError, match="actions must be finite"):
+            e.step(a)
+    finally:
+        e.close()
+
+
+def test_a_new_episode_observes_no_torque_or_contact_force_yet(task_cfg, reference):
+    # no substep has run since the reset: the teacher's effector forces and joint torques
+    # read zero in the first observation, the last substep's after the next step
+    e = TrackingEnv(task_cfg, 2, seed=0, references=[reference])
+    try:
+        lay = e.observation_layout["teacher"]
+        obs = e.reset()
+        for name in ("effector_forces", "joint_torques"):
+            assert (obs["teacher"][:, lay[name]] == 0).all(), name
+        obs, _, done, _ = e.step(torch.zeros(2, 23))
+        assert not done.any()
+        assert (obs["teacher"][:, lay["joint_torques"]] != 0).any()
+        assert torch.equal(obs["teacher"][:, lay["joint_torques"]], e.state.joint_torque)
+        # a step that finishes env 0: its new episode starts at zero, env 1 goes on
+        qpos = e.backend.qpos
+        qpos[0, 2] -= 0.4
+        e.backend.reset([0], qpos=qpos[:1])
+        obs, _, done, _ = e.step(torch.zeros(2, 23))
+        assert done.tolist() == [True, False]
+        torques = obs["teacher"][:, lay["joint_torques"]]
+        assert (torques[0] == 0).all() and (torques[1] != 0).any()
     finally:
         e.close()
 
