@@ -36,7 +36,7 @@ The backend rows run `--steps` policy steps, best of `--repeat` (ours and the ba
 interleaved); the depth and task rows (slow) run max(`--task-steps`, ceil(1600 / N)) steps
 after a 3-step warm-up, `--task-repeat` runs (default 1). The paired rows (`TrackingEnv.step,
 no depth` and its eager row) report the mean of their runs against the mean of the runs'
-bare replays; the depth row the best of its runs against the no-depth row's replay. Everything runs on one thread (BLAS and torch included) unless
+bare replays; the depth row the mean of its runs against the no-depth row's replays. Everything runs on one thread (BLAS and torch included) unless
 stated. Steps/s are environment (policy) steps per second, N x steps / stepping seconds.
 The exit status is 0 when `CpuBackend.step` reaches >= 70% of the bare loop for every N
 (the issue's target); the line below the table also says whether `TrackingEnv.step, no
@@ -384,8 +384,9 @@ def bench_task(
                         same = all(ok for _, _, ok in pairs)
                 else:
                     run_task(env, WARMUP_STEPS, seed=1)
-                    # (no replay of its own: against the no-depth row's mean run)
-                    measured[what] = min(run_task(env, k, seed=2 + r) for r in range(task_repeat))
+                    # (no replay of its own: its mean run against the no-depth row's)
+                    runs = [run_task(env, k, seed=2 + r) for r in range(task_repeat)]
+                    measured[what] = sum(runs) / len(runs)
                 env.close()
             n_steps = num_envs * k
             limit = n_steps / measured[TASK_BARE]
@@ -473,7 +474,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 16, 64])
     parser.add_argument("--steps", type=int, default=100, help="policy steps per backend run")
-    parser.add_argument("--repeat", type=int, default=3, help="backend and bare runs (best)")
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="runs of the backend rows and their bare loop (best)"
+    )
     parser.add_argument("--threads", type=int, default=min(8, len(os.sched_getaffinity(0))))
     parser.add_argument(
         "--task-steps",
@@ -481,7 +484,9 @@ def main(argv=None) -> int:
         default=20,
         help=f"policy steps of the depth and task rows (at least {MIN_ENV_STEPS} / N)",
     )
-    parser.add_argument("--task-repeat", type=int, default=1, help="depth and task runs (best)")
+    parser.add_argument(
+        "--task-repeat", type=int, default=1, help="depth and task runs (their mean)"
+    )
     parser.add_argument("--no-depth", action="store_true", help="skip the depth rows")
     parser.add_argument("--no-task", action="store_true", help="skip the TrackingEnv rows")
     parser.add_argument(

@@ -25,6 +25,7 @@ import json
 import multiprocessing as mp
 import os
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -506,28 +507,46 @@ def run_batch(
         TimeElapsedColumn(),
     )
     stopped: BatchStopped | None = None
+    pooled = workers > 1 and len(todo) > 1
+    fork = pooled and _FORK
+    # Forked workers: no thread may be running in this process when they are forked (a
+    # lock held by another thread stays held in the child), so the bar is redrawn here,
+    # on each update, instead of by rich's refresh thread.
     with (
         _one_blas_thread(),
-        Progress(*columns, disable=not show_progress, transient=False) as bar,
+        Progress(
+            *columns, disable=not show_progress, transient=False, auto_refresh=not fork
+        ) as bar,
         _stop_on_signals(),
     ):
         clips_task = bar.add_task("clips", total=len(jobs), completed=len(outcomes))
+
+        def advance() -> None:
+            bar.advance(clips_task)
+            if fork:
+                bar.refresh()
+
         try:
-            if workers <= 1:
+            # With forked workers this process retargets the first clip itself, then forks
+            # them: they inherit its imports, compiled kernels, robot model and IK scenes
+            # instead of each paying the start-up (docs/retargeting.md, "Whole process").
+            serial = todo if not pooled else todo[:1] if fork else []
+            if serial:
                 frame_task = bar.add_task("frames", total=1, visible=False)
-                for k, job in todo:
+                for k, job in serial:
                     bar.update(
                         frame_task, description=job.clip_path.stem, completed=0, visible=True
                     )
 
                     def on_frame(done: int, total: int) -> None:
-                        bar.update(frame_task, completed=done, total=total)
+                        bar.update(frame_task, completed=done, total=total, refresh=fork)
 
                     outcomes[k] = run_one(job, progress=on_frame)
-                    bar.advance(clips_task)
-                bar.update(frame_task, visible=False)
-            else:
-                _run_pool(todo, jobs, workers, outcomes, lambda: bar.advance(clips_task))
+                    advance()
+                bar.update(frame_task, visible=False, refresh=fork)
+            if pooled:
+                rest = todo[len(serial) :]
+                _run_pool(rest, jobs, workers, outcomes, advance, fork=fork)
         except BatchStopped as exc:
             stopped = exc
     if stopped is not None:
@@ -542,8 +561,16 @@ def run_batch(
     return [outcomes[k] for k in range(len(jobs))]
 
 
-def _run_pool(todo, jobs, workers: int, outcomes: dict, advance) -> None:
-    ctx = mp.get_context("spawn")
+#: Workers are forked where the OS can (Linux, macOS has `fork` but its system libraries
+#: are not fork-safe: spawned there, and on Windows).
+_FORK = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+
+
+def _run_pool(todo, jobs, workers: int, outcomes: dict, advance, *, fork: bool) -> None:
+    """`todo` on `workers` processes: forked from this process (`fork`; before any thread of
+    the pool starts: `ProcessPoolExecutor` forks all its workers at the first submit) or
+    spawned, each then importing everything anew."""
+    ctx = mp.get_context("fork" if fork else "spawn")
     pool = cf.ProcessPoolExecutor(
         max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
     )

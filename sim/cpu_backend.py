@@ -281,22 +281,25 @@ class CpuBackend(BackendBase):
 
     def reset_where(self, mask: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """`reset` of the envs where `mask` (N,) bool is set, each to its own row of `qpos`
-        (N, nq) and `qvel` (N, nv) (the other rows are not read): the task's restart of
-        the envs a step finished, with the reference states it computed for every env.
-        The rows must be finite (the task's references are: motions are checked finite
-        when they are loaded); the shapes are checked."""
-        m = self.model
+        (N, nq) and `qvel` (N, nv) (the other rows are not read; the masked ones must be
+        finite): the task's restart of the envs a step finished, with the reference states
+        it computed for every env."""
+        m, n = self.model, self.num_envs
+        mask, qpos, qvel = np.asarray(mask), np.asarray(qpos), np.asarray(qvel)
         if (
-            mask.shape != (self.num_envs,)
-            or qpos.shape != (self.num_envs, m.nq)
-            or qvel.shape != (self.num_envs, m.nv)
+            mask.dtype != np.bool_
+            or mask.shape != (n,)
+            or qpos.shape != (n, m.nq)
+            or qvel.shape != (n, m.nv)
         ):
             raise ConfigError(
-                f"reset_where takes mask ({self.num_envs},), qpos ({self.num_envs}, {m.nq}) "
-                f"and qvel ({self.num_envs}, {m.nv}); got {mask.shape}, {qpos.shape}, "
-                f"{qvel.shape}"
+                f"reset_where takes mask ({n},) bool, qpos ({n}, {m.nq}) and qvel ({n}, "
+                f"{m.nv}); got {mask.shape} {mask.dtype}, {qpos.shape}, {qvel.shape}"
             )
-        ids = np.flatnonzero(mask).tolist()
+        ids = np.flatnonzero(mask)
+        if not (np.isfinite(qpos[ids]).all() and np.isfinite(qvel[ids]).all()):
+            raise ConfigError("reset qpos / qvel must be finite")
+        ids = ids.tolist()
         self._reset_rows(ids, qpos, qvel, rows=ids)
 
     def _reset_rows(self, ids: list[int], qpos: np.ndarray, qvel: np.ndarray, rows) -> None:
@@ -338,8 +341,9 @@ class CpuBackend(BackendBase):
         start, controls, applied forces, mocap, equality flags, plugin and user data); later
         resets on the same model set that state back (`mj_setState`), a few arrays instead
         of `mj_resetData`'s clearing of the whole MjData (0.13 ms per reset for the G1 and a
-        box). Every other array of MjData is derived from that state and recomputed by the
-        `mj_forward` that follows (tests/test_sim.py compares both resets bit for bit)."""
+        box). Every other array of MjData is derived from that state: the kinematics after the
+        reset and the env's next `mj_step` recompute them (tests/test_sim.py compares both
+        resets bit for bit)."""
         fresh = self._fresh_state[i]
         if fresh is not None and fresh[0] is mi:
             mujoco.mj_setState(mi, d, fresh[1], _RESET_STATE)
@@ -359,7 +363,9 @@ class CpuBackend(BackendBase):
                 f"actions must have shape ({self.num_envs}, {self.num_actions}), got {actions.shape}"
             )
         targets = self._qpos[:, self._act_q] + actions
-        if not np.isfinite(targets).all():  # (q is finite: the actions are not)
+        # (the joint positions are finite: resets check theirs, and MuJoCo resets an env
+        # whose state diverges; non-finite targets are non-finite actions)
+        if not np.isfinite(targets).all():
             raise ConfigError("actions must be finite")
         self._targets[:, self._act] = targets
         self._advance()
@@ -478,7 +484,7 @@ class CpuBackend(BackendBase):
         self._maybe_stale = False
 
     def _take_bodies(self, i: int, v: _DataViews) -> None:
-        """Env `i`'s body states from its data's views `v`, fresh after `mj_forward` or
+        """Env `i`'s body states from its data's views `v`, fresh after the kinematics or
         `mj_step1`."""
         self._xpos[i] = v.xpos
         self._xquat[i] = v.xquat

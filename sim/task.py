@@ -747,13 +747,13 @@ class TrackingEnv:
         # (the caller's tensor is never written: the observation zeroes the reset envs'
         # applied actions in its own copy)
         applied = actions if self._delay is None else self._delay.delay(actions)
-        self._applied = applied
         if self._push.enabled:
             # every env gets its dv (zero unless pushed now): no host sync to find the pushed
             _, dv = self._push.step()
             self._push_dv = dv
             self.backend.apply_push(None, self._to_backend(dv))
         self.backend.step(self._to_backend(applied * self.action_scale))
+        self._applied = applied  # (after the backend took them: refused actions leave none)
         packed, _ = self.backend.packed_state()
         self._packed = self._step_packed = packed
         u = self._start_draws.next()

@@ -209,6 +209,9 @@ class WarpBackend(BackendBase):
         self._con_slots = torch.arange(self._con_world.shape[0], device=dev)
         self.body_names = tuple(m.body(b).name for b in range(1, m.nbody))
         self._fresh = False
+        # a push or new dynamics since the last refresh: the next refresh recomputes the
+        # body states only, the last substep's contact forces and counts are kept
+        self._keep_forces = False
         self._step_graph = self._refresh_graph = None
         if randomization is not None:
             from sim.randomization import sample_params
@@ -264,13 +267,25 @@ class WarpBackend(BackendBase):
         substep's constraint forces), once per step."""
         if self._fresh:
             return
+        kept = (self._cfrc_ext.clone(), self._ncon.clone()) if self._keep_forces else None
         self._run(self._refresh_graph, self._refresh_kernels)
         valid = self._con_slots < self._nacon[0]
         world = torch.where(valid, self._con_world.long(), self.num_envs)
         counts = torch.zeros(self.num_envs + 1, dtype=torch.int64, device=self.torch_device)
         counts.scatter_add_(0, world, torch.ones_like(world))
         self._ncon.copy_(counts[: self.num_envs])
+        if kept is not None:
+            self._cfrc_ext.copy_(kept[0])
+            self._ncon.copy_(kept[1])
         self._fresh = True
+
+    def _hold_forces(self) -> None:
+        """Before a push or new dynamics: take the last substep's contact forces and
+        counts now (`_refresh`) and keep them through the body-state refresh that follows
+        (which would recompute them from the constraint forces the data holds), as the CPU
+        backend does."""
+        self._refresh()
+        self._keep_forces = True
 
     # -- domain randomization -------------------------------------------------------
 
@@ -339,6 +354,7 @@ class WarpBackend(BackendBase):
                 "(friction randomized in some envs only): set the dynamics of all envs "
                 "(env_ids=None) first"
             )
+        self._hold_forces()
         self._write_device(new, priority[0])
         self._dyn, self._priority = new, priority
         self._qpos0 = torch.as_tensor(new["qpos0"], dtype=torch.float32, device=self.torch_device)
@@ -390,6 +406,7 @@ class WarpBackend(BackendBase):
         if not bool(torch.isfinite(dv).all()):
             raise ConfigError("delta_lin_vel_w must be finite")
         a = self._root_dof
+        self._hold_forces()
         # index_add_: a repeated env id gets each of its pushes, as on the CPU
         self._qvel[:, a : a + 3].index_add_(0, ids, dv.expand(k, 3).contiguous())
         self._fresh = False
@@ -483,7 +500,7 @@ class WarpBackend(BackendBase):
             self._targets.copy_(torch.where(rows, self._qpos[:, self._jq], self._targets))
             self._ctrl.copy_(torch.where(rows, self._targets, self._ctrl))
             mjw.forward(self.wp_model, self.wp_data)
-        self._fresh = False
+        self._fresh = self._keep_forces = False
         self._refresh()
         for live, old in saved:
             # (no substep has run in a reset env: zero, as on the CPU)
@@ -513,7 +530,7 @@ class WarpBackend(BackendBase):
             raise ConfigError("joint targets must be finite")
         self._ctrl.copy_(self._targets)
         self._run(self._step_graph, self._substeps)
-        self._fresh = False
+        self._fresh = self._keep_forces = False
 
     # -- state (torch tensors on the device) -----------------------------------------
 

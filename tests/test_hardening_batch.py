@@ -122,7 +122,9 @@ def _children(pid: int) -> list[int]:
             except OSError:
                 continue
             ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == pid and b"spawn_main" in cmd:
+            # the batch's workers: forked (the batch's own command line) or spawned, not
+            # multiprocessing's resource tracker
+            if ppid == pid and b"resource_tracker" not in cmd:
                 out.append(int(d.name))
     return out
 
@@ -204,3 +206,38 @@ def test_sigterm_stops_the_batch_cleanly_and_says_what_finished(tmp_path):
     # whatever finished is a whole unit
     for m in out.glob("*.manifest.json"):
         assert (out / m.name.replace(".manifest.json", ".npz")).is_file()
+
+
+@pytest.mark.slow
+def test_forked_workers_write_what_one_process_writes(tmp_path, monkeypatch):
+    """Two workers (forked from the batch's process after it retargeted the first clip
+    itself: `retarget.batch._FORK` on Linux) write the same motions, bit for bit, as one
+    process, and a clip that fails in a worker is reported, the others written."""
+    import numpy as np
+
+    import retarget.batch as batch
+
+    assert batch._FORK == sys.platform.startswith("linux")
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for k in range(3):
+        shutil.copy(OMOMO_CLIP, clips / f"sub3_largebox_{k:03d}.pt")
+    (clips / "sub3_largebox_009.pt").write_bytes(b"not a clip")
+    paths = sorted(clips.iterdir())
+    cfg = RetargetConfig()
+
+    def jobs(out):
+        opts = ClipOptions(objects_dir=OMOMO_DIR, human_height_m=1.9)
+        return [BatchJob(p, tmp_path / out, opts, cfg, RobotSource()) for p in paths]
+
+    one = run_batch(jobs("one"), workers=1, show_progress=False)
+    forked = run_batch(jobs("two"), workers=2, show_progress=False)
+    assert [o.status for o in one] == [o.status for o in forked] == ["ok"] * 3 + ["failed"]
+    assert "sub3_largebox_009" in forked[3].error
+    for o in one[:3]:
+        a = np.load(o.motion_path)
+        b = np.load(o.motion_path.replace("/one/", "/two/"))
+        assert a.files == b.files
+        for key in a.files:
+            if a[key].dtype.kind != "O":
+                np.testing.assert_array_equal(a[key], b[key], err_msg=key)

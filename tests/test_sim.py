@@ -352,11 +352,31 @@ def test_reset_where_is_reset_of_the_masked_rows(box_asset):
     a.apply_push([0], np.array([0.3, 0.0, 0.0]))
     b.apply_push([0], np.array([0.3, 0.0, 0.0]))
     assert (a.contact_force_w[0] == 0).all() and a.body_lin_vel_w[0, 0, 0] > qvel[0, 0] + 0.29
+    # env 0 from here on is a bare loop restarted with mj_setState: mj_resetData's state,
+    # the reset qpos / qvel (and the push), the ctrl, whole mj_step calls
+    d = mujoco.MjData(m)
+    mujoco.mj_resetData(m, d)
+    d.qpos[:], d.qvel[:] = qpos[0], qvel[0]
+    d.qvel[scene.model.jnt_dofadr[0]] += 0.3
     for x in acts[3:]:
         a.step(x)
         b.step(x)
+        d.ctrl[:] = a.joint_targets[0]
+        for _ in range(a.decimation):
+            mujoco.mj_step(m, d)
     np.testing.assert_array_equal(a.qpos, b.qpos)
+    np.testing.assert_array_equal(a.qpos[0], d.qpos)
+    np.testing.assert_array_equal(a.qvel[0], d.qvel)
     assert (a.joint_torque[mask] != 0).any() and (a.contact_force_w[mask] != 0).any()
+    bad = qpos.copy()
+    bad[2, 9] = np.nan
+    with pytest.raises(ConfigError, match="must be finite"):
+        a.reset_where(mask, bad, qvel)
+    bad[2, 9] = 0.0
+    bad[1, 9] = np.nan  # (a row not reset is not read)
+    a.reset_where(mask, bad, qvel)
+    with pytest.raises(ConfigError, match="bool"):
+        a.reset_where(np.array([0, 2]), qpos, qvel)
     with pytest.raises(ConfigError, match=r"reset_where takes mask \(3,\)"):
         a.reset_where(mask[:2], qpos, qvel)
     with pytest.raises(ConfigError, match="reset_where takes"):

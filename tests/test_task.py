@@ -399,11 +399,16 @@ def test_task_config_errors(task_cfg, reference):
     try:
         with pytest.raises(ConfigError, match=r"shape \(2, 23\)"):
             e.step(torch.zeros(2, 29))
+        applied, qpos = e._applied, e.backend.qpos
         for bad in (math.nan, math.inf, -math.inf):
             a = torch.zeros(2, 23)
             a[1, 5] = bad
             with pytest.raises(ConfigError, match="actions must be finite"):
                 e.step(a)
+        # refused before anything changed: no applied action kept, no physics stepped
+        assert e._applied is applied and np.array_equal(e.backend.qpos, qpos)
+        obs = e.reset(torch.tensor([0]))
+        assert torch.isfinite(obs["teacher"]).all()
         a = torch.zeros(2, 23)
         a[0, 0], a[1, 1] = math.inf, -math.inf  # (their sum is nan, not 0)
         with pytest.raises(ConfigError, match="actions must be finite"):

@@ -106,6 +106,38 @@ def test_matches_cpu_backend(backends, scene):
     _compare(g, c, "step_targets")
 
 
+def test_reset_where_zeroes_the_reset_envs_forces_through_a_push(backends, scene):
+    # as on the CPU: the masked envs restart with zero torques and contact forces (no
+    # substep has run), the others keep their last substep's, and a push before the next
+    # step changes the body states but none of those forces
+    g, c = backends
+    g.reset()
+    c.reset()
+    for a in _actions(4, seed=3):
+        g.step(a)
+        c.step(a)
+    torque, force, ncon = g.joint_torque, g.contact_force_w, g.num_contacts
+    qpos, qvel = _reset_qpos(scene), np.zeros((N, scene.model.nv))
+    mask = np.array([True, False, True])
+    g.reset_where(torch.as_tensor(mask), torch.as_tensor(qpos), torch.as_tensor(qvel))
+    c.reset_where(mask, qpos, qvel)
+    dv = np.array([[0.2, 0.0, 0.0]] * N)
+    g.apply_push(None, dv)
+    c.apply_push(None, dv)
+    for name in ("joint_torque", "contact_force_w", "num_contacts"):
+        assert (getattr(g, name).cpu()[torch.as_tensor(mask)] == 0).all(), name
+    assert torch.equal(g.joint_torque[1], torque[1])
+    assert torch.equal(g.contact_force_w[1], force[1])
+    assert torch.equal(g.num_contacts[1], ncon[1])
+    _compare(g, c, "after reset_where and a push")
+    for a in _actions(4, seed=4):
+        g.step(a)
+        c.step(a)
+    _compare(g, c, "after reset_where, a push and 4 steps")
+    with pytest.raises(ConfigError, match="reset_where takes"):
+        g.reset_where(torch.as_tensor(mask[:2]), torch.as_tensor(qpos), torch.as_tensor(qvel))
+
+
 def test_partial_reset(backends, scene):
     g, c = backends
     g.reset()
