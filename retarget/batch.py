@@ -508,7 +508,8 @@ def run_batch(
     )
     stopped: BatchStopped | None = None
     pooled = workers > 1 and len(todo) > 1
-    fork = pooled and _FORK
+    # (a caller with threads of its own, a service's job runner say, gets spawned workers)
+    fork = pooled and _FORK and threading.active_count() == 1
     # Forked workers: no thread may be running in this process when they are forked (a
     # lock held by another thread stays held in the child), so the bar is redrawn here,
     # on each update, instead of by rich's refresh thread.

@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -230,8 +231,18 @@ def test_forked_workers_write_what_one_process_writes(tmp_path, monkeypatch):
         opts = ClipOptions(objects_dir=OMOMO_DIR, human_height_m=1.9)
         return [BatchJob(p, tmp_path / out, opts, cfg, RobotSource()) for p in paths]
 
+    used = []
+    real_pool = batch._run_pool
+
+    def pool(*args, fork, **kw):
+        used.append(fork)
+        return real_pool(*args, fork=fork, **kw)
+
+    monkeypatch.setattr(batch, "_run_pool", pool)
     one = run_batch(jobs("one"), workers=1, show_progress=False)
+    alone = threading.active_count() == 1  # (other tests' threads: spawned workers)
     forked = run_batch(jobs("two"), workers=2, show_progress=False)
+    assert used == [batch._FORK and alone]
     assert [o.status for o in one] == [o.status for o in forked] == ["ok"] * 3 + ["failed"]
     assert "sub3_largebox_009" in forked[3].error
     for o in one[:3]:
