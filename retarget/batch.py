@@ -547,7 +547,8 @@ def run_batch(
                 bar.update(frame_task, visible=False, refresh=fork)
             if pooled:
                 rest = todo[len(serial) :]
-                _run_pool(rest, jobs, workers, outcomes, advance, fork=fork)
+                tick = bar.refresh if fork else None
+                _run_pool(rest, jobs, workers, outcomes, advance, fork=fork, tick=tick)
         except BatchStopped as exc:
             stopped = exc
     if stopped is not None:
@@ -567,7 +568,7 @@ def run_batch(
 _FORK = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
 
 
-def _run_pool(todo, jobs, workers: int, outcomes: dict, advance, *, fork: bool) -> None:
+def _run_pool(todo, jobs, workers: int, outcomes: dict, advance, *, fork: bool, tick=None) -> None:
     """`todo` on `workers` processes: forked from this process (`fork`; before any thread of
     the pool starts: `ProcessPoolExecutor` forks all its workers at the first submit) or
     spawned, each then importing everything anew."""
@@ -577,19 +578,25 @@ def _run_pool(todo, jobs, workers: int, outcomes: dict, advance, *, fork: bool) 
     )
     try:
         futures = {pool.submit(_worker_run, job): k for k, job in todo}
-        for fut in cf.as_completed(futures):
-            k = futures[fut]
-            try:
-                outcomes[k] = fut.result()
-            except Exception as exc:  # the worker process died
-                job = jobs[k]
-                outcomes[k] = ClipOutcome(
-                    str(job.clip_path),
-                    job.clip_path.stem,
-                    "failed",
-                    error=f"worker died: {exc}",
-                )
-            advance()
+        pending = set(futures)
+        while pending:
+            # (every half second at least: `tick` redraws the bar's clock while clips run)
+            done, pending = cf.wait(pending, timeout=0.5, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                k = futures[fut]
+                try:
+                    outcomes[k] = fut.result()
+                except Exception as exc:  # the worker process died
+                    job = jobs[k]
+                    outcomes[k] = ClipOutcome(
+                        str(job.clip_path),
+                        job.clip_path.stem,
+                        "failed",
+                        error=f"worker died: {exc}",
+                    )
+                advance()
+            if tick is not None:
+                tick()
     except BaseException:
         _stop_workers(pool)
         raise
