@@ -151,9 +151,8 @@ def run_task(env, steps: int, seed: int = 0) -> float:
     """Step `env` (a TrackingEnv) `steps` times with random actions: seconds stepping."""
     import torch
 
-    rng = np.random.default_rng(seed)
     actions = torch.as_tensor(
-        rng.normal(0.0, 0.05, (steps, env.num_envs, env.num_actions)), dtype=torch.float32
+        make_actions(env.num_envs, steps, env.num_actions, seed), dtype=torch.float32
     )
     total = 0.0
     for t in range(steps):
@@ -190,9 +189,8 @@ def run_task_paired(
     for d, src in zip(datas, b.datas, strict=True):
         mujoco.mj_setState(m, d, _get_state(m, src), STATE)
         mujoco.mj_forward(m, d)
-    rng = np.random.default_rng(seed)
     actions = torch.as_tensor(
-        rng.normal(0.0, 0.05, (steps, env.num_envs, env.num_actions)), dtype=torch.float32
+        make_actions(env.num_envs, steps, env.num_actions, seed), dtype=torch.float32
     )
     inner = b.step
     ctrl: list[np.ndarray] = []

@@ -531,7 +531,10 @@ def run_batch(
             # With forked workers this process retargets the first clip itself, then forks
             # them: they inherit its imports, compiled kernels, robot model and IK scenes
             # instead of each paying the start-up (docs/retargeting.md, "Whole process").
-            serial = todo if not pooled else todo[:1] if fork else []
+            if not pooled:
+                serial = todo
+            else:
+                serial = todo[:1] if fork else []
             if serial:
                 frame_task = bar.add_task("frames", total=1, visible=False)
                 for k, job in serial:

@@ -69,10 +69,11 @@ def terrain_targets(
     scene_t, hand_radius = ik_scene(
         robot, frame_map, obj.mesh_vertices if with_object else None, terrain
     )
-    lifted = dataclasses.replace(lifted, terrain=terrain)
+    lifted = dataclasses.replace(
+        lifted, terrain=terrain, human_hand_terrain_dist_m=hand_terrain_dist_m
+    )
     if hand_terrain_dist_m is not None:
         from retarget.terrain_human import hands_on_terrain
 
         lifted = hands_on_terrain(lifted, terrain, hand_terrain_dist_m, cfg, clip.fps, hand_radius)
-        lifted = dataclasses.replace(lifted, human_hand_terrain_dist_m=hand_terrain_dist_m)
     return scene_t, lifted

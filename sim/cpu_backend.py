@@ -312,7 +312,6 @@ class CpuBackend(BackendBase):
         a box, against 0.01 ms). Without a solve there are no contact forces or torques
         of the reset state to report: they read zero until the next step (IsaacLab's
         contact sensor zeroes its forces on reset the same way)."""
-        kin, com_pos, com_vel = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel
         datas, models, io, jq = self.datas, self.models, self._io, self._jq
         targets, cfrc, ncon, torque = self._targets, self._cfrc, self._ncon, self._torque
         time_s, done1 = self._time, self._step1_done
@@ -323,12 +322,9 @@ class CpuBackend(BackendBase):
             v.qvel[:] = qvel[k]
             targets[i] = v.qpos[jq]
             v.ctrl[:] = targets[i]
-            kin(mi, d)
-            com_pos(mi, d)
-            com_vel(mi, d)
+            self._recompute_bodies(i)
             self._qpos[i] = v.qpos
             self._qvel[i] = v.qvel
-            self._take_bodies(i, v)
             cfrc[i] = 0.0
             ncon[i] = 0
             torque[i] = 0.0
@@ -388,7 +384,7 @@ class CpuBackend(BackendBase):
         else:
             for _ in self._pool.map(self._advance_envs, self._chunks):
                 pass
-        self._maybe_stale = False  # (every env stepped: bodies and contacts fresh)
+        self._maybe_stale = False  # (every env stepped: its bodies are fresh)
 
     def _advance_envs(self, ids: np.ndarray) -> None:
         """Step envs `ids` `decimation` substeps and take their state, in one loop.
@@ -474,14 +470,18 @@ class CpuBackend(BackendBase):
     def _refresh_bodies(self) -> None:
         if not self._maybe_stale:
             return
-        kin, com_pos, com_vel = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel
         for i in np.flatnonzero(self._bodies_stale).tolist():
-            d, mi = self.datas[i], self.models[i]
-            kin(mi, d)
-            com_pos(mi, d)
-            com_vel(mi, d)
-            self._take_bodies(i, self._io[i])
+            self._recompute_bodies(i)
         self._maybe_stale = False
+
+    def _recompute_bodies(self, i: int) -> None:
+        """Env `i`'s body states from its qpos / qvel (`mj_kinematics`, `mj_comPos`,
+        `mj_comVel`), into its MjData and the state buffer."""
+        d, mi = self.datas[i], self.models[i]
+        mujoco.mj_kinematics(mi, d)
+        mujoco.mj_comPos(mi, d)
+        mujoco.mj_comVel(mi, d)
+        self._take_bodies(i, self._io[i])
 
     def _take_bodies(self, i: int, v: _DataViews) -> None:
         """Env `i`'s body states from its data's views `v`, fresh after the kinematics or
