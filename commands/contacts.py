@@ -156,7 +156,7 @@ def label_contacts(
     foot_thr = _check_threshold(foot_floor_threshold_m, "foot_floor_threshold_m")
     distmax = max(MIN_DISTMAX_M, 2.0 * body_thr, 2.0 * foot_thr)
 
-    scene = build_scene(robot, motion.object_mesh_vertices, motion.object_mesh_faces)
+    scene = build_scene(robot, motion.object_mesh_vertices, motion.object_mesh_faces, visual=False)
     model = scene.model
     robot_bodies = scene.robot.body_names
     if tuple(motion.body_names) != tuple(robot_bodies) or motion.qpos.shape[1] != model.nq:
@@ -241,7 +241,7 @@ def foot_floor_contact(
     or without an object (the foot-floor half of `label_contacts`)."""
     thr = _check_threshold(foot_floor_threshold_m, "foot_floor_threshold_m")
     distmax = max(MIN_DISTMAX_M, 2.0 * thr)
-    scene = build_scene(robot)
+    scene = build_scene(robot, visual=False)
     model, data = scene.model, scene.new_data()
     geoms = _body_geoms(scene)
     index = {n: k for k, n in enumerate(scene.robot.body_names)}

@@ -271,20 +271,25 @@ class RobotMotion:
         return motion
 
 
-#: zlib level of the motion files: level 1 writes the arrays (mostly the object's mesh)
-#: 2.5x faster than numpy's default (6) for a file 1.4 % larger (docs/retargeting.md).
+#: zlib level of the motion files' deflated members: level 1 writes them 2.5x faster than
+#: numpy's default (6) for a file 1.4 % larger (docs/retargeting.md).
 NPZ_COMPRESS_LEVEL = 1
 
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray], level: int = NPZ_COMPRESS_LEVEL):
-    """`np.savez_compressed(path, **arrays)` at zlib level `level`: the same file layout
-    (one deflated `<name>.npy` member per array), read by `np.load` and `read_npz`."""
+    """An `.npz` of `arrays` in `np.savez_compressed`'s layout (one `<name>.npy` member per
+    array, read by `np.load` and `read_npz`). Floating-point arrays are stored as they are:
+    deflate shrinks a motion's poses and mesh vertices by 7-15 % only, for most of the
+    writing time. The rest (integer mesh faces, names, settings) is deflated at `level`."""
     import zipfile
 
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as z:
         for name, value in arrays.items():
+            value = np.asanyarray(value)
+            # the member's method: z.open(name, "w") takes the archive's current one
+            z.compression = zipfile.ZIP_STORED if value.dtype.kind in "fc" else zipfile.ZIP_DEFLATED
             with z.open(f"{name}.npy", "w", force_zip64=True) as fh:
-                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
+                np.lib.format.write_array(fh, value, allow_pickle=False)
 
 
 NPZ_MAGIC = b"PK\x03\x04"

@@ -65,13 +65,47 @@ def resolve_robot_xml(source: RobotSource) -> Path:
         ) from None
 
 
-def robot_spec(source: RobotSource) -> mujoco.MjSpec:
-    """A fresh, editable MjSpec of the robot."""
+def robot_spec(source: RobotSource, visual: bool = True) -> mujoco.MjSpec:
+    """A fresh, editable MjSpec of the robot. `visual=False` leaves out its visual-only
+    geoms and the meshes no other geom uses (`strip_visual_geoms`): the same kinematics,
+    masses and collision geoms, compiled in milliseconds instead of the 0.1-1 s that
+    reading and processing the G1's 19 MB of visual meshes takes."""
     path = resolve_robot_xml(source)
     try:
-        return mujoco.MjSpec.from_file(str(path))
+        spec = mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # mujoco raises ValueError with the parser's message
         raise RobotError(f"MuJoCo could not parse the robot: {exc}", path=path) from None
+    if not visual:
+        strip_visual_geoms(spec)
+    return spec
+
+
+def strip_visual_geoms(spec: mujoco.MjSpec) -> int:
+    """Delete the geoms that only draw (contype and conaffinity 0) and cannot change the
+    compiled model's physics: not named by a contact pair or a sensor, and adding no mass
+    (their body has an explicit inertial that the compiler keeps, or the geom has zero
+    density and no mass); then the meshes no remaining geom uses. Returns how many geoms
+    went. Bodies, joints, sites and collision geoms are untouched, so body, joint and site
+    ids are unchanged (geom ids are not)."""
+    named = {p.geomname1 for p in spec.pairs} | {p.geomname2 for p in spec.pairs}
+    named |= {s.objname for s in spec.sensors} | {s.refname for s in spec.sensors}
+    always_from_geoms = (
+        spec.compiler.inertiafromgeom == mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_TRUE
+    )
+    removed = 0
+    for geom in list(spec.geoms):
+        if geom.contype != 0 or geom.conaffinity != 0 or (geom.name and geom.name in named):
+            continue
+        massless = geom.density == 0 and not (geom.mass > 0)  # mass is NaN when unset
+        explicit = geom.parent.explicitinertial and not always_from_geoms
+        if massless or explicit:
+            spec.delete(geom)
+            removed += 1
+    used = {g.meshname for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH}
+    for mesh in list(spec.meshes):
+        if mesh.name not in used:
+            spec.delete(mesh)
+    return removed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,11 +213,20 @@ def describe_robot(model: mujoco.MjModel, source: RobotSource, xml_path: Path) -
 
 
 @functools.lru_cache(maxsize=8)
-def load_robot(source: RobotSource = RobotSource()) -> tuple[mujoco.MjModel, RobotInfo]:
-    """Compile the robot alone and describe it (cached per source)."""
+def load_robot(
+    source: RobotSource = RobotSource(), visual: bool = True
+) -> tuple[mujoco.MjModel, RobotInfo]:
+    """Compile the robot alone and describe it (cached per source). `visual=False`
+    compiles it without its visual-only geoms (`robot_spec`), for work that never draws
+    it; the description is the same."""
     path = resolve_robot_xml(source)
     try:
-        model = mujoco.MjModel.from_xml_path(str(path))
+        if visual:
+            model = mujoco.MjModel.from_xml_path(str(path))
+        else:
+            model = robot_spec(source, visual=False).compile()
+    except RobotError:
+        raise
     except Exception as exc:
         raise RobotError(f"MuJoCo could not compile the robot: {exc}", path=path) from None
     return model, describe_robot(model, source, path)

@@ -61,14 +61,17 @@ def build_scene(
     object_faces: np.ndarray | None = None,
     sites: Sequence[tuple[str, str, Sequence[float]]] = (),
     terrain=None,
+    visual: bool = True,
 ) -> Scene:
     """Compile robot + floor (+ object mesh as a mocap body, collision by its convex hull).
 
     `sites` adds (name, body name, position in the body frame) markers, e.g. IK points;
-    `terrain` (a `hoidata.terrain.Terrain`) adds its pieces as static geoms.
+    `terrain` (a `hoidata.terrain.Terrain`) adds its pieces as static geoms; `visual=False`
+    leaves out the robot's visual-only geoms (`hoidata.robot.strip_visual_geoms`): for a
+    scene that is solved and measured, never drawn.
     """
-    _, info = load_robot(source)
-    spec = robot_spec(source)
+    _, info = load_robot(source, visual)
+    spec = robot_spec(source, visual)
     for site_name, body_name, site_pos in sites:
         body = spec.body(body_name)
         if body is None:

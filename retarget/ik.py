@@ -50,10 +50,11 @@ def build_ik_scene(
     terrain=None,
 ) -> tuple[Scene, float]:
     """The scene with IK sites at the hand capsule ends, and the hand capsule radius;
-    with `terrain` (`hoidata.terrain.Terrain`) its pieces as static geoms."""
+    with `terrain` (`hoidata.terrain.Terrain`) its pieces as static geoms. The robot comes
+    without its visual-only geoms: the scene is solved and measured, never drawn."""
     from hoidata.robot import load_robot
 
-    robot_model, _ = load_robot(source)
+    robot_model, _ = load_robot(source, visual=False)
     frame_map.check(robot_model)
     sites = []
     radius = 0.0
@@ -65,7 +66,9 @@ def build_ik_scene(
         )
         sites.append((HAND_SITE.format(side=side, end="a"), body, a))
         sites.append((HAND_SITE.format(side=side, end="b"), body, b))
-    scene = build_scene(source, object_vertices, object_faces, sites=sites, terrain=terrain)
+    scene = build_scene(
+        source, object_vertices, object_faces, sites=sites, terrain=terrain, visual=False
+    )
     return scene, radius
 
 

@@ -401,8 +401,11 @@ def _failing_savez(monkeypatch, written: list):
 
 
 def test_write_npz_is_an_npz_numpy_reads(tmp_path):
-    """The fast writer (zlib level 1) writes what np.savez_compressed does: the same
-    members, arrays and dtypes, read back by np.load and read_npz."""
+    """The fast writer (floats stored, the rest deflated at zlib level 1) writes what
+    np.savez_compressed does: the same members, arrays and dtypes, read back by np.load
+    and read_npz."""
+    import zipfile
+
     from hoidata.motion import read_npz, write_npz
 
     rng = np.random.default_rng(0)
@@ -424,6 +427,10 @@ def test_write_npz_is_an_npz_numpy_reads(tmp_path):
     back = read_npz(ours)
     assert set(back) == set(arrays)
     np.testing.assert_array_equal(back["qpos"], arrays["qpos"])
+    with zipfile.ZipFile(ours) as z:
+        method = {i.filename: i.compress_type for i in z.infolist()}
+    assert method["qpos.npy"] == zipfile.ZIP_STORED
+    assert method["object_mesh_faces.npy"] == method["names.npy"] == zipfile.ZIP_DEFLATED
 
 
 def test_save_is_atomic_on_failure(tmp_path, monkeypatch):
