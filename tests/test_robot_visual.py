@@ -75,10 +75,15 @@ _MJCF = """
         <geom name="light_drawn" type="box" size="0.1 0.1 0.1" density="0"
               contype="0" conaffinity="0"/>
         <geom name="paired" type="sphere" size="0.05" contype="0" conaffinity="0" density="0"/>
+        <geom name="wrapped" type="cylinder" size="0.05 0.1" pos="0.3 0 0" contype="0"
+              conaffinity="0" density="0"/>
+        <site name="s1" pos="0.2 0 0.2"/>
       </body>
+      <site name="s2" pos="0.4 0 0"/>
     </body>
   </worldbody>
   <contact><pair geom1="paired" geom2="hits"/></contact>
+  <tendon><spatial><site site="s1"/><geom geom="wrapped"/><site site="s2"/></spatial></tendon>
 </mujoco>
 """
 
@@ -92,14 +97,20 @@ def test_only_geoms_that_change_nothing_are_stripped(inertia_from_geom):
     bare = spec.compile()
     names = {bare.geom(g).name for g in range(bare.ngeom)}
     # a mass-less drawn geom goes; one that gives its body mass (no explicit inertial)
-    # stays; one a contact pair names stays; the mesh goes with its last geom
-    assert "light_drawn" not in names and {"heavy_drawn", "paired", "hits"} <= names
+    # stays; one a contact pair names or a tendon wraps stays; the mesh goes with its
+    # last geom
+    assert "light_drawn" not in names and {"heavy_drawn", "paired", "wrapped", "hits"} <= names
     if inertia_from_geom == "auto":
         assert "drawn" not in names and bare.nmesh == 0 and removed == 2
     else:  # the compiler takes the mesh's volume for the body's mass: it stays
         assert "drawn" in names and bare.nmesh == 1 and removed == 1
     np.testing.assert_allclose(bare.body_mass, full.body_mass)
     np.testing.assert_allclose(bare.body_inertia, full.body_inertia)
+    assert bare.ntendon == 1 and bare.wrap_objid.tolist() == [
+        bare.site("s1").id,
+        bare.geom("wrapped").id,
+        bare.site("s2").id,
+    ]
 
 
 def test_robot_spec_keeps_the_visuals_by_default():
