@@ -82,11 +82,10 @@ def robot_spec(source: RobotSource, visual: bool = True) -> mujoco.MjSpec:
 
 def strip_visual_geoms(spec: mujoco.MjSpec) -> int:
     """Delete the geoms that only draw (contype and conaffinity 0) and cannot change the
-    compiled model's physics: not named by a contact pair, a sensor or a tendon's wrap, and
-    adding no mass
-    (their body has an explicit inertial that the compiler keeps, or the geom has zero
-    density and no mass); then the meshes no remaining geom uses. Returns how many geoms
-    went. Bodies, joints, sites and collision geoms are untouched, so body, joint and site
+    compiled model's physics: not named by a contact pair, a sensor or a tendon's wrap,
+    and adding no mass (their body has an explicit inertial that the compiler keeps, or
+    the geom has zero density and no mass); then the meshes no remaining geom uses.
+    Returns how many geoms went. Bodies, joints, sites and collision geoms are untouched, so body, joint and site
     ids are unchanged (geom ids are not)."""
     named = {p.geomname1 for p in spec.pairs} | {p.geomname2 for p in spec.pairs}
     named |= {s.objname for s in spec.sensors} | {s.refname for s in spec.sensors}
