@@ -732,8 +732,18 @@ def write_batch(clip: HOIClip, folder: Path, count: int = BATCH_CLIPS) -> list[P
     paths = []
     for k, variant in enumerate(batch_variants(clip, count)):
         obj = variant.object
-        name = "largebox" if "mirror" not in variant.name else "largeboxmirror"
-        meshes[name] = (obj.mesh_vertices, obj.mesh_faces)
+        # One mesh file per distinct mesh, named by content: a mirror image's mirror image
+        # holds the original mesh again, so a name taken from the variant's would give it
+        # the mirrored box.
+        name = next(
+            (n for n, (v, f) in meshes.items()
+             if np.array_equal(v, obj.mesh_vertices) and np.array_equal(f, obj.mesh_faces)),
+            None,
+        )  # fmt: skip
+        if name is None:
+            names = ("largebox", "largeboxmirror")
+            name = names[len(meshes)] if len(meshes) < len(names) else f"largebox{len(meshes)}"
+            meshes[name] = (obj.mesh_vertices, obj.mesh_faces)
         subject = f"sub{100 + k}"
         heights[subject] = float(variant.subject_height_m)
         path = folder / f"{subject}_{name}_{k:03d}.pt"
