@@ -183,3 +183,18 @@ def test_same_targets_baseline_on_30_frames(bench, short_clip):
         np.nanmean(result.keypoint_error_m[:, ours])
         < 2.0 * np.nanmean(keypoints.keypoint_error_m[:, theirs]) + 0.01
     )
+
+
+def test_the_whole_process_batch_gives_each_clip_its_own_mesh(bench, omomo_clip, tmp_path):
+    """write_batch names mesh files by content: clip 6 is the mirror image of the mirror
+    image, whose box is the original one again (it once got the mirrored box)."""
+    from hoidata.readers import load_clip
+
+    variants = bench.batch_variants(omomo_clip, 8)
+    paths = bench.write_batch(omomo_clip, tmp_path, 8)
+    assert "largebox_006" in paths[6].name and "largeboxmirror_001" in paths[1].name
+    assert sorted(p.name for p in tmp_path.glob("*.obj")) == ["largebox.obj", "largeboxmirror.obj"]
+    for variant, path in zip(variants, paths, strict=True):
+        written = load_clip(path).object
+        np.testing.assert_allclose(written.mesh_vertices, variant.object.mesh_vertices, atol=1e-6)
+        np.testing.assert_array_equal(written.mesh_faces, variant.object.mesh_faces)
