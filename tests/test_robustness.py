@@ -135,6 +135,31 @@ def test_the_box_scale_is_held_by_the_hands(suite):
         np.testing.assert_allclose(ratio, k, rtol=1e-9)
 
 
+def test_the_report_targets_beyond_the_suite(omomo_clip):
+    """Clips the suite does not hold, from the bench's whole-process batch: the mirrored
+    shorter subject, a 1.25x faster copy and its mirror image. Every target of the report
+    holds on them with the same configuration. They miss the suite's stricter limits (the
+    mirrored shorter subject's right hand keeps 0.975, the faster copies slip 2.01-2.03
+    cm/s: docs/retargeting.md, "Beyond the suite"), so those are not asserted here."""
+    from retarget.pipeline import retarget_clip
+    from retarget.variants import time_stretched
+
+    faster = time_stretched(omomo_clip, 0.8)
+    for clip in (mirrored(rescaled_subject(omomo_clip, 0.85)), faster, mirrored(faster)):
+        result = retarget_clip(clip, RetargetConfig())
+        report = compute_quality(
+            result.scene,
+            result.motion,
+            human_hand_dist_m=human_hand_object_distance(clip),
+            keypoint_error_m=result.keypoint_error_m,
+            physics=False,
+        )
+        missed = [metric for metric, ok in check_targets(report).items() if not ok]
+        assert not missed and set(check_targets(report)) == set(QUALITY_TARGETS), clip.name
+        assert min(report.contact_kept_left, report.contact_kept_right) >= 0.97, clip.name
+        assert report.stance_slip_mps <= 0.025, clip.name
+
+
 def _cases_name(suite, suffix: str) -> str:
     return next(n for n in suite if n.endswith("largebox_003" + suffix))
 
