@@ -815,9 +815,9 @@ def bench_whole_process(
     """Time `vaic retarget DIR --workers N` for each N and the per-frame baselines'
     processes on the same `count` clips, each from start to exit, in the order
     ours (1 worker), baseline, ours (N workers), baseline, ..., ours (1 worker) again,
-    ours (N workers) again: the best of each of our two runs is kept. `--workers N > 1` runs on N cores
-    (this process's affinity widened to them where the machine has them); the others
-    on one."""
+    ours (N workers) again: the best of each of our two runs is kept. `--workers N > 1`
+    runs on N cores (this process's affinity widened to them where the machine has them);
+    the others on one."""
     folder = workdir / "clips"
     paths = write_batch(clip, folder, count)
     frames = sum(load_clip(p).num_frames for p in paths)

@@ -222,13 +222,9 @@ def load_robot(
     compiles it without its visual-only geoms (`robot_spec`), for work that never draws
     it; the description is the same."""
     path = resolve_robot_xml(source)
+    spec = None if visual else robot_spec(source, visual=False)  # (RobotError if unparsable)
     try:
-        if visual:
-            model = mujoco.MjModel.from_xml_path(str(path))
-        else:
-            model = robot_spec(source, visual=False).compile()
-    except RobotError:
-        raise
+        model = mujoco.MjModel.from_xml_path(str(path)) if spec is None else spec.compile()
     except Exception as exc:
         raise RobotError(f"MuJoCo could not compile the robot: {exc}", path=path) from None
     return model, describe_robot(model, source, path)
