@@ -128,7 +128,6 @@ class BatchJob:
 def run_one(job: BatchJob, progress=None) -> ClipOutcome:
     """Retarget one clip and write its motion and quality report; never raises."""
     from retarget.pipeline import retarget_clip
-    from retarget.quality import compute_quality, human_hand_object_distance
 
     src = str(job.clip_path)
     name = job.clip_path.stem + job.tag
@@ -139,26 +138,7 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             )
         clip = load_clip(job.clip_path, job.clip_options)
         result = retarget_clip(clip, job.retarget, robot=job.robot, progress=progress)
-        # The human's contact is measured on the object as recorded, also when the
-        # robot holds a scaled copy of it.
-        hand_dist = None
-        if clip.object is not None and clip.object.has_mesh:
-            # The targets measured it already (on the recorded object): reuse it.
-            hand_dist = result.targets.human_wrist_dist_m
-            if hand_dist is None:
-                hand_dist = human_hand_object_distance(clip)
-        # the hands against the terrain the clip was recorded on, in its own world (the
-        # targets measured it: `terrain_frame = "human"`)
-        terrain_dist = result.targets.human_hand_terrain_dist_m
-        report = compute_quality(
-            result.scene,
-            result.motion,
-            human_hand_dist_m=hand_dist,
-            human_hand_terrain_dist_m=terrain_dist,
-            keypoint_error_m=result.keypoint_error_m,
-            object_mass_kg=job.retarget.object_mass_kg,
-            terrain=result.targets.terrain,
-        )
+        report = _measure(job, clip, result)
         quality = report.to_dict()
         extra = None
         if result.targets.terrain is not None:  # the terrain beside the motion
@@ -177,6 +157,66 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
             "failed",
             error=f"{src}: unexpected {type(exc).__name__}: {exc} (at {Path(last.filename).name}:{last.lineno})",
         )
+
+
+def _measure(job: BatchJob, clip, result):
+    """The quality report of a retargeted clip (`run_one`)."""
+    from retarget.quality import compute_quality, human_hand_object_distance
+
+    # The human's contact is measured on the object as recorded, also when the robot holds
+    # a scaled copy of it.
+    hand_dist = None
+    if clip.object is not None and clip.object.has_mesh:
+        # The targets measured it already (on the recorded object): reuse it.
+        hand_dist = result.targets.human_wrist_dist_m
+        if hand_dist is None:
+            hand_dist = human_hand_object_distance(clip)
+    # the hands against the terrain the clip was recorded on, in its own world (the
+    # targets measured it: `terrain_frame = "human"`)
+    return compute_quality(
+        result.scene,
+        result.motion,
+        human_hand_dist_m=hand_dist,
+        human_hand_terrain_dist_m=result.targets.human_hand_terrain_dist_m,
+        keypoint_error_m=result.keypoint_error_m,
+        object_mass_kg=job.retarget.object_mass_kg,
+        terrain=result.targets.terrain,
+    )
+
+
+#: Frames of the first clip the batch's process retargets before it forks its workers.
+WARM_UP_FRAMES = 30
+
+
+def warm_up(job: BatchJob, frames: int = WARM_UP_FRAMES) -> bool:
+    """Retarget and measure `frames` frames of a job's clip (those around the frame where
+    a human hand comes nearest the object), writing nothing: the numba kernels, the robot
+    and the IK scene of the clip's object are then loaded in this process, and workers
+    forked from it inherit them instead of each loading them. Returns whether it ran
+    through; a clip that fails here fails again in its worker, which reports it."""
+    from retarget.hands import human_hand_object_distance
+    from retarget.pipeline import retarget_clip
+
+    try:
+        clip = load_clip(job.clip_path, job.clip_options)
+        t = clip.num_frames
+        if t > frames:
+            centre = t // 2
+            if clip.object is not None and clip.object.has_mesh:
+                centre = int(human_hand_object_distance(clip).min(axis=1).argmin())
+            start = min(max(centre - frames // 2, 0), t - frames)
+            window = slice(start, start + frames)
+            clip = clip.replace(
+                joint_pos_w=clip.joint_pos_w[window],
+                objects=tuple(
+                    dataclasses.replace(o, pos_w=o.pos_w[window], quat_wxyz=o.quat_wxyz[window])
+                    for o in clip.objects
+                ),
+            )
+        _measure(job, clip, retarget_clip(clip, job.retarget, robot=job.robot))
+    except Exception:
+        return False
+    return True
 
 
 def _sha256(path: Path) -> str:
@@ -528,13 +568,13 @@ def run_batch(
                 bar.refresh()
 
         try:
-            # With forked workers this process retargets the first clip itself, then forks
-            # them: they inherit its imports, compiled kernels, robot model and IK scenes
-            # instead of each paying the start-up (docs/retargeting.md, "Whole process").
-            if not pooled:
-                serial = todo
-            else:
-                serial = todo[:1] if fork else []
+            # With forked workers this process first retargets a few frames of the first
+            # clip (`warm_up`), then forks them: they inherit its imports, loaded kernels,
+            # robot model and IK scene instead of each paying the start-up, and every clip
+            # runs in a worker (docs/retargeting.md, "Whole process").
+            serial = [] if pooled else todo
+            if pooled and fork:
+                warm_up(todo[0][1])
             if serial:
                 frame_task = bar.add_task("frames", total=1, visible=False)
                 for k, job in serial:

@@ -251,3 +251,70 @@ def test_export_errors_name_the_file(tmp_path, omomo_retarget, capsys):
     assert f"{short}" in out and "at least two frames" in out
     assert "pickled Python objects, which vaic never loads" in out
     assert "allow_pickle" not in out
+
+
+def _entry(script: str) -> subprocess.CompletedProcess:
+    """A Python process that runs `script` and then `vaic.cli.entry()` with sys.argv."""
+    return subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=300
+    )
+
+
+def test_the_executable_runs_the_exit_handlers_flushes_and_keeps_the_exit_code():
+    """`entry` (the `vaic` executable, `python -m vaic`) skips the interpreter's teardown,
+    but the atexit handlers still run, the output is whole and the exit code is main's."""
+    script = (
+        "import atexit, sys\n"
+        "atexit.register(lambda: print('exit handler ran', file=sys.stderr))\n"
+        "from vaic.cli import entry\n"
+        "sys.argv = ['vaic', *sys.argv[1:]]\n"
+        "entry()\n"
+    )
+    ok = subprocess.run(
+        [sys.executable, "-c", script, "info", str(OMOMO_CLIP), "--json"],
+        capture_output=True, text=True, cwd=REPO, timeout=300,
+    )  # fmt: skip
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["frames"] == 196  # all of it, flushed
+    assert "exit handler ran" in ok.stderr
+    bad = subprocess.run(
+        [sys.executable, "-c", script, "no-such-command"], capture_output=True, text=True, cwd=REPO
+    )
+    assert bad.returncode == 2 and "unknown command" in bad.stderr
+    assert "exit handler ran" in bad.stderr
+    usage = subprocess.run(
+        [sys.executable, "-c", script, "retarget", "--no-such-option"],
+        capture_output=True, text=True, cwd=REPO,
+    )  # fmt: skip
+    assert usage.returncode == 2 and "exit handler ran" in usage.stderr
+
+
+def test_the_executable_waits_for_a_running_thread():
+    """With another thread still running when main returns, the exit is the ordinary
+    one: the thread finishes its work."""
+    script = (
+        "import sys, threading, time\n"
+        "def late():\n"
+        "    time.sleep(0.5)\n"
+        "    print('thread finished', flush=True)\n"
+        "threading.Thread(target=late).start()\n"
+        "from vaic.cli import entry\n"
+        "sys.argv = ['vaic', '--help']\n"
+        "entry()\n"
+    )
+    out = _entry(script)
+    assert out.returncode == 0, out.stderr
+    assert "retarget" in out.stdout and "thread finished" in out.stdout
+
+
+def test_a_closed_output_pipe_is_no_traceback():
+    """`vaic retarget --help | head -1`: the reader leaves early; no BrokenPipeError
+    traceback, exit code 1."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vaic", "retarget", "--help"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO,
+    )  # fmt: skip
+    proc.stdout.close()  # nobody reads
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) in (0, 1)
+    assert "Traceback" not in err, err

@@ -211,8 +211,8 @@ def test_sigterm_stops_the_batch_cleanly_and_says_what_finished(tmp_path):
 
 @pytest.mark.slow
 def test_forked_workers_write_what_one_process_writes(tmp_path, monkeypatch):
-    """Two workers (forked from the batch's process after it retargeted the first clip
-    itself: `retarget.batch._FORK` on Linux) write the same motions, bit for bit, as one
+    """Two workers (forked from the batch's process after its warm-up on the first clip,
+    `retarget.batch.warm_up`: `retarget.batch._FORK` on Linux) write the same motions, bit for bit, as one
     process, and a clip that fails in a worker is reported, the others written."""
     import numpy as np
 
@@ -252,3 +252,32 @@ def test_forked_workers_write_what_one_process_writes(tmp_path, monkeypatch):
         for key in a.files:
             if a[key].dtype.kind != "O":
                 np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_warm_up_loads_what_workers_inherit_and_writes_nothing(tmp_path, monkeypatch):
+    """`warm_up` (run before the workers fork) retargets a short window of the first clip:
+    the clip's object's IK scene and hull are cached afterwards, nothing is written, and a
+    clip that cannot be read is no error there (its worker reports it)."""
+    import retarget.batch as batch
+    from retarget import cache
+
+    cache.clear()
+    cfg = RetargetConfig()
+    opts = ClipOptions(objects_dir=OMOMO_DIR, human_height_m=1.9)
+    out = tmp_path / "out"
+    seen = []
+    real = batch._measure
+
+    def measure(job, clip, result):
+        seen.append(clip.num_frames)
+        return real(job, clip, result)
+
+    monkeypatch.setattr(batch, "_measure", measure)
+    assert batch.warm_up(BatchJob(OMOMO_CLIP, out, opts, cfg, RobotSource()))
+    assert seen == [batch.WARM_UP_FRAMES]
+    assert set(cache._CACHES) >= {"ik_scene", "hull"}
+    assert not out.exists()
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a clip")
+    assert not batch.warm_up(BatchJob(bad, out, opts, cfg, RobotSource()))
+    assert not out.exists()

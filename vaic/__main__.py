@@ -1,4 +1,4 @@
-from vaic.cli import main
+from vaic.cli import entry
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -400,3 +400,37 @@ def main(argv: list[str] | None = None) -> int:
     except VaicError as exc:
         print(f"vaic: error: {exc}", file=sys.stderr)
         return 2
+
+
+def entry() -> None:
+    """The `vaic` executable: `main`, then the atexit handlers, flushed streams and an
+    immediate exit. The interpreter's own teardown (finalizing some thousand modules and
+    their objects: numba, MuJoCo, pinocchio, scipy) takes about 0.3 s after a retarget and
+    does nothing a finished command needs, so it is skipped; with another thread still
+    running (a server's, say) the exit is the ordinary one."""
+    import atexit
+    import os
+    import threading
+
+    try:
+        code = main()
+    except SystemExit as exc:  # tyro's --help and usage errors
+        code = exc.code
+    except BrokenPipeError:  # `vaic ... | head`: the reader is gone, so is the output
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        code = 1
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    if threading.active_count() > 1:
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream
+            pass
+    os._exit(code)
