@@ -173,17 +173,32 @@ def _closest_on_triangle(p, a, b, c, out):
 
 
 @njit(**_JIT)
-def _hull_closest(p, tris, normals, offsets, plane, cp, closest, normal):
+def _plane_distances(nx, ny, nz, offsets, p0, p1, p2, out):
+    """out[k] = n_k . p + b_k for planes with normals in columns nx, ny, nz (F,): one
+    loop of independent products (vectorized), summed in the order of a row's dot."""
+    for k in range(nx.shape[0]):
+        out[k] = nx[k] * p0 + ny[k] * p1 + nz[k] * p2 + offsets[k]
+
+
+@njit(**_JIT)
+def _argmax_first(values):
+    """(largest value, index of its first occurrence) of values (F,)."""
+    best, arg = -1e300, 0
+    for k in range(values.shape[0]):
+        if values[k] > best:
+            best, arg = values[k], k
+    return best, arg
+
+
+@njit(**_JIT)
+def _hull_closest(p, tris, normals, nx, ny, nz, offsets, plane, cp, closest, normal):
     """One point p (3,) against a convex hull (`hull_closest_points`): writes its closest
     surface point and normal into closest (3,) and normal (3,), returns the signed
-    distance. plane (F,) and cp (3,) are scratch space."""
+    distance. nx, ny, nz: the columns of normals (F, 3); plane (F,) and cp (3,) are
+    scratch space."""
     f = tris.shape[0]
-    best_plane, best_face = -1e300, 0
-    for k in range(f):
-        d = normals[k, 0] * p[0] + normals[k, 1] * p[1] + normals[k, 2] * p[2] + offsets[k]
-        plane[k] = d
-        if d > best_plane:
-            best_plane, best_face = d, k
+    _plane_distances(nx, ny, nz, offsets, p[0], p[1], p[2], plane)
+    best_plane, best_face = _argmax_first(plane)
     if best_plane <= 0.0:
         for j in range(3):
             closest[j] = p[j] - best_plane * normals[best_face, j]
@@ -218,6 +233,16 @@ def _hull_closest(p, tris, normals, offsets, plane, cp, closest, normal):
 
 
 @njit(**_JIT)
+def _columns3(a):
+    """The three columns of a (N, 3) as contiguous arrays."""
+    n = a.shape[0]
+    x, y, z = np.empty(n), np.empty(n), np.empty(n)
+    for k in range(n):
+        x[k], y[k], z[k] = a[k, 0], a[k, 1], a[k, 2]
+    return x, y, z
+
+
+@njit(**_JIT)
 def hull_closest_points(q, tris, normals, offsets):
     """(closest (N, 3), signed distance (N,), normal (N, 3)) of points q (N, 3) against a
     convex hull given by its outward triangles (F, 3, 3) and face planes. Inside (every
@@ -230,8 +255,11 @@ def hull_closest_points(q, tris, normals, offsets):
     normal = np.empty((n, 3))
     cp = np.empty(3)
     plane = np.empty(f)
+    nx, ny, nz = _columns3(normals)
     for i in range(n):
-        dist[i] = _hull_closest(q[i], tris, normals, offsets, plane, cp, closest[i], normal[i])
+        dist[i] = _hull_closest(
+            q[i], tris, normals, nx, ny, nz, offsets, plane, cp, closest[i], normal[i]
+        )
     return closest, dist, normal
 
 
@@ -262,6 +290,9 @@ def hull_near_samples(
     n_o = np.empty(3)
     p_w = np.empty(3)
     p_o = np.empty(3)
+    nx, ny, nz = _columns3(normals)
+    sx, sy, sz = _columns3(sel_normals)
+    sel_plane = np.empty(sel_normals.shape[0])
     count = 0
     for fi in range(fractions.shape[0]):
         frac = fractions[fi]
@@ -275,19 +306,14 @@ def hull_near_samples(
                     + obj_rot[t, 1, j] * (p_w[1] - obj_pos[t, 1])
                     + obj_rot[t, 2, j] * (p_w[2] - obj_pos[t, 2])
                 )
-            bound = -1e300
-            for k in range(sel_normals.shape[0]):
-                d = (
-                    sel_normals[k, 0] * p_o[0]
-                    + sel_normals[k, 1] * p_o[1]
-                    + sel_normals[k, 2] * p_o[2]
-                    + sel_offsets[k]
-                )
-                if d > bound:
-                    bound = d
+            _plane_distances(sx, sy, sz, sel_offsets, p_o[0], p_o[1], p_o[2], sel_plane)
+            bound = _argmax_first(sel_plane)[0]
             if bound - radius[g] >= reach:
                 continue
-            sd = _hull_closest(p_o, tris, normals, offsets, plane, cp, closest, n_o) - radius[g]
+            sd = (
+                _hull_closest(p_o, tris, normals, nx, ny, nz, offsets, plane, cp, closest, n_o)
+                - radius[g]
+            )
             if sd >= reach:
                 continue
             frame[count] = t

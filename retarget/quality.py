@@ -341,6 +341,18 @@ def joint_limit_violation(joint_pos: np.ndarray, joint_range: np.ndarray) -> np.
     return np.maximum(np.maximum(lo - joint_pos, joint_pos - hi), 0.0)
 
 
+def _near(
+    xpos: np.ndarray, rbound: np.ndarray, other_xpos: np.ndarray, other_rbound: float, reach: float
+) -> np.ndarray:
+    """Indices of the geoms (centres xpos (G, 3), bounding radii rbound (G,)) whose bounding
+    spheres come within `reach` of another geom's; all of them when that one has no
+    bounding sphere (rbound 0: a plane)."""
+    if other_rbound <= 0:
+        return np.arange(len(xpos))
+    gap = np.linalg.norm(xpos - other_xpos, axis=1) - rbound - other_rbound
+    return np.flatnonzero(gap < reach)
+
+
 def _share(mask: np.ndarray) -> float:
     return float(np.mean(mask)) if mask.size else math.nan
 
@@ -443,23 +455,62 @@ def compute_quality(
     if scene.object_mocap_id is not None and not with_object:
         scene.set_object_pose(data, _FAR_AWAY_M, np.array([1.0, 0.0, 0.0, 0.0]))
     geom_distance = mujoco.mj_geomDistance
+    # mj_geomDistance returns distmax for geoms farther apart than distmax: pairs whose
+    # bounding spheres (or a sphere and the floor plane) are that far apart get it without
+    # the call. The same values, for half the calls.
+    robot_ids = np.asarray(robot_geoms, dtype=int)
+    robot_rbound = model.geom_rbound[robot_ids]
+    terrain_ids = [int(h) for h in scene.terrain_geom_ids]
+    floor_is_plane = int(model.geom_type[floor]) == int(mujoco.mjtGeom.mjGEOM_PLANE)
     for t in range(t_frames):
         data.qpos[:] = motion.qpos[t]
         if with_object:
             scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
-        for k, g in enumerate(robot_geoms):
-            floor_dist[t, k] = geom_distance(model, data, g, floor, _FLOOR_DISTMAX_M, None)
+        robot_xpos = data.geom_xpos[robot_ids]
+        floor_dist[t] = _FLOOR_DISTMAX_M
+        if floor_is_plane:  # how far each bounding sphere lies above the plane
+            above = (robot_xpos - data.geom_xpos[floor]) @ data.geom_xmat[floor].reshape(3, 3)[:, 2]
+            near_floor = np.flatnonzero(above - robot_rbound < _FLOOR_DISTMAX_M)
+        else:
+            near_floor = _near(
+                robot_xpos,
+                robot_rbound,
+                data.geom_xpos[floor],
+                model.geom_rbound[floor],
+                _FLOOR_DISTMAX_M,
+            )
+        for k in near_floor:
+            floor_dist[t, k] = geom_distance(
+                model, data, robot_geoms[k], floor, _FLOOR_DISTMAX_M, None
+            )
         if terrain_dist is not None:
-            for k, g in enumerate(robot_geoms):
-                terrain_dist[t, k] = min(
-                    geom_distance(model, data, g, int(h), _FLOOR_DISTMAX_M, None)
-                    for h in scene.terrain_geom_ids
-                )
+            terrain_dist[t] = _FLOOR_DISTMAX_M
+            for h in terrain_ids:
+                for k in _near(
+                    robot_xpos,
+                    robot_rbound,
+                    data.geom_xpos[h],
+                    model.geom_rbound[h],
+                    _FLOOR_DISTMAX_M,
+                ):
+                    terrain_dist[t, k] = min(
+                        terrain_dist[t, k],
+                        geom_distance(model, data, robot_geoms[k], h, _FLOOR_DISTMAX_M, None),
+                    )
         if obj_dist is not None:
-            for k, g in enumerate(robot_geoms):
-                obj_dist[t, k] = geom_distance(model, data, g, obj_geom, _OBJECT_DISTMAX_M, None)
+            obj_dist[t] = _OBJECT_DISTMAX_M
+            for k in _near(
+                robot_xpos,
+                robot_rbound,
+                data.geom_xpos[obj_geom],
+                model.geom_rbound[obj_geom],
+                _OBJECT_DISTMAX_M,
+            ):
+                obj_dist[t, k] = geom_distance(
+                    model, data, robot_geoms[k], obj_geom, _OBJECT_DISTMAX_M, None
+                )
         ncon = data.ncon
         if ncon:
             con = data.contact[:ncon]

@@ -369,3 +369,38 @@ def test_human_wrist_distance_uses_the_object_pose():
     bare = clip.replace(objects=())
     with pytest.raises(ClipError, match="object"):
         human_wrist_object_distance(bare)
+
+
+def test_distance_calls_skipped_by_bounding_spheres_would_return_distmax(omomo_retarget):
+    """The report calls mj_geomDistance only for pairs within reach of each other's
+    bounding spheres (`quality._near`, the floor by its plane): on every frame of the
+    shared clip, every pair it skips returns exactly distmax when called, and about half
+    are skipped."""
+    from retarget.quality import _near
+
+    scene, motion = omomo_retarget.scene, omomo_retarget.motion
+    model = scene.model
+    data = scene.new_data()
+    robot = np.asarray(scene.robot_geom_ids, dtype=int)
+    floor, obj = int(scene.floor_geom_id), int(scene.object_geom_id)
+    reach = 0.05
+    skipped = total = 0
+    for t in range(motion.num_frames):
+        data.qpos[:] = motion.qpos[t]
+        scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
+        mujoco.mj_kinematics(model, data)
+        xpos, rb = data.geom_xpos[robot], model.geom_rbound[robot]
+        above = (xpos - data.geom_xpos[floor]) @ data.geom_xmat[floor].reshape(3, 3)[:, 2]
+        near = {
+            floor: set(np.flatnonzero(above - rb < reach)),
+            obj: set(_near(xpos, rb, data.geom_xpos[obj], model.geom_rbound[obj], reach)),
+        }
+        for other, kept in near.items():
+            for k, g in enumerate(robot):
+                total += 1
+                if k not in kept:
+                    skipped += 1
+                    assert mujoco.mj_geomDistance(model, data, int(g), other, reach, None) == reach
+    assert 0.3 < skipped / total < 0.9
+    # a plane has no bounding sphere: nothing is skipped against it
+    assert len(_near(xpos, rb, data.geom_xpos[floor], 0.0, reach)) == len(robot)
