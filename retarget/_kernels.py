@@ -346,7 +346,8 @@ def self_rows(
     band_weight,
 ):
     """The self penalty on MuJoCo's collision pairs: bounding spheres first, then the
-    closest points of the two axes (`hoidata.segments.closest_points_segments`)."""
+    closest points of the two axes (`hoidata.segments.closest_points_segments`). Returns
+    the deepest overlap of a pair (0 when none overlaps)."""
     t_count, g_count = a_w.shape[0], a_w.shape[1]
     k_count = pairs.shape[0]
     nv = grad.shape[1]
@@ -360,6 +361,7 @@ def self_rows(
         lim = radius[gi] + half[gi] + radius[gj] + half[gj] + reach
         lim2[k] = lim * lim
     mid = np.empty((g_count, 3))
+    deepest = 0.0
     for t in range(t_count):
         for g in range(g_count):
             for i in range(3):
@@ -404,6 +406,8 @@ def self_rows(
             gap = dist - radius[gi] - radius[gj]
             if not gap < reach:
                 continue
+            if -gap > deepest:
+                deepest = -gap
             inv = 1.0 / max(dist, 1e-9)
             n0, n1, n2 = (c1[0] - c2[0]) * inv, (c1[1] - c2[1]) * inv, (c1[2] - c2[2]) * inv
             err = max(0.0, margin - gap)
@@ -411,6 +415,7 @@ def self_rows(
             _point_row(row, t, body[gj], c2, n0, n1, n2, -1.0, xpos, anchor, axis, chain, chain_len)
             cnt = _columns(idx, body[gi], body[gj], chain, chain_len)
             _add_row(hess, grad, t, row, idx, cnt, err, weight if err > 0 else band_weight)
+    return deepest
 
 
 @njit(**_JIT)

@@ -22,7 +22,23 @@ class SolverConfig:
     """Settings of the batched solver."""
 
     iterations: int = 20
-    """Gauss-Newton iterations over the whole clip."""
+    """Gauss-Newton iterations over the whole clip (at least)."""
+    max_iterations: int = 40
+    """Most iterations: past `iterations` the solver goes on while the object's or the
+    self penalty's deepest overlap exceeds `settle_depth_m`, or while a hand misses the
+    object in more than `settle_contact_miss` of the frames it must touch it in. The
+    solver's steps never quite vanish (an arm's turn about its own axis is nearly free),
+    so these, what the report checks, say when it is done (docs/retargeting.md,
+    "Settling")."""
+    settle_depth_m: float = 0.003
+    """Deepest overlap with the object or itself a solution may keep to stop at
+    `iterations` (the report's targets: 5 mm)."""
+    settle_contact_m: float = 0.01
+    """A hand touches the object when one of its capsules comes this close to the surface
+    (the report's contact distance)."""
+    settle_contact_miss: float = 0.01
+    """Share of a hand's contact frames it may miss the object in to stop at `iterations`
+    (the report's target keeps 98 %)."""
     damping: float = 1e-2
     """Levenberg-Marquardt damping added to the normal equations."""
     max_step: float = 0.4

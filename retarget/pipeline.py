@@ -19,7 +19,7 @@ from hoidata.scene import Scene
 from retarget.cache import convex_shape
 from retarget.config import RetargetConfig
 from retarget.ik import FrameIK, build_ik_scene, sole_offset, task_specs
-from retarget.robot_map import RobotFrameMap
+from retarget.robot_map import SIDES, RobotFrameMap
 from retarget.solver import BatchSolver, CollisionGeometry, OrientationTask, PointTask
 from retarget.targets import Targets, build_targets, scale_object
 
@@ -123,7 +123,26 @@ def solve_batch(
         object_quat_w=targets.object_quat_w,
         progress=progress,
         terrain=targets.terrain,
+        hand_contact=_hand_contact(scene, targets),
     )
+
+
+def _hand_contact(scene, targets) -> tuple:
+    """Per hand: its collision geoms as the report takes them (`retarget.quality`: those of
+    the side's wrist bodies; indices in the solver's `CollisionGeometry`, which lists
+    `scene.robot_geom_ids` in order) and the frames in which the human's hand is on the
+    object (`retarget.hands.HUMAN_HAND_CONTACT_M`), for the solver's settle check; empty
+    without an object."""
+    from retarget.hands import HUMAN_HAND_CONTACT_M
+    from retarget.quality import hand_collision_geoms
+
+    if targets.object_pos_w is None or targets.human_wrist_dist_m is None:
+        return ()
+    out = []
+    for k, side in enumerate(SIDES):
+        geoms = np.flatnonzero(np.isin(scene.robot_geom_ids, hand_collision_geoms(scene, side)))
+        out.append((geoms, targets.human_wrist_dist_m[:, k] <= HUMAN_HAND_CONTACT_M))
+    return tuple(out)
 
 
 def _initial_batch_qpos(

@@ -280,7 +280,7 @@ def _site_id(scene: Scene, name: str) -> int:
     return int(site)
 
 
-def _hand_geoms(scene: Scene, side: str) -> np.ndarray:
+def hand_collision_geoms(scene: Scene, side: str) -> np.ndarray:
     """Collision geoms of the bodies `<side>_...wrist...` (e.g. left_wrist_yaw_link)."""
     model = scene.model
     bodies = [
@@ -431,7 +431,7 @@ def compute_quality(
     foot_sites = [_site_id(scene, s) for s in FOOT_SITES]
     # each hand's columns among the robot geoms (contact kept on the object and the terrain)
     hand_cols = [
-        np.flatnonzero(np.isin(scene.robot_geom_ids, _hand_geoms(scene, s))) for s in SIDES
+        np.flatnonzero(np.isin(scene.robot_geom_ids, hand_collision_geoms(scene, s))) for s in SIDES
     ]
 
     floor = int(scene.floor_geom_id)
@@ -447,7 +447,7 @@ def compute_quality(
     sole_geoms = np.concatenate([scene.robot_geom_ids[cols] for cols in foot_cols])
     sole_xpos = np.empty((t_frames, len(sole_geoms), 3))
     sole_xmat = np.empty((t_frames, len(sole_geoms), 9))
-    hand_geoms = [_hand_geoms(scene, s) for s in SIDES] if physics and with_object else []
+    hand_geoms = [hand_collision_geoms(scene, s) for s in SIDES] if physics and with_object else []
     hand_pts = np.zeros((t_frames, 2, 3))
     obj_floor = np.zeros(t_frames)
 

@@ -170,6 +170,10 @@ def _ancestor_chains(tree: KinematicTree) -> tuple[np.ndarray, np.ndarray]:
 
 #: Where along each capsule's axis the object penalty samples it (fractions from a to b).
 _AXIS_SAMPLES = (0.0, 0.5, 1.0)
+#: Settle check: hand samples this far beyond the contact distance get their capsule's own
+#: distance (`BatchSolver._capsule_clearance`), by this many golden-section steps.
+_SAMPLE_SLACK_M = 0.01
+_GOLDEN_STEPS = 24
 
 
 class BatchSolver:
@@ -205,11 +209,15 @@ class BatchSolver:
         object_quat_w: np.ndarray | None = None,
         progress=None,
         terrain=None,
+        hand_contact: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
     ) -> np.ndarray:
         """`terrain` (a `hoidata.terrain.Terrain`) adds its penalty
-        (`retarget.terrain_penalty`)."""
+        (`retarget.terrain_penalty`). `hand_contact`: per hand, (its geoms' indices in
+        `geometry`, (T,) the frames in which it must touch the object), for the settle
+        check past `SolverConfig.iterations` (`_unsettled`)."""
         cfg, tree = self.cfg, self.tree
         self._terrain = terrain
+        self._object = None
         q = np.array(q_init, dtype=np.float64, copy=True)
         t_count, nv = q.shape[0], tree.nv
         task_body = np.array([p.body for p in point_tasks], dtype=int)
@@ -230,6 +238,8 @@ class BatchSolver:
             else None
         )
         obj_rot = None if object_quat_w is None else quat_to_mat(object_quat_w)
+        if object_shape is not None:
+            self._object = (object_shape, object_pos_w, obj_rot)
         # A squared second difference per frame shrinks as dt^4 against a task residual:
         # (fps / 30)^4 keeps the smoothing of a motion the same at any frame rate.
         accel_w = cfg.accel_weight**2 * (fps / REFERENCE_FPS) ** 4
@@ -250,10 +260,25 @@ class BatchSolver:
         diag = np.full((t_count, nv), cfg.damping)
         wn = cfg.neutral_weight**2
         diag[:, 6:] += wn
-        for it in range(cfg.iterations):
+        self.iterations_run = 0
+        self.settle_failures: dict[str, float] = {}
+        budget = max(cfg.iterations, cfg.max_iterations)
+        for it in range(budget):
             kin = tree.forward(q)
             hess = np.zeros((t_count, nv, nv))  # upper triangles
             grad = np.zeros((t_count, nv))
+            frac = (it - cfg.penalty_start + 1) / max(cfg.penalty_ramp, 1)
+            ramp = 0.0 if frac <= 0 else min(1.0, 0.01 ** (1.0 - min(frac, 1.0)))
+            penalty_args = (chain, chain_len, planes, object_shape, object_pos_w, obj_rot)
+            settling = it >= cfg.iterations
+            if settling:
+                # Past the iterations asked for: stop when the penalties and the contact
+                # points are settled (`_unsettled`), else iterate on (the penalties first
+                # here, so that a settled clip pays for them alone).
+                depths = self._penalties(kin, hess, grad, ramp, *penalty_args) if ramp else {}
+                self.settle_failures = self._unsettled(depths, hand_contact, t_count)
+                if not self.settle_failures:
+                    break
             if point_tasks:
                 _k.accumulate_point_tasks(
                     hess,
@@ -274,30 +299,85 @@ class BatchSolver:
                 _k.accumulate_orientation_tasks(
                     hess, grad, kin.joint_axis_w, chain, chain_len, ori_body, err, ori_weight
                 )
-            frac = (it - cfg.penalty_start + 1) / max(cfg.penalty_ramp, 1)
-            ramp = 0.0 if frac <= 0 else min(1.0, 0.01 ** (1.0 - min(frac, 1.0)))
-            if ramp > 0:
-                self._penalties(
-                    kin,
-                    hess,
-                    grad,
-                    ramp,
-                    chain,
-                    chain_len,
-                    planes,
-                    object_shape,
-                    object_pos_w,
-                    obj_rot,
-                )
+            if ramp > 0 and not settling:
+                self._penalties(kin, hess, grad, ramp, *penalty_args)
             # A weak neutral pose, LM damping, and smoothness in time (banded solve).
             grad[:, 6:] += wn * (self.qpos0[7:] - q[:, 7:])
             step = banded.solve(hess, diag, grad, _k.tangent_velocity(q))
             step = np.clip(step, -cfg.max_step, cfg.max_step)
             q = tree.integrate(q, step)
             q[:, 7:] = np.clip(q[:, 7:], lo, hi)
+            self.iterations_run = it + 1
             if progress is not None:
-                progress(it + 1, cfg.iterations)
+                progress(it + 1, cfg.iterations if it < cfg.iterations else budget)
         return q
+
+    def _unsettled(self, depths, hand_contact, t_count: int) -> dict[str, float]:
+        """What keeps a solution from being done, name -> amount: the object's or the
+        self penalty's deepest overlap (metres) beyond `settle_depth_m`, or the share of
+        a hand's contact frames (`hand_contact`) in which none of its capsules comes
+        within `settle_contact_m` of the object, beyond `settle_contact_miss` (by the
+        capsules' axis samples, and by a capsule's own distance where its samples lie
+        just beyond). Empty when settled. The floor is left out: the floor pass after the
+        solve lifts the motion out of it."""
+        cfg = self.cfg
+        out = {
+            k: float(depths[k])
+            for k in ("object", "self")
+            if depths.get(k) is not None and depths[k] > cfg.settle_depth_m
+        }
+        rows = getattr(self, "_object_samples", None)  # None: not measured (plane penalty)
+        for k, (geoms, frames) in enumerate(hand_contact):
+            if not frames.any() or self._object is None or rows is None:
+                continue
+            near = np.full(t_count, np.inf)
+            frame, geom, clearance = rows
+            mine = np.isin(geom, geoms)
+            np.minimum.at(near, frame[mine], clearance[mine])
+            # An axis sample's distance can overstate the capsule's (where it crosses an
+            # edge): frames whose samples lie a little beyond get the capsule's own.
+            unsure = np.flatnonzero(frames & (near > cfg.settle_contact_m)
+                                    & (near < cfg.settle_contact_m + _SAMPLE_SLACK_M))  # fmt: skip
+            if len(unsure):
+                near[unsure] = self._capsule_clearance(unsure, geoms).min(axis=1)
+            miss = float(np.mean(near[frames] > cfg.settle_contact_m))
+            if miss > cfg.settle_contact_miss:
+                out[f"hand{k}_off"] = miss
+        return out
+
+    def _capsule_clearance(self, frames: np.ndarray, geoms: np.ndarray) -> np.ndarray:
+        """(F, G) distance of each geom's capsule to the object's hull in those frames:
+        the least hull distance along its axis (convex in the axis parameter: found by
+        golden-section search) less its radius."""
+        shape, obj_pos, obj_rot = self._object
+        a_w, b_w = self._segments
+        a = a_w[frames][:, geoms]  # (F, G, 3)
+        d = b_w[frames][:, geoms] - a
+        pos, rot = obj_pos[frames][:, None, :], obj_rot[frames][:, None]
+
+        def dist(s: np.ndarray) -> np.ndarray:
+            p_w = a + s[..., None] * d
+            p_o = np.einsum("fgji,fgj->fgi", np.broadcast_to(rot, (*s.shape, 3, 3)), p_w - pos)
+            return shape.signed_distance(p_o)
+
+        lo, hi = np.zeros(a.shape[:2]), np.ones(a.shape[:2])
+        ratio = 0.5 * (np.sqrt(5.0) - 1.0)
+        x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        f1, f2 = dist(x1), dist(x2)
+        for _ in range(_GOLDEN_STEPS):
+            left = f1 < f2  # the minimum lies in [lo, x2]
+            hi = np.where(left, x2, hi)
+            lo = np.where(left, lo, x1)
+            x2n = np.where(left, x1, lo + ratio * (hi - lo))
+            x1n = np.where(left, hi - ratio * (hi - lo), x2)
+            f2n = np.where(left, f1, np.nan)
+            f1n = np.where(left, np.nan, f2)
+            fresh = dist(np.where(left, x1n, x2n))
+            f1 = np.where(left, fresh, f1n)
+            f2 = np.where(left, f2n, fresh)
+            x1, x2 = x1n, x2n
+        ends = np.minimum(dist(np.zeros_like(lo)), dist(np.ones_like(lo)))
+        return np.minimum(np.minimum(f1, f2), ends) - self.geometry.radius[geoms]
 
     # -- penalties -----------------------------------------------------------------------
     def _band_weights(self, err: np.ndarray, weight: float) -> np.ndarray:
@@ -305,13 +385,19 @@ class BatchSolver:
 
     def _penalties(
         self, kin, hess, grad, ramp, chain, chain_len, planes, shape, obj_pos, obj_rot
-    ) -> None:
-        """The floor, object and self penalties' rows, scaled by `ramp`, into hess, grad."""
+    ) -> dict[str, float | None]:
+        """The floor, object and self penalties' rows, scaled by `ramp`, into hess, grad;
+        returns each penalty's deepest overlap in metres (None where not measured)."""
         cfg, g = self.cfg, self.geometry
         a_w, b_w = _k.geom_segments(kin.xpos, kin.xmat, g.body, g.a_local, g.b_local)
+        self._segments = (a_w, b_w)
         half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
         common = (hess, grad, kin.xpos, kin.joint_anchor_w, kin.joint_axis_w, chain, chain_len)
         _k.floor_rows(*common, a_w, b_w, g.body, g.radius, ramp * cfg.floor_weight**2)
+        low = np.minimum(a_w[..., 2], b_w[..., 2]) - g.radius
+        depths: dict[str, float | None] = {"floor": max(0.0, -float(low.min(initial=0.0)))}
+        self._object_depth = None
+        self._object_samples = None
         if getattr(self, "_terrain", None) is not None:
             from retarget.terrain_penalty import terrain_rows
 
@@ -344,9 +430,10 @@ class BatchSolver:
                     w,
                     cfg.band_weight_fraction * w,
                 )
+        depths["object"] = self._object_depth
         if len(g.pairs):
             w = ramp * cfg.self_weight**2
-            _k.self_rows(
+            depths["self"] = _k.self_rows(
                 *common,
                 a_w,
                 b_w,
@@ -359,13 +446,17 @@ class BatchSolver:
                 w,
                 cfg.band_weight_fraction * w,
             )
+        return depths
 
     def _object_rows(self, kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot) -> None:
         """`exact_object_distance`: penalties on capsule axis samples closer to the
         object than the margin. Planes pick the candidates cheaply (a plane distance never
         exceeds the true distance); the exact closest points on the hull then give a
-        distance and normal that are continuous across edges and corners."""
+        distance and normal that are continuous across edges and corners. Sets
+        `_object_depth`, the deepest sample's overlap (metres)."""
         g = self.geometry
+        self._object_depth = 0.0
+        self._object_samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0))
         normals, offsets, center_o, radius_o = planes
         margin = self.cfg.object_margin_m
         reach = margin + self.cfg.penalty_band_m
@@ -399,6 +490,8 @@ class BatchSolver:
             frame, geom, point_w, sdist, n_w = (
                 frame[:count], geom[:count], point_w[:count], sdist[:count], n_w[:count]
             )  # fmt: skip
+            self._object_depth = max(0.0, -float(sdist.min(initial=0.0)))
+            self._object_samples = (frame, geom, sdist)
             err = np.maximum(0.0, margin - sdist)
             w = self._band_weights(err, self.cfg.object_weight)
             # The rows in the order the NumPy path below adds them (by axis sample, then
@@ -422,6 +515,11 @@ class BatchSolver:
                 n_o = normals[np.argmax(plane_d[sel], axis=-1)]
             keep = sdist < reach
             frame, geom, sdist, n_o = frame[keep], geom[keep], sdist[keep], n_o[keep]
+            self._object_depth = max(self._object_depth, -float(sdist.min(initial=0.0)))
+            self._object_samples = tuple(
+                np.concatenate([a, b])
+                for a, b in zip(self._object_samples, (frame, geom, sdist), strict=True)
+            )
             point_w = p_w[sel][keep]
             if len(frame) == 0:
                 continue

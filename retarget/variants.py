@@ -162,6 +162,70 @@ def time_stretched(clip: HOIClip, factor: float) -> HOIClip:
     )
 
 
+#: The object shapes of `reshaped_object`.
+OBJECT_SHAPES: tuple[str, ...] = ("cylinder", "flat")
+
+
+def _up_axis(obj: ObjectTrack) -> int:
+    """The axis of the object's own frame nearest the world's up in the first frame."""
+    return int(np.argmax(np.abs(quat_to_mat(obj.quat_wxyz[0]).T @ np.array([0.0, 0.0, 1.0]))))
+
+
+def _cylinder(center: np.ndarray, axis: int, radius: float, height: float, sections: int = 48):
+    """(vertices, faces) of a closed cylinder about `axis` through `center`, faces wound
+    outward."""
+    ang = np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False)
+    u, w = [k for k in range(3) if k != axis]
+    ring = np.zeros((sections, 3))
+    ring[:, u], ring[:, w] = radius * np.cos(ang), radius * np.sin(ang)
+    bottom, top = ring.copy(), ring.copy()
+    bottom[:, axis], top[:, axis] = -0.5 * height, 0.5 * height
+    caps = np.zeros((2, 3))
+    caps[:, axis] = (-0.5 * height, 0.5 * height)
+    verts = center + np.concatenate([bottom, top, caps])
+    i = np.arange(sections)
+    j = (i + 1) % sections
+    nb, nt = 2 * sections, 2 * sections + 1
+    faces = np.concatenate([
+        np.stack([i, j, sections + j], axis=1), np.stack([i, sections + j, sections + i], axis=1),
+        np.stack([np.full(sections, nb), j, i], axis=1),
+        np.stack([np.full(sections, nt), sections + i, sections + j], axis=1),
+    ])  # fmt: skip
+    # (u, w, axis) may be a left-handed triple: then every face is wound inward.
+    if np.linalg.det(np.eye(3)[[u, w, axis]]) < 0:
+        faces = faces[:, [0, 2, 1]]
+    return verts, faces
+
+
+def reshaped_object(clip: HOIClip, shape: str) -> HOIClip:
+    """The same interaction with an object of another shape on the same track, centred
+    on the object's bounding box: "cylinder", upright (about the object's axis nearest the
+    world's up in the first frame), as tall as the object, its radius half the larger
+    horizontal extent, so that the hands on the box's sides are on its surface; "flat",
+    the object 0.8x as tall. The human is unchanged."""
+    if shape not in OBJECT_SHAPES:
+        raise ValueError(
+            f"unknown object shape '{shape}'; valid shapes: {', '.join(OBJECT_SHAPES)}"
+        )
+    objects = []
+    for obj in clip.objects:
+        if obj.mesh_vertices is None:
+            objects.append(obj)
+            continue
+        v = np.asarray(obj.mesh_vertices, dtype=np.float64)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        center, extent, up = 0.5 * (lo + hi), hi - lo, _up_axis(obj)
+        if shape == "cylinder":
+            radius = 0.5 * max(extent[k] for k in range(3) if k != up)
+            verts, faces = _cylinder(center, up, radius, float(extent[up]))
+        else:
+            squash = np.where(np.arange(3) == up, 0.8, 1.0)
+            verts, faces = center + (v - center) * squash, np.asarray(obj.mesh_faces)
+        objects.append(ObjectTrack(f"{obj.name}_{shape}", obj.pos_w.copy(), obj.quat_wxyz.copy(),
+                                   verts, faces, None))  # fmt: skip
+    return clip.replace(name=f"{clip.name}_{shape}", objects=tuple(objects))
+
+
 #: The suite's clip variants (name suffix -> function of the clip); with the box-scale
 #: settings of `ROBUSTNESS_OBJECT_SCALES` they make the robustness suite.
 def robustness_variants(clip: HOIClip) -> list[HOIClip]:

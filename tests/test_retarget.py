@@ -372,3 +372,69 @@ def test_self_rows_kernel_matches_segment_distances():
     assert rows > 5
     np.testing.assert_allclose(_upper(hess), ref_h, atol=1e-8)
     np.testing.assert_allclose(grad, ref_g, atol=1e-8)
+
+
+def test_capsule_clearance_is_the_least_hull_distance_along_the_axis(omomo_clip):
+    """The settle check's capsule distance (`BatchSolver._capsule_clearance`, golden-section
+    search of the hull distance along the axis, which is convex) equals the least distance
+    of 2001 points along the axis, less the radius, for capsules near the box's edges and
+    faces."""
+    from retarget.cache import convex_shape
+    from retarget.solver import BatchSolver, CollisionGeometry
+
+    shape = convex_shape(omomo_clip.object.mesh_vertices)
+    rng = np.random.default_rng(3)
+    t_count, g_count = 6, 4
+    corner = shape.triangles.reshape(-1, 3)[rng.integers(0, 100, (t_count, g_count))]
+    a_w = corner + rng.normal(scale=0.05, size=(t_count, g_count, 3))
+    b_w = a_w + rng.normal(scale=0.08, size=(t_count, g_count, 3))
+    radius = rng.uniform(0.01, 0.04, g_count)
+    solver = BatchSolver.__new__(BatchSolver)
+    solver.geometry = CollisionGeometry(
+        body=np.zeros(g_count, dtype=int), a_local=np.zeros((g_count, 3)),
+        b_local=np.zeros((g_count, 3)), radius=radius, pairs=np.zeros((0, 2), dtype=int),
+        names=tuple(f"g{k}" for k in range(g_count)),
+    )  # fmt: skip
+    # the object at the origin, unrotated: world = object frame
+    solver._object = (shape, np.zeros((t_count, 3)), np.tile(np.eye(3), (t_count, 1, 1)))
+    solver._segments = (a_w, b_w)
+    frames, geoms = np.array([0, 2, 5]), np.array([0, 1, 3])
+    got = solver._capsule_clearance(frames, geoms)
+    s = np.linspace(0.0, 1.0, 2001)
+    pts = a_w[frames][:, geoms, None] + s[:, None] * (b_w - a_w)[frames][:, geoms, None]
+    want = shape.signed_distance(pts).min(axis=-1) - radius[geoms]
+    # the search is finer than the sampling: never above it, and within its spacing
+    assert np.all(got <= want + 1e-12)
+    np.testing.assert_allclose(got, want, atol=5e-5)
+
+
+def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
+    """Past `iterations` the batched solver goes on while a penalty overlaps more than
+    `settle_depth_m` or a hand misses the object in its contact frames, up to
+    `max_iterations`: the shared clip is settled at 20; with an overlap no solution can
+    meet it runs all 23 it may, naming what is unsettled."""
+    import dataclasses
+
+    import retarget.solver as solver_module
+    from retarget.config import RetargetConfig
+    from retarget.pipeline import retarget_clip
+
+    runs = []
+    real = solver_module.BatchSolver.solve
+
+    def solve(self, *args, **kw):
+        q = real(self, *args, **kw)
+        runs.append((self.iterations_run, dict(self.settle_failures)))
+        return q
+
+    monkeypatch.setattr(solver_module.BatchSolver, "solve", solve)
+    base = RetargetConfig()
+    retarget_clip(omomo_clip, base)
+    assert runs[-1] == (20, {})
+    strict = dataclasses.replace(base.batch, max_iterations=23, settle_depth_m=-1.0)
+    retarget_clip(omomo_clip, dataclasses.replace(base, batch=strict))
+    count, failures = runs[-1]
+    assert count == 23 and "object" in failures
+    short = dataclasses.replace(base.batch, max_iterations=5, settle_depth_m=-1.0)
+    retarget_clip(omomo_clip, dataclasses.replace(base, batch=short))
+    assert runs[-1][0] == 20  # never fewer than `iterations`

@@ -135,29 +135,82 @@ def test_the_box_scale_is_held_by_the_hands(suite):
         np.testing.assert_allclose(ratio, k, rtol=1e-9)
 
 
+def _report(clip, scale: float = 1.0):
+    from retarget.pipeline import retarget_clip
+
+    result = retarget_clip(clip, RetargetConfig(object_scale=scale))
+    return compute_quality(
+        result.scene,
+        result.motion,
+        human_hand_dist_m=human_hand_object_distance(clip),
+        keypoint_error_m=result.keypoint_error_m,
+        physics=False,
+    )
+
+
 def test_the_report_targets_beyond_the_suite(omomo_clip):
     """Clips the suite does not hold, from the bench's whole-process batch: the mirrored
     shorter subject, a 1.25x faster copy and its mirror image. Every target of the report
-    holds on them with the same configuration. They miss the suite's stricter limits (the
-    mirrored shorter subject's right hand keeps 0.975, the faster copies slip 2.01-2.03
-    cm/s: docs/retargeting.md, "Beyond the suite"), so those are not asserted here."""
-    from retarget.pipeline import retarget_clip
+    holds on them with the same configuration, and both hands keep the suite's 98 % of
+    their contact (the mirrored shorter subject's right hand kept 0.975 before the solver
+    settled its contact, session 8). The faster copies slip 2.01-2.04 cm/s, above the
+    suite's 2 (docs/retargeting.md, "Beyond the suite"): their slip limit here is 2.5."""
     from retarget.variants import time_stretched
 
     faster = time_stretched(omomo_clip, 0.8)
     for clip in (mirrored(rescaled_subject(omomo_clip, 0.85)), faster, mirrored(faster)):
-        result = retarget_clip(clip, RetargetConfig())
-        report = compute_quality(
-            result.scene,
-            result.motion,
-            human_hand_dist_m=human_hand_object_distance(clip),
-            keypoint_error_m=result.keypoint_error_m,
-            physics=False,
-        )
+        report = _report(clip)
         missed = [metric for metric, ok in check_targets(report).items() if not ok]
         assert not missed and set(check_targets(report)) == set(QUALITY_TARGETS), clip.name
-        assert min(report.contact_kept_left, report.contact_kept_right) >= 0.97, clip.name
+        assert min(report.contact_kept_left, report.contact_kept_right) >= 0.98, clip.name
         assert report.stance_slip_mps <= 0.025, clip.name
+
+
+def test_objects_of_other_shapes(omomo_clip):
+    """The same interaction with objects of other shapes on the box's track
+    (`retarget.variants.reshaped_object`): an upright cylinder of the box's size, mirrored
+    too, and a box 0.8x as tall, mirrored and with a taller and a shorter subject. Every
+    target of the report and the suite's contact and slip limits hold, with the same
+    configuration. (The mirrored flat box missed them, 6.6 cm inside the box, before the
+    solver settled its penetration and contact: docs/retargeting.md, "Settling".)"""
+    from retarget.variants import reshaped_object
+
+    cylinder, flat = reshaped_object(omomo_clip, "cylinder"), reshaped_object(omomo_clip, "flat")
+    clips = (cylinder, mirrored(cylinder), flat, mirrored(flat), rescaled_subject(flat, 1.15),
+             rescaled_subject(flat, 0.85))  # fmt: skip
+    for clip in clips:
+        report = _report(clip)
+        missed = [metric for metric, ok in check_targets(report).items() if not ok]
+        assert not missed and set(check_targets(report)) == set(QUALITY_TARGETS), clip.name
+        assert report.contact_frames > 100, clip.name
+        assert min(report.contact_kept_left, report.contact_kept_right) >= 0.98, clip.name
+        assert report.stance_slip_mps <= SLIP_LIMIT_MPS, clip.name
+
+
+def test_reshaped_objects_have_their_shape(omomo_clip):
+    """`reshaped_object`: the cylinder stands on the box's up axis, as tall as the box, its
+    radius half the larger horizontal extent, outward-wound (positive volume); the flat
+    box is 0.8x as tall with the same footprint; the human is unchanged; other names are
+    refused with the valid ones listed."""
+    import trimesh
+
+    from retarget.variants import OBJECT_SHAPES, reshaped_object
+
+    box = omomo_clip.object.mesh_vertices
+    extent = box.max(axis=0) - box.min(axis=0)
+    cyl = reshaped_object(omomo_clip, "cylinder")
+    v = cyl.object.mesh_vertices
+    assert cyl.name.endswith("_cylinder") and cyl.object.name == "largebox_cylinder"
+    np.testing.assert_allclose(v.max(axis=0)[2] - v.min(axis=0)[2], extent[2], atol=1e-9)
+    radius = np.linalg.norm((v - 0.5 * (box.min(axis=0) + box.max(axis=0)))[:, :2], axis=1)
+    np.testing.assert_allclose(radius[radius > 1e-9], 0.5 * extent[:2].max(), atol=1e-9)
+    mesh = trimesh.Trimesh(v, cyl.object.mesh_faces, process=False)
+    assert mesh.is_watertight and mesh.volume > 0
+    np.testing.assert_array_equal(cyl.joint_pos_w, omomo_clip.joint_pos_w)
+    flat = reshaped_object(omomo_clip, "flat").object.mesh_vertices
+    np.testing.assert_allclose(flat.max(axis=0) - flat.min(axis=0), extent * [1, 1, 0.8])
+    with pytest.raises(ValueError, match=", ".join(OBJECT_SHAPES)):
+        reshaped_object(omomo_clip, "sphere")
 
 
 def _cases_name(suite, suffix: str) -> str:

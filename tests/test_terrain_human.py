@@ -189,14 +189,14 @@ def test_terrain_contact_kept_measures_the_robot_hand_on_the_terrain(omomo_retar
 
     from hoidata.scene import build_scene
     from hoidata.terrain import Terrain, box_piece
-    from retarget.quality import _hand_geoms, compute_quality
+    from retarget.quality import compute_quality, hand_collision_geoms
 
     motion = omomo_retarget.motion
     probe = build_scene(
         object_vertices=motion.object_mesh_vertices, object_faces=motion.object_mesh_faces
     )
     model, data = probe.model, probe.new_data()
-    geoms = _hand_geoms(probe, "left")
+    geoms = hand_collision_geoms(probe, "left")
     t_count, win = motion.num_frames, 10
     xy, height = np.zeros((t_count, 2)), np.zeros(t_count)  # the hand's lowest geom
     for t in range(t_count):
