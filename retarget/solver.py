@@ -387,15 +387,15 @@ class BatchSolver:
         self, kin, hess, grad, ramp, chain, chain_len, planes, shape, obj_pos, obj_rot
     ) -> dict[str, float | None]:
         """The floor, object and self penalties' rows, scaled by `ramp`, into hess, grad;
-        returns each penalty's deepest overlap in metres (None where not measured)."""
+        returns the object and self penalties' deepest overlaps in metres (None where not
+        measured: the plane-only object penalty)."""
         cfg, g = self.cfg, self.geometry
         a_w, b_w = _k.geom_segments(kin.xpos, kin.xmat, g.body, g.a_local, g.b_local)
         self._segments = (a_w, b_w)
         half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
         common = (hess, grad, kin.xpos, kin.joint_anchor_w, kin.joint_axis_w, chain, chain_len)
         _k.floor_rows(*common, a_w, b_w, g.body, g.radius, ramp * cfg.floor_weight**2)
-        low = np.minimum(a_w[..., 2], b_w[..., 2]) - g.radius
-        depths: dict[str, float | None] = {"floor": max(0.0, -float(low.min(initial=0.0)))}
+        depths: dict[str, float | None] = {}
         self._object_depth = None
         self._object_samples = None
         if getattr(self, "_terrain", None) is not None:
