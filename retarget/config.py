@@ -29,10 +29,13 @@ class SolverConfig:
     object in more than `settle_contact_miss` of the frames it must touch it in. The
     solver's steps never quite vanish (an arm's turn about its own axis is nearly free),
     so these, what the report checks, say when it is done (docs/retargeting.md,
-    "Settling")."""
+    "Settling"). At or below `iterations`: no check, `iterations` exactly. With
+    `exact_object_distance` off the object penalty measures neither overlap nor
+    contact, and only the self overlap is checked."""
     settle_depth_m: float = 0.003
-    """Deepest overlap with the object or itself a solution may keep to stop at
-    `iterations` (the report's targets: 5 mm)."""
+    """Deepest overlap with the object (at the capsules' axis samples, where its penalty
+    measures it) or with itself a solution may keep to stop at `iterations` (the
+    report's targets: 5 mm, of the whole capsules)."""
     settle_contact_m: float = 0.01
     """A hand touches the object when one of its capsules comes this close to the surface
     (the report's contact distance)."""

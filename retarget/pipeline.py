@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from hoidata.clip import HOIClip
-from hoidata.errors import ConfigError
+from hoidata.errors import ConfigError, RobotError
 from hoidata.kinematics import KinematicTree
 from hoidata.motion import RobotMotion
 from hoidata.robot import RobotSource
@@ -140,7 +140,11 @@ def _hand_contact(scene, targets) -> tuple:
         return ()
     out = []
     for k, side in enumerate(SIDES):
-        geoms = np.flatnonzero(np.isin(scene.robot_geom_ids, hand_collision_geoms(scene, side)))
+        try:
+            hand = hand_collision_geoms(scene, side)
+        except RobotError:  # a robot without wrist collision geoms: no contact to check
+            continue
+        geoms = np.flatnonzero(np.isin(scene.robot_geom_ids, hand))
         out.append((geoms, targets.human_wrist_dist_m[:, k] <= HUMAN_HAND_CONTACT_M))
     return tuple(out)
 

@@ -218,6 +218,7 @@ class BatchSolver:
         cfg, tree = self.cfg, self.tree
         self._terrain = terrain
         self._object = None
+        self._object_samples = self._object_depth = self._segments = None
         q = np.array(q_init, dtype=np.float64, copy=True)
         t_count, nv = q.shape[0], tree.nv
         task_body = np.array([p.body for p in point_tasks], dtype=int)
@@ -261,7 +262,8 @@ class BatchSolver:
         wn = cfg.neutral_weight**2
         diag[:, 6:] += wn
         self.iterations_run = 0
-        self.settle_failures: dict[str, float] = {}
+        # (None: not checked, `max_iterations` <= `iterations`; {}: settled)
+        self.settle_failures: dict[str, float] | None = None
         budget = max(cfg.iterations, cfg.max_iterations)
         for it in range(budget):
             kin = tree.forward(q)
@@ -275,8 +277,11 @@ class BatchSolver:
                 # Past the iterations asked for: stop when the penalties and the contact
                 # points are settled (`_unsettled`), else iterate on (the penalties first
                 # here, so that a settled clip pays for them alone).
-                depths = self._penalties(kin, hess, grad, ramp, *penalty_args) if ramp else {}
-                self.settle_failures = self._unsettled(depths, hand_contact, t_count)
+                if ramp > 0:
+                    depths = self._penalties(kin, hess, grad, ramp, *penalty_args)
+                    self.settle_failures = self._unsettled(depths, hand_contact, t_count)
+                else:  # the penalties have not started yet: nothing is settled
+                    self.settle_failures = {"penalties_off": 1.0}
                 if not self.settle_failures:
                     break
             if point_tasks:
@@ -314,7 +319,8 @@ class BatchSolver:
 
     def _unsettled(self, depths, hand_contact, t_count: int) -> dict[str, float]:
         """What keeps a solution from being done, name -> amount: the object's or the
-        self penalty's deepest overlap (metres) beyond `settle_depth_m`, or the share of
+        self penalty's deepest overlap (metres; the object's at the capsules' axis
+        samples, where its penalty measures it) beyond `settle_depth_m`, or the share of
         a hand's contact frames (`hand_contact`) in which none of its capsules comes
         within `settle_contact_m` of the object, beyond `settle_contact_miss` (by the
         capsules' axis samples, and by a capsule's own distance where its samples lie

@@ -202,7 +202,8 @@ def reshaped_object(clip: HOIClip, shape: str) -> HOIClip:
     on the object's bounding box: "cylinder", upright (about the object's axis nearest the
     world's up in the first frame), as tall as the object, its radius half the larger
     horizontal extent, so that the hands on the box's sides are on its surface; "flat",
-    the object 0.8x as tall. The human is unchanged."""
+    the object 0.8x as tall, squashed about its lowest vertex in the first frame (it
+    rests where the object rested). The human is unchanged."""
     if shape not in OBJECT_SHAPES:
         raise ValueError(
             f"unknown object shape '{shape}'; valid shapes: {', '.join(OBJECT_SHAPES)}"
@@ -220,7 +221,11 @@ def reshaped_object(clip: HOIClip, shape: str) -> HOIClip:
             verts, faces = _cylinder(center, up, radius, float(extent[up]))
         else:
             squash = np.where(np.arange(3) == up, 0.8, 1.0)
-            verts, faces = center + (v - center) * squash, np.asarray(obj.mesh_faces)
+            # about the vertex lowest in the world in the first frame: it stays where it is
+            world_z = (v @ quat_to_mat(obj.quat_wxyz[0]).T)[:, 2]
+            base = center.copy()
+            base[up] = v[int(np.argmin(world_z)), up]
+            verts, faces = base + (v - base) * squash, np.asarray(obj.mesh_faces)
         objects.append(ObjectTrack(f"{obj.name}_{shape}", obj.pos_w.copy(), obj.quat_wxyz.copy(),
                                    verts, faces, None))  # fmt: skip
     return clip.replace(name=f"{clip.name}_{shape}", objects=tuple(objects))

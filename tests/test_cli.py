@@ -307,14 +307,57 @@ def test_the_executable_waits_for_a_running_thread():
     assert "retarget" in out.stdout and "thread finished" in out.stdout
 
 
-def test_a_closed_output_pipe_is_no_traceback():
+@pytest.mark.parametrize("unbuffered", ["1", None])
+def test_a_closed_output_pipe_is_no_traceback(unbuffered):
     """`vaic retarget --help | head -1`: the reader leaves early; no BrokenPipeError
-    traceback, exit code 1."""
+    traceback, exit code 1, with stdout buffered or not."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    if unbuffered:
+        env["PYTHONUNBUFFERED"] = unbuffered
     proc = subprocess.Popen(
         [sys.executable, "-m", "vaic", "retarget", "--help"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO, env=env,
     )  # fmt: skip
     proc.stdout.close()  # nobody reads
     err = proc.stderr.read().decode()
-    assert proc.wait(timeout=300) in (0, 1)
+    assert proc.wait(timeout=300) == 1
     assert "Traceback" not in err, err
+
+
+def test_output_that_cannot_be_written_fails_the_exit_code():
+    """A full disk at the end (stdout on /dev/full, buffered) is an error naming it, exit
+    code 120 as Python's own exit gives, not a silent 0."""
+    import os
+
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full on this system")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(
+            [sys.executable, "-m", "vaic", "--help"],
+            stdout=full, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env, timeout=300,
+        )  # fmt: skip
+    assert proc.returncode == 120
+    assert "could not write the output" in proc.stderr
+
+
+def test_a_broken_pipe_elsewhere_is_not_hidden():
+    """A BrokenPipeError from another pipe than stdout (a dead worker's, say) is a real
+    error: its traceback shows, and what was printed before stays."""
+    script = (
+        "import os, sys\n"
+        "import vaic.cli as cli\n"
+        "def main(argv=None):\n"
+        "    print('result line', flush=True)\n"
+        "    r, w = os.pipe()\n"
+        "    os.close(r)\n"
+        "    os.write(w, b'x')\n"
+        "cli.main = main\n"
+        "cli.entry()\n"
+    )
+    out = _entry(script)
+    assert out.returncode != 0
+    assert "result line" in out.stdout
+    assert "BrokenPipeError" in out.stderr

@@ -411,8 +411,9 @@ def test_capsule_clearance_is_the_least_hull_distance_along_the_axis(omomo_clip)
 def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
     """Past `iterations` the batched solver goes on while a penalty overlaps more than
     `settle_depth_m` or a hand misses the object in its contact frames, up to
-    `max_iterations`: the shared clip is settled at 20; with an overlap no solution can
-    meet it runs all 23 it may, naming what is unsettled."""
+    `max_iterations`: the shared clip is settled at 20; with an overlap or a contact
+    distance no solution can meet it runs all the iterations it may, naming what is
+    unsettled; with `max_iterations` below `iterations` nothing is checked."""
     import dataclasses
 
     import retarget.solver as solver_module
@@ -424,7 +425,8 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
 
     def solve(self, *args, **kw):
         q = real(self, *args, **kw)
-        runs.append((self.iterations_run, dict(self.settle_failures)))
+        failures = self.settle_failures
+        runs.append((self.iterations_run, None if failures is None else dict(failures)))
         return q
 
     monkeypatch.setattr(solver_module.BatchSolver, "solve", solve)
@@ -435,6 +437,10 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=strict))
     count, failures = runs[-1]
     assert count == 23 and "object" in failures
+    off = dataclasses.replace(base.batch, max_iterations=22, settle_contact_m=-1.0)
+    retarget_clip(omomo_clip, dataclasses.replace(base, batch=off))
+    count, failures = runs[-1]
+    assert count == 22 and failures == {"hand0_off": 1.0, "hand1_off": 1.0}
     short = dataclasses.replace(base.batch, max_iterations=5, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=short))
-    assert runs[-1][0] == 20  # never fewer than `iterations`
+    assert runs[-1] == (20, None)  # never fewer than `iterations`; no check

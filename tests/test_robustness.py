@@ -169,14 +169,16 @@ def test_the_report_targets_beyond_the_suite(omomo_clip):
 def test_objects_of_other_shapes(omomo_clip):
     """The same interaction with objects of other shapes on the box's track
     (`retarget.variants.reshaped_object`): an upright cylinder of the box's size, mirrored
-    too, and a box 0.8x as tall, mirrored and with a taller and a shorter subject. Every
+    too, and a box 0.8x as tall, mirrored, 1.5x slower and with a shorter subject. Every
     target of the report and the suite's contact and slip limits hold, with the same
-    configuration. (The mirrored flat box missed them, 6.6 cm inside the box, before the
-    solver settled its penetration and contact: docs/retargeting.md, "Settling".)"""
-    from retarget.variants import reshaped_object
+    configuration. (At 20 iterations, before the solver settled them, the flat box was
+    7.6 cm inside the box, the mirrored one slipped 4.6 cm/s, the slower one went 10.1 cm
+    in. The flat box with a 15 % taller subject passes only by millimetres of the
+    object's pose, so it is not held here: docs/retargeting.md, "Beyond the suite".)"""
+    from retarget.variants import reshaped_object, time_stretched
 
     cylinder, flat = reshaped_object(omomo_clip, "cylinder"), reshaped_object(omomo_clip, "flat")
-    clips = (cylinder, mirrored(cylinder), flat, mirrored(flat), rescaled_subject(flat, 1.15),
+    clips = (cylinder, mirrored(cylinder), flat, mirrored(flat), time_stretched(flat, 1.5),
              rescaled_subject(flat, 0.85))  # fmt: skip
     for clip in clips:
         report = _report(clip)
@@ -190,10 +192,11 @@ def test_objects_of_other_shapes(omomo_clip):
 def test_reshaped_objects_have_their_shape(omomo_clip):
     """`reshaped_object`: the cylinder stands on the box's up axis, as tall as the box, its
     radius half the larger horizontal extent, outward-wound (positive volume); the flat
-    box is 0.8x as tall with the same footprint; the human is unchanged; other names are
-    refused with the valid ones listed."""
+    box is 0.8x as tall with the same footprint, resting where the box rested (within 5
+    mm); the human is unchanged; other names are refused with the valid ones listed."""
     import trimesh
 
+    from hoidata.rotations import quat_to_mat
     from retarget.variants import OBJECT_SHAPES, reshaped_object
 
     box = omomo_clip.object.mesh_vertices
@@ -207,8 +210,14 @@ def test_reshaped_objects_have_their_shape(omomo_clip):
     mesh = trimesh.Trimesh(v, cyl.object.mesh_faces, process=False)
     assert mesh.is_watertight and mesh.volume > 0
     np.testing.assert_array_equal(cyl.joint_pos_w, omomo_clip.joint_pos_w)
-    flat = reshaped_object(omomo_clip, "flat").object.mesh_vertices
+    flat_clip = reshaped_object(omomo_clip, "flat")
+    flat = flat_clip.object.mesh_vertices
     np.testing.assert_allclose(flat.max(axis=0) - flat.min(axis=0), extent * [1, 1, 0.8])
+
+    def lowest_z(obj):  # its lowest point in the first frame, world frame
+        return (obj.pos_w[0] + obj.mesh_vertices @ quat_to_mat(obj.quat_wxyz[0]).T)[:, 2].min()
+
+    assert lowest_z(flat_clip.object) == pytest.approx(lowest_z(omomo_clip.object), abs=5e-3)
     with pytest.raises(ValueError, match=", ".join(OBJECT_SHAPES)):
         reshaped_object(omomo_clip, "sphere")
 

@@ -402,12 +402,66 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def _stdout_gone() -> bool:
+    """Whether stdout is a pipe whose reader has gone (`vaic ... | head`)."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return True
+    except (OSError, ValueError):
+        return False
+    try:
+        import select
+
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll (Windows), no file descriptor
+        return False
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at the null device: what is left in its buffer has nowhere to go."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+
+
+def _flush_all() -> int:
+    """Flush Python's and the C library's output buffers; 0, or the exit code of a failed
+    write (1 for stdout's reader gone, 120 as Python's own exit gives otherwise)."""
+    import ctypes
+
+    failed = 0
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except BrokenPipeError:
+            if stream is sys.stdout:
+                _quiet_stdout()
+            failed = failed or 1
+        except (OSError, ValueError) as exc:  # a full disk, a closed stream
+            try:
+                print(f"vaic: error: could not write the output: {exc}", file=sys.__stderr__)
+            except (OSError, ValueError):
+                pass
+            failed = 120
+    try:
+        ctypes.CDLL(None).fflush(None)  # what C code printed (libc's stdio buffers)
+    except (OSError, AttributeError, TypeError):  # no C library to load (Windows)
+        pass
+    return failed
+
+
 def entry() -> None:
     """The `vaic` executable: `main`, then the atexit handlers, flushed streams and an
     immediate exit. The interpreter's own teardown (finalizing some thousand modules and
     their objects: numba, MuJoCo, pinocchio, scipy) takes about 0.3 s after a retarget and
     does nothing a finished command needs, so it is skipped; with another thread still
-    running (a server's, say) the exit is the ordinary one."""
+    running (a server's, say) the exit is the ordinary one. A write that fails at the end
+    fails the exit code, as Python's own exit does: 1 when stdout's reader has gone
+    (`vaic ... | head`, without a traceback), 120 otherwise."""
     import atexit
     import os
     import threading
@@ -416,9 +470,10 @@ def entry() -> None:
         code = main()
     except SystemExit as exc:  # tyro's --help and usage errors
         code = exc.code
-    except BrokenPipeError:  # `vaic ... | head`: the reader is gone, so is the output
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
+    except BrokenPipeError:
+        if not _stdout_gone():
+            raise  # another pipe or socket: a real error
+        _quiet_stdout()
         code = 1
     if code is None:
         code = 0
@@ -428,9 +483,4 @@ def entry() -> None:
     if threading.active_count() > 1:
         sys.exit(code)
     atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe or stream
-            pass
-    os._exit(code)
+    os._exit(_flush_all() or code)
