@@ -69,14 +69,24 @@ def robot_spec(source: RobotSource, visual: bool = True) -> mujoco.MjSpec:
     """A fresh, editable MjSpec of the robot. `visual=False` leaves out its visual-only
     geoms and the meshes no other geom uses (`strip_visual_geoms`): the same kinematics,
     masses and collision geoms, compiled in milliseconds instead of the 0.1-1 s that
-    reading and processing the G1's 19 MB of visual meshes takes."""
+    reading and processing the G1's 19 MB of visual meshes takes. (The stripped spec is
+    made once per source and process; each call gets a copy of it.)"""
+    return _parse_spec(source) if visual else _stripped_spec(source).copy()
+
+
+def _parse_spec(source: RobotSource) -> mujoco.MjSpec:
     path = resolve_robot_xml(source)
     try:
-        spec = mujoco.MjSpec.from_file(str(path))
+        return mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # mujoco raises ValueError with the parser's message
         raise RobotError(f"MuJoCo could not parse the robot: {exc}", path=path) from None
-    if not visual:
-        strip_visual_geoms(spec)
+
+
+@functools.lru_cache(maxsize=8)
+def _stripped_spec(source: RobotSource) -> mujoco.MjSpec:
+    """The robot's spec without its visual-only geoms, kept to be copied (`robot_spec`)."""
+    spec = _parse_spec(source)
+    strip_visual_geoms(spec)
     return spec
 
 

@@ -134,17 +134,16 @@ def _hand_contact(scene, targets) -> tuple:
     object (`retarget.hands.HUMAN_HAND_CONTACT_M`), for the solver's settle check; empty
     without an object."""
     from retarget.hands import HUMAN_HAND_CONTACT_M
-    from retarget.quality import hand_collision_geoms
+    from retarget.quality import hand_columns
 
     if targets.object_pos_w is None or targets.human_wrist_dist_m is None:
         return ()
     out = []
     for k, side in enumerate(SIDES):
         try:
-            hand = hand_collision_geoms(scene, side)
+            geoms = hand_columns(scene, side)
         except RobotError:  # a robot without wrist collision geoms: no contact to check
             continue
-        geoms = np.flatnonzero(np.isin(scene.robot_geom_ids, hand))
         out.append((geoms, targets.human_wrist_dist_m[:, k] <= HUMAN_HAND_CONTACT_M))
     return tuple(out)
 

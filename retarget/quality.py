@@ -10,6 +10,7 @@ slip from the foot sites, joint jerk and joint-limit violations from `qpos`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -341,15 +342,22 @@ def joint_limit_violation(joint_pos: np.ndarray, joint_range: np.ndarray) -> np.
     return np.maximum(np.maximum(lo - joint_pos, joint_pos - hi), 0.0)
 
 
-def _near(
-    xpos: np.ndarray, rbound: np.ndarray, other_xpos: np.ndarray, other_rbound: float, reach: float
-) -> np.ndarray:
-    """Indices of the geoms (centres xpos (G, 3), bounding radii rbound (G,)) whose bounding
-    spheres come within `reach` of another geom's; all of them when that one has no
-    bounding sphere (rbound 0: a plane)."""
-    if other_rbound <= 0:
+def hand_columns(scene: Scene, side: str) -> np.ndarray:
+    """Indices among `scene.robot_geom_ids` of a hand's collision geoms
+    (`hand_collision_geoms`)."""
+    return np.flatnonzero(np.isin(scene.robot_geom_ids, hand_collision_geoms(scene, side)))
+
+
+def _near(model, data, xpos: np.ndarray, rbound: np.ndarray, other: int, reach: float):
+    """Indices of the geoms (centres xpos (G, 3), bounding radii rbound (G,)) whose
+    bounding spheres come within `reach` of geom `other`: of its plane for a plane, of its
+    bounding sphere otherwise (all of them when it has none)."""
+    if int(model.geom_type[other]) == int(mujoco.mjtGeom.mjGEOM_PLANE):
+        normal = data.geom_xmat[other].reshape(3, 3)[:, 2]
+        return np.flatnonzero((xpos - data.geom_xpos[other]) @ normal - rbound < reach)
+    if model.geom_rbound[other] <= 0:
         return np.arange(len(xpos))
-    gap = np.linalg.norm(xpos - other_xpos, axis=1) - rbound - other_rbound
+    gap = np.linalg.norm(xpos - data.geom_xpos[other], axis=1) - rbound - model.geom_rbound[other]
     return np.flatnonzero(gap < reach)
 
 
@@ -430,9 +438,7 @@ def compute_quality(
     ]
     foot_sites = [_site_id(scene, s) for s in FOOT_SITES]
     # each hand's columns among the robot geoms (contact kept on the object and the terrain)
-    hand_cols = [
-        np.flatnonzero(np.isin(scene.robot_geom_ids, hand_collision_geoms(scene, s))) for s in SIDES
-    ]
+    hand_cols = [hand_columns(scene, s) for s in SIDES]
 
     floor = int(scene.floor_geom_id)
     obj_geom = int(scene.object_geom_id) if with_object else -1
@@ -447,7 +453,7 @@ def compute_quality(
     sole_geoms = np.concatenate([scene.robot_geom_ids[cols] for cols in foot_cols])
     sole_xpos = np.empty((t_frames, len(sole_geoms), 3))
     sole_xmat = np.empty((t_frames, len(sole_geoms), 9))
-    hand_geoms = [hand_collision_geoms(scene, s) for s in SIDES] if physics and with_object else []
+    hand_geoms = [scene.robot_geom_ids[c] for c in hand_cols] if physics and with_object else []
     hand_pts = np.zeros((t_frames, 2, 3))
     obj_floor = np.zeros(t_frames)
 
@@ -461,7 +467,6 @@ def compute_quality(
     robot_ids = np.asarray(robot_geoms, dtype=int)
     robot_rbound = model.geom_rbound[robot_ids]
     terrain_ids = [int(h) for h in scene.terrain_geom_ids]
-    floor_is_plane = int(model.geom_type[floor]) == int(mujoco.mjtGeom.mjGEOM_PLANE)
     for t in range(t_frames):
         data.qpos[:] = motion.qpos[t]
         if with_object:
@@ -469,45 +474,23 @@ def compute_quality(
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
         robot_xpos = data.geom_xpos[robot_ids]
+        near = functools.partial(_near, model, data, robot_xpos, robot_rbound)
         floor_dist[t] = _FLOOR_DISTMAX_M
-        if floor_is_plane:  # how far each bounding sphere lies above the plane
-            above = (robot_xpos - data.geom_xpos[floor]) @ data.geom_xmat[floor].reshape(3, 3)[:, 2]
-            near_floor = np.flatnonzero(above - robot_rbound < _FLOOR_DISTMAX_M)
-        else:
-            near_floor = _near(
-                robot_xpos,
-                robot_rbound,
-                data.geom_xpos[floor],
-                model.geom_rbound[floor],
-                _FLOOR_DISTMAX_M,
-            )
-        for k in near_floor:
+        for k in near(floor, _FLOOR_DISTMAX_M):
             floor_dist[t, k] = geom_distance(
                 model, data, robot_geoms[k], floor, _FLOOR_DISTMAX_M, None
             )
         if terrain_dist is not None:
             terrain_dist[t] = _FLOOR_DISTMAX_M
             for h in terrain_ids:
-                for k in _near(
-                    robot_xpos,
-                    robot_rbound,
-                    data.geom_xpos[h],
-                    model.geom_rbound[h],
-                    _FLOOR_DISTMAX_M,
-                ):
+                for k in near(h, _FLOOR_DISTMAX_M):
                     terrain_dist[t, k] = min(
                         terrain_dist[t, k],
                         geom_distance(model, data, robot_geoms[k], h, _FLOOR_DISTMAX_M, None),
                     )
         if obj_dist is not None:
             obj_dist[t] = _OBJECT_DISTMAX_M
-            for k in _near(
-                robot_xpos,
-                robot_rbound,
-                data.geom_xpos[obj_geom],
-                model.geom_rbound[obj_geom],
-                _OBJECT_DISTMAX_M,
-            ):
+            for k in near(obj_geom, _OBJECT_DISTMAX_M):
                 obj_dist[t, k] = geom_distance(
                     model, data, robot_geoms[k], obj_geom, _OBJECT_DISTMAX_M, None
                 )
@@ -580,7 +563,7 @@ def compute_quality(
         holding = np.zeros((t_frames, 2), dtype=bool)
         if obj_dist is not None:
             hand_obj = np.stack(
-                [obj_dist[:, np.isin(scene.robot_geom_ids, g)].min(axis=1) for g in hand_geoms],
+                [obj_dist[:, cols].min(axis=1) for cols in hand_cols],
                 axis=1,
             )
             lifted = obj_floor > OBJECT_LIFTED_M

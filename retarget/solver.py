@@ -218,7 +218,7 @@ class BatchSolver:
         cfg, tree = self.cfg, self.tree
         self._terrain = terrain
         self._object = None
-        self._object_samples = self._object_depth = self._segments = None
+        self._object_samples = self._segments = None
         q = np.array(q_init, dtype=np.float64, copy=True)
         t_count, nv = q.shape[0], tree.nv
         task_body = np.array([p.body for p in point_tasks], dtype=int)
@@ -332,7 +332,7 @@ class BatchSolver:
             for k in ("object", "self")
             if depths.get(k) is not None and depths[k] > cfg.settle_depth_m
         }
-        rows = getattr(self, "_object_samples", None)  # None: not measured (plane penalty)
+        rows = self._object_samples  # None: not measured (the plane-only penalty)
         for k, (geoms, frames) in enumerate(hand_contact):
             if not frames.any() or self._object is None or rows is None:
                 continue
@@ -402,7 +402,6 @@ class BatchSolver:
         common = (hess, grad, kin.xpos, kin.joint_anchor_w, kin.joint_axis_w, chain, chain_len)
         _k.floor_rows(*common, a_w, b_w, g.body, g.radius, ramp * cfg.floor_weight**2)
         depths: dict[str, float | None] = {}
-        self._object_depth = None
         self._object_samples = None
         if getattr(self, "_terrain", None) is not None:
             from retarget.terrain_penalty import terrain_rows
@@ -413,7 +412,9 @@ class BatchSolver:
         if planes is not None:
             if cfg.exact_object_distance:
                 rows = _Rows()
-                self._object_rows(kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot)
+                self._object_samples = self._object_rows(
+                    kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot
+                )
                 rows.accumulate(hess, grad, kin, chain, chain_len, scale=ramp)
             else:
                 normals, offsets, center_o, radius_o = planes
@@ -436,7 +437,8 @@ class BatchSolver:
                     w,
                     cfg.band_weight_fraction * w,
                 )
-        depths["object"] = self._object_depth
+        if self._object_samples is not None:  # the deepest sample's overlap
+            depths["object"] = max(0.0, -float(self._object_samples[2].min(initial=0.0)))
         if len(g.pairs):
             w = ramp * cfg.self_weight**2
             depths["self"] = _k.self_rows(
@@ -454,15 +456,14 @@ class BatchSolver:
             )
         return depths
 
-    def _object_rows(self, kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot) -> None:
+    def _object_rows(self, kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot) -> tuple:
         """`exact_object_distance`: penalties on capsule axis samples closer to the
         object than the margin. Planes pick the candidates cheaply (a plane distance never
         exceeds the true distance); the exact closest points on the hull then give a
         distance and normal that are continuous across edges and corners. Sets
-        `_object_depth`, the deepest sample's overlap (metres)."""
+        Returns the samples within reach: (frame, geom, clearance in metres)."""
         g = self.geometry
-        self._object_depth = 0.0
-        self._object_samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0))
+        samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0))
         normals, offsets, center_o, radius_o = planes
         margin = self.cfg.object_margin_m
         reach = margin + self.cfg.penalty_band_m
@@ -473,7 +474,7 @@ class BatchSolver:
             np.linalg.norm(mid_w - center_w[:, None], axis=-1) < radius_o + half + g.radius + reach
         )
         if len(near_t) == 0:
-            return
+            return samples
         if self.cfg.exact_object_distance and self.compiled_object_rows:
             from hoidata._kernels import hull_near_samples
 
@@ -496,14 +497,12 @@ class BatchSolver:
             frame, geom, point_w, sdist, n_w = (
                 frame[:count], geom[:count], point_w[:count], sdist[:count], n_w[:count]
             )  # fmt: skip
-            self._object_depth = max(0.0, -float(sdist.min(initial=0.0)))
-            self._object_samples = (frame, geom, sdist)
             err = np.maximum(0.0, margin - sdist)
             w = self._band_weights(err, self.cfg.object_weight)
             # The rows in the order the NumPy path below adds them (by axis sample, then
             # frame and geom), so that both accumulate the same sums.
             rows.add(frame, g.body[geom], point_w, n_w, err, w)
-            return
+            return frame, geom, sdist
         for frac in _AXIS_SAMPLES:
             p_w = a_w[near_t, near_g] + frac * (b_w[near_t, near_g] - a_w[near_t, near_g])  # (N, 3)
             p_o = np.einsum("nji,nj->ni", obj_rot[near_t], p_w - obj_pos[near_t])
@@ -521,10 +520,8 @@ class BatchSolver:
                 n_o = normals[np.argmax(plane_d[sel], axis=-1)]
             keep = sdist < reach
             frame, geom, sdist, n_o = frame[keep], geom[keep], sdist[keep], n_o[keep]
-            self._object_depth = max(self._object_depth, -float(sdist.min(initial=0.0)))
-            self._object_samples = tuple(
-                np.concatenate([a, b])
-                for a, b in zip(self._object_samples, (frame, geom, sdist), strict=True)
+            samples = tuple(
+                np.concatenate(ab) for ab in zip(samples, (frame, geom, sdist), strict=True)
             )
             point_w = p_w[sel][keep]
             if len(frame) == 0:
@@ -533,6 +530,7 @@ class BatchSolver:
             err = np.maximum(0.0, margin - sdist)
             w = self._band_weights(err, self.cfg.object_weight)
             rows.add(frame, g.body[geom], point_w, n_w, err, w)
+        return samples
 
 
 def _unique_planes(

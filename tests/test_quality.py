@@ -373,7 +373,7 @@ def test_human_wrist_distance_uses_the_object_pose():
 
 def test_distance_calls_skipped_by_bounding_spheres_would_return_distmax(omomo_retarget):
     """The report calls mj_geomDistance only for pairs within reach of each other's
-    bounding spheres (`quality._near`, the floor by its plane): on every frame of the
+    bounding spheres (`quality._near`, a plane such as the floor by its plane): on every frame of the
     shared clip, every pair it skips returns exactly distmax when called, and about half
     are skipped."""
     from retarget.quality import _near
@@ -393,8 +393,10 @@ def test_distance_calls_skipped_by_bounding_spheres_would_return_distmax(omomo_r
         above = (xpos - data.geom_xpos[floor]) @ data.geom_xmat[floor].reshape(3, 3)[:, 2]
         near = {
             floor: set(np.flatnonzero(above - rb < reach)),
-            obj: set(_near(xpos, rb, data.geom_xpos[obj], model.geom_rbound[obj], reach)),
+            obj: set(_near(model, data, xpos, rb, obj, reach)),
         }
+        # the floor, a plane, by its plane
+        assert set(_near(model, data, xpos, rb, floor, reach)) == near[floor]
         for other, kept in near.items():
             for k, g in enumerate(robot):
                 total += 1
@@ -402,5 +404,3 @@ def test_distance_calls_skipped_by_bounding_spheres_would_return_distmax(omomo_r
                     skipped += 1
                     assert mujoco.mj_geomDistance(model, data, int(g), other, reach, None) == reach
     assert 0.3 < skipped / total < 0.9
-    # a plane has no bounding sphere: nothing is skipped against it
-    assert len(_near(xpos, rb, data.geom_xpos[floor], 0.0, reach)) == len(robot)
