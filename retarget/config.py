@@ -22,26 +22,40 @@ class SolverConfig:
     """Settings of the batched solver."""
 
     iterations: int = 20
-    """Gauss-Newton iterations over the whole clip (at least)."""
+    """Gauss-Newton iterations over the whole clip (at least), with coarse_stride 1."""
+    coarse_stride: int = 1
+    """1 (the default): every frame from the first iteration. k > 1, coarse to fine in
+    time: `coarse_iterations` on every k-th frame of the clip (and its last), the
+    penalties starting and ramping up in them; their solution, interpolated to every
+    frame, then gets `fine_iterations` on every frame (at least). About 1.3x faster a
+    solve at 2 (docs/retargeting.md, "Coarse to fine"), but less robust: on a low box
+    picked up from the floor it once left the arms through the box's top where the
+    default does not."""
+    coarse_iterations: int = 14
+    """Iterations of the coarse pass (coarse_stride > 1)."""
+    fine_iterations: int = 4
+    """Iterations on every frame after the coarse pass (at least; coarse_stride > 1), the
+    penalties at full weight."""
     max_iterations: int = 40
-    """Most iterations: past `iterations` the solver goes on while the object's or the
+    """Most iterations on every frame: past `iterations` (past `fine_iterations` with
+    coarse_stride > 1) the solver goes on while the object's or the
     self penalty's deepest overlap exceeds `settle_depth_m`, or while a hand misses the
     object in more than `settle_contact_miss` of the frames it must touch it in. The
     solver's steps never quite vanish (an arm's turn about its own axis is nearly free),
     so these, what the report checks, say when it is done (docs/retargeting.md,
-    "Settling"). At or below `iterations`: no check, `iterations` exactly. With
+    "Settling"). At or below those: no check. With
     `exact_object_distance` off the object penalty measures neither overlap nor
     contact, and only the self overlap is checked."""
     settle_depth_m: float = 0.003
     """Deepest overlap with the object (at the capsules' axis samples, where its penalty
-    measures it) or with itself a solution may keep to stop at `iterations` (the
+    measures it) or with itself a solution may keep to stop (the
     report's targets: 5 mm, of the whole capsules)."""
     settle_contact_m: float = 0.01
     """A hand touches the object when one of its capsules comes this close to the surface
     (the report's contact distance)."""
     settle_contact_miss: float = 0.01
-    """Share of a hand's contact frames it may miss the object in to stop at `iterations`
-    (the report's target keeps 98 %)."""
+    """Share of a hand's contact frames it may miss the object in to stop (the report's
+    target keeps 98 %)."""
     damping: float = 1e-2
     """Levenberg-Marquardt damping added to the normal equations."""
     max_step: float = 0.4
@@ -81,6 +95,14 @@ class SolverConfig:
     1/100 of their weight): the hands reach the object's surface while the arms are
     gently pushed out of it, instead of the full penalty locking the arms where they
     first touched it."""
+
+    def __post_init__(self):
+        for name in ("coarse_stride", "iterations", "coarse_iterations"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"batch.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("fine_iterations", "max_iterations", "penalty_start", "penalty_ramp"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"batch.{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -211,10 +211,75 @@ class BatchSolver:
         terrain=None,
         hand_contact: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
     ) -> np.ndarray:
-        """`terrain` (a `hoidata.terrain.Terrain`) adds its penalty
+        """(T, nq) joint positions for the clip, from q_init (T, nq): `iterations` on
+        every frame, then the settle check past them (`_unsettled`). Coarse to fine in
+        time with `SolverConfig.coarse_stride` k > 1 (and a clip of at least three coarse
+        frames): `coarse_iterations` on every k-th frame, the penalties starting and
+        ramping up in them, the result interpolated to every frame, then
+        `fine_iterations` on every frame with the penalties at full weight and the
+        settle check past them. `terrain` (a `hoidata.terrain.Terrain`) adds its penalty
         (`retarget.terrain_penalty`). `hand_contact`: per hand, (its geoms' indices in
         `geometry`, (T,) the frames in which it must touch the object), for the settle
-        check past `SolverConfig.iterations` (`_unsettled`)."""
+        check."""
+        cfg = self.cfg
+        t_count = len(q_init)
+        stride = max(int(cfg.coarse_stride), 1)
+        frames = coarse_frames(t_count, stride)
+        self.coarse_iterations_run = 0
+        scene_args = (object_shape, object_pos_w, object_quat_w, terrain)
+        if stride == 1 or len(frames) < 3:
+            return self._iterate(
+                q_init, point_tasks, orientation_tasks, fps, *scene_args, hand_contact,
+                cfg.iterations, cfg.max_iterations, cfg.penalty_start, cfg.penalty_ramp,
+                progress, 0, cfg.iterations,
+            )  # fmt: skip
+        total = cfg.coarse_iterations + cfg.fine_iterations
+        q_coarse = self._iterate(
+            q_init[frames],
+            [dataclasses.replace(p, target_w=p.target_w[frames], weight=p.weight[frames])
+             for p in point_tasks],
+            [dataclasses.replace(o, target_mat=o.target_mat[frames], weight=o.weight[frames])
+             for o in orientation_tasks],
+            fps / stride,
+            object_shape,
+            None if object_pos_w is None else object_pos_w[frames],
+            None if object_quat_w is None else object_quat_w[frames],
+            terrain,
+            tuple((geoms, on[frames]) for geoms, on in hand_contact),
+            cfg.coarse_iterations, cfg.max_iterations, cfg.penalty_start, cfg.penalty_ramp,
+            progress, 0, total,
+        )  # fmt: skip
+        self.coarse_iterations_run = self.iterations_run
+        return self._iterate(
+            interpolate_frames(q_coarse, frames, t_count),
+            point_tasks, orientation_tasks, fps, *scene_args, hand_contact,
+            cfg.fine_iterations, cfg.max_iterations, 0, 1,
+            progress, cfg.coarse_iterations, total,
+        )  # fmt: skip
+
+    def _iterate(
+        self,
+        q_init: np.ndarray,
+        point_tasks: list[PointTask],
+        orientation_tasks: list[OrientationTask],
+        fps: float,
+        object_shape: ConvexShape | None,
+        object_pos_w: np.ndarray | None,
+        object_quat_w: np.ndarray | None,
+        terrain,
+        hand_contact: tuple,
+        iterations: int,
+        max_iterations: int,
+        penalty_start: int,
+        penalty_ramp: int,
+        progress,
+        progress_done: int,
+        progress_total: int,
+    ) -> np.ndarray:
+        """Gauss-Newton iterations on the frames of q_init: `iterations`, then on while
+        unsettled up to `max_iterations` (`_unsettled`), the penalties off before
+        `penalty_start` and ramping up over `penalty_ramp` iterations. Progress is
+        reported as progress_done + the iteration, of progress_total."""
         cfg, tree = self.cfg, self.tree
         self._terrain = terrain
         self._object = None
@@ -264,15 +329,15 @@ class BatchSolver:
         self.iterations_run = 0
         # (None: not checked, `max_iterations` <= `iterations`; {}: settled)
         self.settle_failures: dict[str, float] | None = None
-        budget = max(cfg.iterations, cfg.max_iterations)
+        budget = max(iterations, max_iterations)
         for it in range(budget):
             kin = tree.forward(q)
             hess = np.zeros((t_count, nv, nv))  # upper triangles
             grad = np.zeros((t_count, nv))
-            frac = (it - cfg.penalty_start + 1) / max(cfg.penalty_ramp, 1)
+            frac = (it - penalty_start + 1) / max(penalty_ramp, 1)
             ramp = 0.0 if frac <= 0 else min(1.0, 0.01 ** (1.0 - min(frac, 1.0)))
             penalty_args = (chain, chain_len, planes, object_shape, object_pos_w, obj_rot)
-            settling = it >= cfg.iterations
+            settling = it >= iterations
             if settling:
                 # Past the iterations asked for: stop when the penalties and the contact
                 # points are settled (`_unsettled`), else iterate on (the penalties first
@@ -314,7 +379,8 @@ class BatchSolver:
             q[:, 7:] = np.clip(q[:, 7:], lo, hi)
             self.iterations_run = it + 1
             if progress is not None:
-                progress(it + 1, cfg.iterations if it < cfg.iterations else budget)
+                done = progress_done + it + 1
+                progress(done, max(progress_total, done))
         return q
 
     def _unsettled(self, depths, hand_contact, t_count: int) -> dict[str, float]:
@@ -327,17 +393,20 @@ class BatchSolver:
         just beyond). Empty when settled. The floor is left out: the floor pass after the
         solve lifts the motion out of it."""
         cfg = self.cfg
+        rows = self._object_samples  # None: not measured (the plane-only penalty)
+        depths = dict(depths)
+        if rows is not None and depths.get("object") is not None:
+            depths["object"] = self._capsule_depth(rows)
         out = {
             k: float(depths[k])
             for k in ("object", "self")
             if depths.get(k) is not None and depths[k] > cfg.settle_depth_m
         }
-        rows = self._object_samples  # None: not measured (the plane-only penalty)
         for k, (geoms, frames) in enumerate(hand_contact):
             if not frames.any() or self._object is None or rows is None:
                 continue
             near = np.full(t_count, np.inf)
-            frame, geom, clearance = rows
+            frame, geom, clearance = rows[:3]
             mine = np.isin(geom, geoms)
             np.minimum.at(near, frame[mine], clearance[mine])
             # An axis sample's distance can overstate the capsule's (where it crosses an
@@ -345,28 +414,65 @@ class BatchSolver:
             unsure = np.flatnonzero(frames & (near > cfg.settle_contact_m)
                                     & (near < cfg.settle_contact_m + _SAMPLE_SLACK_M))  # fmt: skip
             if len(unsure):
-                near[unsure] = self._capsule_clearance(unsure, geoms).min(axis=1)
+                near[unsure] = self._capsule_clearance(unsure[:, None], geoms).min(axis=1)
             miss = float(np.mean(near[frames] > cfg.settle_contact_m))
             if miss > cfg.settle_contact_miss:
                 out[f"hand{k}_off"] = miss
         return out
 
+    def _capsule_depth(self, rows: tuple) -> float:
+        """The deepest overlap (metres, >= 0) of a capsule with the object, from the
+        penalty's axis samples `rows` (frame, geom, clearance, sample index): exact for
+        every capsule whose samples leave room for more than `settle_depth_m` between
+        them. The clearance along an axis is convex and changes by at most the axis'
+        length L per unit of the axis parameter, so between two samples it is at least
+        their mean less L / 4, and beyond a pair of samples at least the line through them
+        (a sample not in rows is at least the penalty's reach away). Capsules with a
+        lower bound deeper than `settle_depth_m` get their least distance along the axis
+        (`_capsule_clearance`). Capsules without any sample within reach are left out."""
+        frame, geom, clearance, index = rows
+        deepest = max(0.0, -float(clearance.min(initial=0.0)))
+        if len(frame) == 0:
+            return deepest
+        g_count = self.geometry.radius.shape[0]
+        pairs, slot = np.unique(frame * g_count + geom, return_inverse=True)
+        reach = self.cfg.object_margin_m + self.cfg.penalty_band_m
+        vals = np.full((len(pairs), len(_AXIS_SAMPLES)), np.nan)
+        vals[slot, index] = clearance
+        known = ~np.isnan(vals)
+        low = np.where(known, vals, reach)  # a sample not in rows: at least reach
+        g = pairs % g_count
+        length = np.linalg.norm(self.geometry.b_local[g] - self.geometry.a_local[g], axis=-1)
+        a, b, c = low[:, 0], low[:, 1], low[:, 2]
+        left = 0.5 * (a + b) - 0.25 * length
+        right = 0.5 * (b + c) - 0.25 * length
+        left = np.where(known[:, 1] & known[:, 2], np.maximum(left, 2 * b - c), left)
+        right = np.where(known[:, 0] & known[:, 1], np.maximum(right, 2 * b - a), right)
+        bound = np.where(length > 0, np.minimum(left, right), np.nanmin(vals, axis=1))
+        unsure = np.flatnonzero(bound < -self.cfg.settle_depth_m)
+        if len(unsure):
+            exact = self._capsule_clearance(pairs[unsure] // g_count, g[unsure])
+            deepest = max(deepest, -float(exact.min()))
+        return deepest
+
     def _capsule_clearance(self, frames: np.ndarray, geoms: np.ndarray) -> np.ndarray:
-        """(F, G) distance of each geom's capsule to the object's hull in those frames:
-        the least hull distance along its axis (convex in the axis parameter: found by
-        golden-section search) less its radius."""
+        """Distance of each geom's capsule to the object's hull in a frame, for frames and
+        geoms that broadcast against each other (frames (F, 1), geoms (G,): (F, G); both
+        (N,): N pairs): the least hull distance along its axis (convex in the axis
+        parameter: found by golden-section search) less its radius."""
         shape, obj_pos, obj_rot = self._object
         a_w, b_w = self._segments
-        a = a_w[frames][:, geoms]  # (F, G, 3)
-        d = b_w[frames][:, geoms] - a
-        pos, rot = obj_pos[frames][:, None, :], obj_rot[frames][:, None]
+        frames, geoms = np.broadcast_arrays(frames, geoms)
+        a = a_w[frames, geoms]  # (..., 3)
+        d = b_w[frames, geoms] - a
+        pos, rot = obj_pos[frames], obj_rot[frames]
 
         def dist(s: np.ndarray) -> np.ndarray:
             p_w = a + s[..., None] * d
-            p_o = np.einsum("fgji,fgj->fgi", np.broadcast_to(rot, (*s.shape, 3, 3)), p_w - pos)
+            p_o = np.einsum("...ji,...j->...i", rot, p_w - pos)
             return shape.signed_distance(p_o)
 
-        lo, hi = np.zeros(a.shape[:2]), np.ones(a.shape[:2])
+        lo, hi = np.zeros(a.shape[:-1]), np.ones(a.shape[:-1])
         ratio = 0.5 * (np.sqrt(5.0) - 1.0)
         x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
         f1, f2 = dist(x1), dist(x2)
@@ -460,10 +566,12 @@ class BatchSolver:
         """`exact_object_distance`: penalties on capsule axis samples closer to the
         object than the margin. Planes pick the candidates cheaply (a plane distance never
         exceeds the true distance); the exact closest points on the hull then give a
-        distance and normal that are continuous across edges and corners. Sets
-        Returns the samples within reach: (frame, geom, clearance in metres)."""
+        distance and normal that are continuous across edges and corners. Returns the
+        samples within reach: (frame, geom, clearance in metres, index in
+        _AXIS_SAMPLES)."""
         g = self.geometry
-        samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0))
+        samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0),
+                   np.zeros(0, dtype=int))  # fmt: skip
         normals, offsets, center_o, radius_o = planes
         margin = self.cfg.object_margin_m
         reach = margin + self.cfg.penalty_band_m
@@ -502,8 +610,13 @@ class BatchSolver:
             # The rows in the order the NumPy path below adds them (by axis sample, then
             # frame and geom), so that both accumulate the same sums.
             rows.add(frame, g.body[geom], point_w, n_w, err, w)
-            return frame, geom, sdist
-        for frac in _AXIS_SAMPLES:
+            # which axis sample each row is: its point's place along the axis
+            axis = b_w[frame, geom] - a_w[frame, geom]
+            along = np.einsum("ni,ni->n", point_w - a_w[frame, geom], axis)
+            frac = along / np.maximum(np.einsum("ni,ni->n", axis, axis), 1e-300)
+            index = np.abs(frac[:, None] - np.array(_AXIS_SAMPLES)).argmin(axis=1)
+            return frame, geom, sdist, index
+        for k_frac, frac in enumerate(_AXIS_SAMPLES):
             p_w = a_w[near_t, near_g] + frac * (b_w[near_t, near_g] - a_w[near_t, near_g])  # (N, 3)
             p_o = np.einsum("nji,nj->ni", obj_rot[near_t], p_w - obj_pos[near_t])
             plane_d = p_o @ normals.T + offsets
@@ -520,9 +633,8 @@ class BatchSolver:
                 n_o = normals[np.argmax(plane_d[sel], axis=-1)]
             keep = sdist < reach
             frame, geom, sdist, n_o = frame[keep], geom[keep], sdist[keep], n_o[keep]
-            samples = tuple(
-                np.concatenate(ab) for ab in zip(samples, (frame, geom, sdist), strict=True)
-            )
+            found = (frame, geom, sdist, np.full(len(frame), k_frac))
+            samples = tuple(np.concatenate(ab) for ab in zip(samples, found, strict=True))
             point_w = p_w[sel][keep]
             if len(frame) == 0:
                 continue
@@ -531,6 +643,28 @@ class BatchSolver:
             w = self._band_weights(err, self.cfg.object_weight)
             rows.add(frame, g.body[geom], point_w, n_w, err, w)
         return samples
+
+
+def coarse_frames(t_count: int, stride: int) -> np.ndarray:
+    """The frames of the coarse pass: every `stride`-th frame and the last one."""
+    return np.unique(np.r_[np.arange(0, t_count, max(stride, 1)), t_count - 1]).astype(int)
+
+
+def interpolate_frames(q_coarse: np.ndarray, frames: np.ndarray, t_count: int) -> np.ndarray:
+    """(T, nq) joint positions on every frame from (F, nq) on `frames` (increasing, the
+    first 0 and the last T - 1): linear in the root position and the joint angles, the
+    root quaternion (wxyz, columns 3:7) linear in its 4 components on one hemisphere,
+    renormalized (between frames a step or two apart it is as good as the slerp)."""
+    q_coarse = np.array(q_coarse, dtype=np.float64, copy=True)
+    quat = q_coarse[:, 3:7]
+    flip = np.sum(quat[1:] * quat[:-1], axis=-1) < 0
+    quat *= np.cumprod(np.r_[1.0, np.where(flip, -1.0, 1.0)])[:, None]
+    t = np.arange(t_count)
+    out = np.empty((t_count, q_coarse.shape[1]))
+    for j in range(q_coarse.shape[1]):
+        out[:, j] = np.interp(t, frames, q_coarse[:, j])
+    out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=-1, keepdims=True)
+    return out
 
 
 def _unique_planes(

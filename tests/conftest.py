@@ -16,6 +16,18 @@ OMOMO_MESH = OMOMO_DIR / "largebox.obj"
 os.environ.setdefault("MENAGERIE_ROOT", str(SHARED / "menagerie"))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _one_blas_thread():
+    """Every test with one BLAS thread, as `vaic retarget` pins each worker
+    (`retarget.batch`): the tests check the numbers a user gets (the batched solver's
+    single-precision banded solve rounds differently with more threads), and unpinned
+    OpenBLAS threads made a banded solve 50x slower on the busy shared machine."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 @pytest.fixture(scope="session")
 def omomo_clip():
     from hoidata.readers import load_clip

@@ -399,13 +399,78 @@ def test_capsule_clearance_is_the_least_hull_distance_along_the_axis(omomo_clip)
     solver._object = (shape, np.zeros((t_count, 3)), np.tile(np.eye(3), (t_count, 1, 1)))
     solver._segments = (a_w, b_w)
     frames, geoms = np.array([0, 2, 5]), np.array([0, 1, 3])
-    got = solver._capsule_clearance(frames, geoms)
+    got = solver._capsule_clearance(frames[:, None], geoms)
     s = np.linspace(0.0, 1.0, 2001)
     pts = a_w[frames][:, geoms, None] + s[:, None] * (b_w - a_w)[frames][:, geoms, None]
     want = shape.signed_distance(pts).min(axis=-1) - radius[geoms]
     # the search is finer than the sampling: never above it, and within its spacing
     assert np.all(got <= want + 1e-12)
     np.testing.assert_allclose(got, want, atol=5e-5)
+    # pairs: frame k with geom k
+    np.testing.assert_array_equal(solver._capsule_clearance(frames, geoms), np.diag(got))
+
+
+def test_capsule_depth_finds_every_overlap_the_samples_miss(omomo_clip):
+    """The settle check's object depth (`BatchSolver._capsule_depth`) from the penalty's
+    three axis samples: for random capsules across the box's edges, corners and faces,
+    whenever a capsule with a sample within reach overlaps the box by more than
+    `settle_depth_m` (2001 points along its axis), the depth found is that overlap; it
+    never exceeds the capsule's own."""
+    from retarget.cache import convex_shape
+    from retarget.config import SolverConfig
+    from retarget.solver import _AXIS_SAMPLES, BatchSolver, CollisionGeometry
+
+    shape = convex_shape(omomo_clip.object.mesh_vertices)
+    cfg = SolverConfig()
+    reach = cfg.object_margin_m + cfg.penalty_band_m
+    rng = np.random.default_rng(7)
+    t_count, g_count = 200, 6
+    verts = shape.triangles.reshape(-1, 3)
+    corner = verts[rng.integers(0, len(verts), (t_count, g_count))]
+    length = np.r_[0.0, rng.uniform(0.02, 0.3, g_count - 1)]  # a sphere too
+    direction = rng.normal(size=(t_count, g_count, 3))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    mid = corner + rng.normal(scale=0.03, size=(t_count, g_count, 3))
+    a_w = mid - 0.5 * length[:, None] * direction
+    b_w = mid + 0.5 * length[:, None] * direction
+    radius = rng.uniform(0.01, 0.04, g_count)
+    solver = BatchSolver.__new__(BatchSolver)
+    solver.cfg = cfg
+    solver.geometry = CollisionGeometry(
+        body=np.zeros(g_count, dtype=int), a_local=np.zeros((g_count, 3)),
+        b_local=np.c_[length, np.zeros((g_count, 2))], radius=radius,
+        pairs=np.zeros((0, 2), dtype=int), names=tuple(f"g{k}" for k in range(g_count)),
+    )  # fmt: skip
+    solver._object = (shape, np.zeros((t_count, 3)), np.tile(np.eye(3), (t_count, 1, 1)))
+    solver._segments = (a_w, b_w)
+    # the penalty's samples: those within reach
+    rows = []
+    for k, frac in enumerate(_AXIS_SAMPLES):
+        clear = shape.signed_distance(a_w + frac * (b_w - a_w)) - radius
+        t, g = np.nonzero(clear < reach)
+        rows.append((t, g, clear[t, g], np.full(len(t), k)))
+    rows = tuple(np.concatenate(parts) for parts in zip(*rows, strict=True))
+    s = np.linspace(0.0, 1.0, 2001)
+    pts = a_w[:, :, None] + s[:, None] * (b_w - a_w)[:, :, None]
+    exact = shape.signed_distance(pts).min(axis=-1) - radius  # (T, G)
+    sampled = np.zeros((t_count, g_count), dtype=bool)
+    sampled[rows[0], rows[1]] = True
+    deepest = max(0.0, -exact[sampled].min())
+    assert deepest > 0.02  # the cases include deep overlaps between samples
+    found = solver._capsule_depth(rows)
+    np.testing.assert_allclose(found, deepest, atol=5e-5)
+    # one capsule at a time: found whenever it is deeper than the settle depth
+    for t, g in zip(*np.nonzero(sampled & (exact < -cfg.settle_depth_m)), strict=True):
+        mine = (rows[0] == t) & (rows[1] == g)
+        one = tuple(part[mine] for part in rows)
+        assert solver._capsule_depth(one) >= -exact[t, g] - 5e-5, (t, g)
+    for t, g in zip(*np.nonzero(sampled), strict=True):
+        mine = (rows[0] == t) & (rows[1] == g)
+        # (the search is finer than the 2001 points: within their spacing)
+        assert (
+            solver._capsule_depth(tuple(part[mine] for part in rows))
+            <= max(0.0, -exact[t, g]) + 5e-5
+        )
 
 
 def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
@@ -413,7 +478,8 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
     `settle_depth_m` or a hand misses the object in its contact frames, up to
     `max_iterations`: the shared clip is settled at 20; with an overlap or a contact
     distance no solution can meet it runs all the iterations it may, naming what is
-    unsettled; with `max_iterations` below `iterations` nothing is checked."""
+    unsettled; with `max_iterations` below `iterations` nothing is checked. Coarse to
+    fine (`coarse_stride` 2): the same past `fine_iterations`, after the coarse pass."""
     import dataclasses
 
     import retarget.solver as solver_module
@@ -426,21 +492,86 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
     def solve(self, *args, **kw):
         q = real(self, *args, **kw)
         failures = self.settle_failures
-        runs.append((self.iterations_run, None if failures is None else dict(failures)))
+        runs.append(
+            (
+                self.coarse_iterations_run,
+                self.iterations_run,
+                None if failures is None else dict(failures),
+            )
+        )
         return q
 
     monkeypatch.setattr(solver_module.BatchSolver, "solve", solve)
     base = RetargetConfig()
+    assert (base.batch.coarse_stride, base.batch.iterations) == (1, 20)
     retarget_clip(omomo_clip, base)
-    assert runs[-1] == (20, {})
+    assert runs[-1] == (0, 20, {})
     strict = dataclasses.replace(base.batch, max_iterations=23, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=strict))
-    count, failures = runs[-1]
-    assert count == 23 and "object" in failures
+    coarse, count, failures = runs[-1]
+    assert (coarse, count) == (0, 23) and "object" in failures
     off = dataclasses.replace(base.batch, max_iterations=22, settle_contact_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=off))
-    count, failures = runs[-1]
+    coarse, count, failures = runs[-1]
     assert count == 22 and failures == {"hand0_off": 1.0, "hand1_off": 1.0}
     short = dataclasses.replace(base.batch, max_iterations=5, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=short))
-    assert runs[-1] == (20, None)  # never fewer than `iterations`; no check
+    assert runs[-1] == (0, 20, None)  # never fewer than `iterations`; no check
+    # coarse to fine: the check past `fine_iterations`
+    c2f = dataclasses.replace(base.batch, coarse_stride=2)
+    assert (c2f.coarse_iterations, c2f.fine_iterations) == (14, 4)
+    retarget_clip(omomo_clip, dataclasses.replace(base, batch=c2f))
+    assert runs[-1] == (14, 4, {})
+    strict = dataclasses.replace(c2f, max_iterations=7, settle_depth_m=-1.0)
+    retarget_clip(omomo_clip, dataclasses.replace(base, batch=strict))
+    coarse, count, failures = runs[-1]
+    assert (coarse, count) == (14, 7) and "object" in failures
+
+
+def _first_frames(clip, count: int):
+    import dataclasses
+
+    objects = tuple(
+        dataclasses.replace(o, pos_w=o.pos_w[:count], quat_wxyz=o.quat_wxyz[:count])
+        for o in clip.objects
+    )
+    return clip.replace(joint_pos_w=clip.joint_pos_w[:count], objects=objects)
+
+
+def test_coarse_to_fine_meets_the_targets(omomo_clip, monkeypatch):
+    """`coarse_stride` 2 on the shared clip and its mirror image: every target of the
+    report, both hands' contact kept, slip within the suite's 2 cm/s, after 14 coarse and
+    4 fine iterations. Clips too short for three coarse frames (3 frames) are solved on
+    every frame; 4 frames give a coarse pass of frames 0, 2, 3."""
+    import dataclasses
+
+    import retarget.solver as solver_module
+    from retarget.config import RetargetConfig
+    from retarget.pipeline import retarget_clip
+    from retarget.quality import check_targets, compute_quality, human_hand_object_distance
+    from retarget.variants import mirrored
+
+    seen = []
+    real = solver_module.BatchSolver.solve
+
+    def solve(self, q_init, *args, **kw):
+        q = real(self, q_init, *args, **kw)
+        seen.append((len(q_init), self.coarse_iterations_run, self.iterations_run))
+        return q
+
+    monkeypatch.setattr(solver_module.BatchSolver, "solve", solve)
+    base = RetargetConfig()
+    cfg = dataclasses.replace(base, batch=dataclasses.replace(base.batch, coarse_stride=2))
+    for clip in (omomo_clip, mirrored(omomo_clip)):
+        result = retarget_clip(clip, cfg)
+        report = compute_quality(
+            result.scene, result.motion, human_hand_dist_m=human_hand_object_distance(clip)
+        )
+        assert all(check_targets(report).values()), (clip.name, check_targets(report))
+        assert min(report.contact_kept_left, report.contact_kept_right) >= 0.98
+        assert report.stance_slip_mps <= 0.02
+        assert seen[-1][1] == 14
+    for count, coarse in ((3, 0), (4, 14)):
+        result = retarget_clip(_first_frames(omomo_clip, count), cfg)
+        assert result.motion.num_frames == count and np.isfinite(result.motion.qpos).all()
+        assert seen[-1][:2] == (count, coarse)

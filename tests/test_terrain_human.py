@@ -73,14 +73,6 @@ def recorded_on(clip, height):
     )
 
 
-@pytest.fixture(autouse=True)
-def _one_blas_thread():
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1):
-        yield
-
-
 def _run(clip, cfg):
     from retarget.pipeline import retarget_clip
     from retarget.quality import compute_quality, human_hand_object_distance

@@ -34,17 +34,6 @@ PLATFORM_MJCF = f"""<mujoco>
 """
 
 
-@pytest.fixture(autouse=True)
-def _one_blas_thread():
-    """In-process runs with one BLAS thread, as `vaic retarget` pins each worker
-    (`retarget.batch`): unpinned OpenBLAS threads made a banded solve 50x slower on the
-    busy shared machine."""
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1):
-        yield
-
-
 def _report(quality: dict) -> QualityReport:
     names = {f.name for f in dataclasses.fields(QualityReport)}
     return QualityReport.from_dict({k: v for k, v in quality.items() if k in names})
