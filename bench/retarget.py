@@ -25,6 +25,7 @@ Then the whole process, as a user times it (`--batch N`, default 20; `--workers 
 N variants of the first clip are written as OMOMO `.pt` files with their meshes and a
 height_dict.pkl, and each of these runs from process start to exit, wall and CPU
 seconds: `vaic retarget DIR --workers 1` (before and after the others, the best kept),
+the same with the opt-in coarse-to-fine solve (`--config.batch.coarse-stride 2`),
 `vaic retarget DIR --workers K` for each further K (on K cores where the machine has
 them), and two converged per-frame mink scripts over the same files, on one core: the
 GMR-style keypoint baseline (`retarget_baseline`, 50 iterations, 1e-6; the speed-up's
@@ -805,6 +806,10 @@ def _unpinned_env() -> dict[str, str]:
     return env
 
 
+#: The opt-in coarse-to-fine solve (docs/retargeting.md, "Coarse to fine"), a row of its own.
+COARSE_ARGS = ("--config.batch.coarse-stride", "2")
+
+
 def bench_whole_process(
     clip: HOIClip,
     count: int,
@@ -822,9 +827,10 @@ def bench_whole_process(
     paths = write_batch(clip, folder, count)
     frames = sum(load_clip(p).num_frames for p in paths)
 
-    def ours_cmd(n: int) -> list[str]:
+    def ours_cmd(n: int, *extra: str) -> list[str]:
         return [sys.executable, "-m", "vaic", "retarget", str(folder), "--out",
-                str(workdir / f"ours{n}"), "--workers", str(n), "--no-progress"]  # fmt: skip
+                str(workdir / f"ours{n}{len(extra)}"), "--workers", str(n), "--no-progress",
+                *extra]  # fmt: skip
 
     def base_cmd(kind: str) -> list[str]:
         return [sys.executable, str(Path(__file__).resolve()), "--baseline-process",
@@ -835,14 +841,15 @@ def bench_whole_process(
     env_module = sys.modules.get("_env")
     all_cores = getattr(env_module, "CPUS_AT_START", None) or one_core or {0}
     runs: dict[str, list[tuple[float, float]]] = {}
-    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1)]
+    coarse = ("coarse1", ours_cmd(1, *COARSE_ARGS), 1)  # the opt-in coarse-to-fine solve
+    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), coarse]
     rest = [(f"ours{n}", ours_cmd(n), n) for n in workers if n > 1]
     for k, kind in enumerate(baselines):
         order.append((kind, base_cmd(kind), 1))
         if k < len(rest):
             order.append(rest[k])
     order += rest[len(baselines) :]
-    order.append(("ours1", ours_cmd(1), 1))
+    order += [("ours1", ours_cmd(1), 1), coarse]
     order += rest  # a second run of each --workers N too: one run can hit a busy moment
     for label, command, cores in order:
         if one_core is not None and cores > 1:
@@ -859,6 +866,9 @@ def bench_whole_process(
         rows.append({"process": f"vaic retarget --workers {n}", "workers": n,
                      "cores": min(n, len(all_cores)), "wall_s": wall, "cpu_s": cpu,
                      "runs": runs[f"ours{n}"]})  # fmt: skip
+    wall, cpu = min(runs["coarse1"])
+    rows.append({"process": f"vaic retarget --workers 1 {' '.join(COARSE_ARGS)}", "workers": 1,
+                 "cores": 1, "wall_s": wall, "cpu_s": cpu, "runs": runs["coarse1"]})  # fmt: skip
     for kind in baselines:
         wall, cpu = runs[kind][0]
         rows.append({"process": f"{BASELINE_KINDS[kind]} (script)", "workers": 1, "cores": 1,

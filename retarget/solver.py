@@ -422,36 +422,43 @@ class BatchSolver:
 
     def _capsule_depth(self, rows: tuple) -> float:
         """The deepest overlap (metres, >= 0) of a capsule with the object, from the
-        penalty's axis samples `rows` (frame, geom, clearance, sample index): exact for
-        every capsule whose samples leave room for more than `settle_depth_m` between
-        them. The clearance along an axis is convex and changes by at most the axis'
-        length L per unit of the axis parameter, so between two samples it is at least
-        their mean less L / 4, and beyond a pair of samples at least the line through them
-        (a sample not in rows is at least the penalty's reach away). Capsules with a
-        lower bound deeper than `settle_depth_m` get their least distance along the axis
-        (`_capsule_clearance`). Capsules without any sample within reach are left out."""
-        frame, geom, clearance, index = rows
+        penalty's axis samples `rows` (frame, geom, clearance, sample index, slope along
+        the axis): exact for every capsule whose samples leave room for more than
+        `settle_depth_m` between them. The clearance along an axis is convex (a signed
+        distance to a convex hull), so it is never below the tangent line at a sample
+        (its value, and the normal's component along the axis as the slope); the least
+        of the largest of those lines over the axis bounds a capsule's depth. Capsules
+        whose bound allows more than `settle_depth_m` get their least distance along the
+        axis (`_capsule_clearance`). Capsules without any sample within the penalty's
+        reach are left out."""
+        frame, geom, clearance, index, slope = rows
         deepest = max(0.0, -float(clearance.min(initial=0.0)))
         if len(frame) == 0:
             return deepest
         g_count = self.geometry.radius.shape[0]
         pairs, slot = np.unique(frame * g_count + geom, return_inverse=True)
-        reach = self.cfg.object_margin_m + self.cfg.penalty_band_m
-        vals = np.full((len(pairs), len(_AXIS_SAMPLES)), np.nan)
+        k_count = len(_AXIS_SAMPLES)
+        vals = np.full((len(pairs), k_count), -np.inf)  # a missing sample: no line
+        grad = np.zeros((len(pairs), k_count))
         vals[slot, index] = clearance
-        known = ~np.isnan(vals)
-        low = np.where(known, vals, reach)  # a sample not in rows: at least reach
-        g = pairs % g_count
-        length = np.linalg.norm(self.geometry.b_local[g] - self.geometry.a_local[g], axis=-1)
-        a, b, c = low[:, 0], low[:, 1], low[:, 2]
-        left = 0.5 * (a + b) - 0.25 * length
-        right = 0.5 * (b + c) - 0.25 * length
-        left = np.where(known[:, 1] & known[:, 2], np.maximum(left, 2 * b - c), left)
-        right = np.where(known[:, 0] & known[:, 1], np.maximum(right, 2 * b - a), right)
-        bound = np.where(length > 0, np.minimum(left, right), np.nanmin(vals, axis=1))
+        grad[slot, index] = slope
+        at = np.array(_AXIS_SAMPLES)
+        # the lines' maximum is convex and piecewise linear: its least value on [0, 1]
+        # is at an end or where two lines cross
+        points = [np.zeros(len(pairs)), np.ones(len(pairs))]
+        with np.errstate(divide="ignore", invalid="ignore"):  # lines of missing samples
+            for i in range(k_count):
+                for j in range(i + 1, k_count):
+                    den = grad[:, i] - grad[:, j]
+                    num = vals[:, j] - vals[:, i] + grad[:, i] * at[i] - grad[:, j] * at[j]
+                    cross = np.where(np.isfinite(num) & (den != 0), num / den, 0.0)
+                    points.append(np.clip(cross, 0.0, 1.0))
+        s = np.stack(points, axis=1)  # (P, S)
+        lines = vals[:, None, :] + grad[:, None, :] * (s[:, :, None] - at)  # (P, S, K)
+        bound = lines.max(axis=2).min(axis=1)
         unsure = np.flatnonzero(bound < -self.cfg.settle_depth_m)
         if len(unsure):
-            exact = self._capsule_clearance(pairs[unsure] // g_count, g[unsure])
+            exact = self._capsule_clearance(pairs[unsure] // g_count, pairs[unsure] % g_count)
             deepest = max(deepest, -float(exact.min()))
         return deepest
 
@@ -567,11 +574,12 @@ class BatchSolver:
         object than the margin. Planes pick the candidates cheaply (a plane distance never
         exceeds the true distance); the exact closest points on the hull then give a
         distance and normal that are continuous across edges and corners. Returns the
-        samples within reach: (frame, geom, clearance in metres, index in
-        _AXIS_SAMPLES)."""
+        samples within reach: (frame, geom, clearance in metres, index in _AXIS_SAMPLES,
+        the clearance's derivative along the axis: normal . (b - a), per unit of the axis
+        parameter)."""
         g = self.geometry
         samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0),
-                   np.zeros(0, dtype=int))  # fmt: skip
+                   np.zeros(0, dtype=int), np.zeros(0))  # fmt: skip
         normals, offsets, center_o, radius_o = planes
         margin = self.cfg.object_margin_m
         reach = margin + self.cfg.penalty_band_m
@@ -615,7 +623,8 @@ class BatchSolver:
             along = np.einsum("ni,ni->n", point_w - a_w[frame, geom], axis)
             frac = along / np.maximum(np.einsum("ni,ni->n", axis, axis), 1e-300)
             index = np.abs(frac[:, None] - np.array(_AXIS_SAMPLES)).argmin(axis=1)
-            return frame, geom, sdist, index
+            slope = np.einsum("ni,ni->n", n_w, axis)
+            return frame, geom, sdist, index, slope
         for k_frac, frac in enumerate(_AXIS_SAMPLES):
             p_w = a_w[near_t, near_g] + frac * (b_w[near_t, near_g] - a_w[near_t, near_g])  # (N, 3)
             p_o = np.einsum("nji,nj->ni", obj_rot[near_t], p_w - obj_pos[near_t])
@@ -633,12 +642,13 @@ class BatchSolver:
                 n_o = normals[np.argmax(plane_d[sel], axis=-1)]
             keep = sdist < reach
             frame, geom, sdist, n_o = frame[keep], geom[keep], sdist[keep], n_o[keep]
-            found = (frame, geom, sdist, np.full(len(frame), k_frac))
-            samples = tuple(np.concatenate(ab) for ab in zip(samples, found, strict=True))
             point_w = p_w[sel][keep]
             if len(frame) == 0:
                 continue
             n_w = np.einsum("nij,nj->ni", obj_rot[frame], n_o)
+            slope = np.einsum("ni,ni->n", n_w, b_w[frame, geom] - a_w[frame, geom])
+            found = (frame, geom, sdist, np.full(len(frame), k_frac), slope)
+            samples = tuple(np.concatenate(ab) for ab in zip(samples, found, strict=True))
             err = np.maximum(0.0, margin - sdist)
             w = self._band_weights(err, self.cfg.object_weight)
             rows.add(frame, g.body[geom], point_w, n_w, err, w)

@@ -446,9 +446,11 @@ def test_capsule_depth_finds_every_overlap_the_samples_miss(omomo_clip):
     # the penalty's samples: those within reach
     rows = []
     for k, frac in enumerate(_AXIS_SAMPLES):
-        clear = shape.signed_distance(a_w + frac * (b_w - a_w)) - radius
+        _, dist, normal = shape.closest_points(a_w + frac * (b_w - a_w))
+        clear = dist - radius
+        slope = np.einsum("tgi,tgi->tg", normal, b_w - a_w)
         t, g = np.nonzero(clear < reach)
-        rows.append((t, g, clear[t, g], np.full(len(t), k)))
+        rows.append((t, g, clear[t, g], np.full(len(t), k), slope[t, g]))
     rows = tuple(np.concatenate(parts) for parts in zip(*rows, strict=True))
     s = np.linspace(0.0, 1.0, 2001)
     pts = a_w[:, :, None] + s[:, None] * (b_w - a_w)[:, :, None]
