@@ -21,24 +21,24 @@ DEFAULT_OBJECT_MASS_KG = 1.5
 class SolverConfig:
     """Settings of the batched solver."""
 
-    iterations: int = 20
-    """Gauss-Newton iterations over the whole clip (at least), with coarse_stride 1."""
-    coarse_stride: int = 1
-    """1 (the default): every frame from the first iteration. k > 1, coarse to fine in
-    time: `coarse_iterations` on every k-th frame of the clip (and its last), the
-    penalties starting and ramping up in them; their solution, interpolated to every
-    frame, then gets `fine_iterations` on every frame (at least). About 1.3x faster a
-    solve at 2 (docs/retargeting.md, "Coarse to fine"), but less robust: on a low box
-    picked up from the floor it once left the arms through the box's top where the
-    default does not."""
+    coarse_stride: int = 2
+    """Coarse to fine in time (docs/retargeting.md, "Coarse to fine"): `coarse_iterations`
+    on every coarse_stride-th frame of the clip (and its last), the penalties starting
+    and ramping up in them, until settled; their solution, interpolated to every frame,
+    then gets `fine_iterations` on every frame, until settled. A pass still unsettled at
+    `max_iterations` makes the clip solved on every frame from the start after all
+    (`iterations`, as with 1). 1: every frame from the start."""
     coarse_iterations: int = 14
-    """Iterations of the coarse pass (coarse_stride > 1)."""
+    """Iterations of the coarse pass (at least; coarse_stride > 1)."""
     fine_iterations: int = 4
     """Iterations on every frame after the coarse pass (at least; coarse_stride > 1), the
     penalties at full weight."""
+    iterations: int = 20
+    """Gauss-Newton iterations over the whole clip from the start (at least): with
+    coarse_stride 1, or where the coarse-to-fine passes do not settle."""
     max_iterations: int = 40
-    """Most iterations on every frame: past `iterations` (past `fine_iterations` with
-    coarse_stride > 1) the solver goes on while the object's or the
+    """Most iterations of a pass: past its `coarse_iterations`, `fine_iterations` or
+    `iterations` the solver goes on while the object's or the
     self penalty's deepest overlap exceeds `settle_depth_m`, or while a hand misses the
     object in more than `settle_contact_miss` of the frames it must touch it in. The
     solver's steps never quite vanish (an arm's turn about its own axis is nearly free),
@@ -47,9 +47,8 @@ class SolverConfig:
     `exact_object_distance` off the object penalty measures neither overlap nor
     contact, and only the self overlap is checked."""
     settle_depth_m: float = 0.003
-    """Deepest overlap with the object (at the capsules' axis samples, where its penalty
-    measures it) or with itself a solution may keep to stop (the
-    report's targets: 5 mm, of the whole capsules)."""
+    """Deepest overlap of a capsule with the object (`BatchSolver._capsule_depth`) or of
+    two with each other that a solution may keep to stop (the report's targets: 5 mm)."""
     settle_contact_m: float = 0.01
     """A hand touches the object when one of its capsules comes this close to the surface
     (the report's contact distance)."""

@@ -217,7 +217,9 @@ class BatchSolver:
         frames): `coarse_iterations` on every k-th frame, the penalties starting and
         ramping up in them, the result interpolated to every frame, then
         `fine_iterations` on every frame with the penalties at full weight and the
-        settle check past them. `terrain` (a `hoidata.terrain.Terrain`) adds its penalty
+        settle check past them; where either pass is still unsettled at
+        `max_iterations`, the clip is solved on every frame from q_init after all
+        (`fell_back`). `terrain` (a `hoidata.terrain.Terrain`) adds its penalty
         (`retarget.terrain_penalty`). `hand_contact`: per hand, (its geoms' indices in
         `geometry`, (T,) the frames in which it must touch the object), for the settle
         check."""
@@ -226,6 +228,7 @@ class BatchSolver:
         stride = max(int(cfg.coarse_stride), 1)
         frames = coarse_frames(t_count, stride)
         self.coarse_iterations_run = 0
+        self.fell_back = False
         scene_args = (object_shape, object_pos_w, object_quat_w, terrain)
         if stride == 1 or len(frames) < 3:
             return self._iterate(
@@ -234,6 +237,7 @@ class BatchSolver:
                 progress, 0, cfg.iterations,
             )  # fmt: skip
         total = cfg.coarse_iterations + cfg.fine_iterations
+        self.fell_back = False
         q_coarse = self._iterate(
             q_init[frames],
             [dataclasses.replace(p, target_w=p.target_w[frames], weight=p.weight[frames])
@@ -250,11 +254,23 @@ class BatchSolver:
             progress, 0, total,
         )  # fmt: skip
         self.coarse_iterations_run = self.iterations_run
+        if not self.settle_failures:
+            q = self._iterate(
+                interpolate_frames(q_coarse, frames, t_count),
+                point_tasks, orientation_tasks, fps, *scene_args, hand_contact,
+                cfg.fine_iterations, cfg.max_iterations, 0, 1,
+                progress, self.coarse_iterations_run, total,
+            )  # fmt: skip
+            if not self.settle_failures:
+                return q
+        # Unsettled at `max_iterations` (coarse or fine): the clip is solved on every frame
+        # from the start, as with coarse_stride 1.
+        self.fell_back = True
+        done = self.coarse_iterations_run + self.iterations_run
         return self._iterate(
-            interpolate_frames(q_coarse, frames, t_count),
-            point_tasks, orientation_tasks, fps, *scene_args, hand_contact,
-            cfg.fine_iterations, cfg.max_iterations, 0, 1,
-            progress, cfg.coarse_iterations, total,
+            q_init, point_tasks, orientation_tasks, fps, *scene_args, hand_contact,
+            cfg.iterations, cfg.max_iterations, cfg.penalty_start, cfg.penalty_ramp,
+            progress, done, done + cfg.iterations,
         )  # fmt: skip
 
     def _iterate(

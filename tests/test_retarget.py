@@ -476,12 +476,14 @@ def test_capsule_depth_finds_every_overlap_the_samples_miss(omomo_clip):
 
 
 def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
-    """Past `iterations` the batched solver goes on while a penalty overlaps more than
-    `settle_depth_m` or a hand misses the object in its contact frames, up to
-    `max_iterations`: the shared clip is settled at 20; with an overlap or a contact
-    distance no solution can meet it runs all the iterations it may, naming what is
-    unsettled; with `max_iterations` below `iterations` nothing is checked. Coarse to
-    fine (`coarse_stride` 2): the same past `fine_iterations`, after the coarse pass."""
+    """Each pass of the batched solver goes on past its iterations while a penalty
+    overlaps more than `settle_depth_m` or a hand misses the object in its contact
+    frames, up to `max_iterations`: the shared clip is settled at 14 coarse and 4 fine
+    iterations; with an overlap or a contact distance no solution can meet, the coarse
+    pass runs all the iterations it may, naming what is unsettled, and the clip is then
+    solved on every frame from the start (`fell_back`), again up to `max_iterations`;
+    with `max_iterations` below the iterations nothing is checked. With coarse_stride 1:
+    the shared clip settled at 20, the check past `iterations`."""
     import dataclasses
 
     import retarget.solver as solver_module
@@ -498,6 +500,7 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
             (
                 self.coarse_iterations_run,
                 self.iterations_run,
+                self.fell_back,
                 None if failures is None else dict(failures),
             )
         )
@@ -505,29 +508,31 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
 
     monkeypatch.setattr(solver_module.BatchSolver, "solve", solve)
     base = RetargetConfig()
-    assert (base.batch.coarse_stride, base.batch.iterations) == (1, 20)
+    batch = base.batch
+    assert (batch.coarse_stride, batch.coarse_iterations, batch.fine_iterations) == (2, 14, 4)
+    assert (batch.iterations, batch.max_iterations) == (20, 40)
     retarget_clip(omomo_clip, base)
-    assert runs[-1] == (0, 20, {})
-    strict = dataclasses.replace(base.batch, max_iterations=23, settle_depth_m=-1.0)
+    assert runs[-1] == (14, 4, False, {})
+    strict = dataclasses.replace(batch, max_iterations=23, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=strict))
-    coarse, count, failures = runs[-1]
-    assert (coarse, count) == (0, 23) and "object" in failures
-    off = dataclasses.replace(base.batch, max_iterations=22, settle_contact_m=-1.0)
+    coarse, count, fell_back, failures = runs[-1]
+    assert (coarse, count, fell_back) == (23, 23, True) and "object" in failures
+    off = dataclasses.replace(batch, max_iterations=22, settle_contact_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=off))
-    coarse, count, failures = runs[-1]
-    assert count == 22 and failures == {"hand0_off": 1.0, "hand1_off": 1.0}
-    short = dataclasses.replace(base.batch, max_iterations=5, settle_depth_m=-1.0)
+    coarse, count, fell_back, failures = runs[-1]
+    assert (coarse, count, fell_back) == (22, 22, True)
+    assert failures == {"hand0_off": 1.0, "hand1_off": 1.0}
+    short = dataclasses.replace(batch, max_iterations=3, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=short))
-    assert runs[-1] == (0, 20, None)  # never fewer than `iterations`; no check
-    # coarse to fine: the check past `fine_iterations`
-    c2f = dataclasses.replace(base.batch, coarse_stride=2)
-    assert (c2f.coarse_iterations, c2f.fine_iterations) == (14, 4)
-    retarget_clip(omomo_clip, dataclasses.replace(base, batch=c2f))
-    assert runs[-1] == (14, 4, {})
-    strict = dataclasses.replace(c2f, max_iterations=7, settle_depth_m=-1.0)
+    assert runs[-1] == (14, 4, False, None)  # never fewer than the iterations; no check
+    # every frame from the start
+    flat = dataclasses.replace(batch, coarse_stride=1)
+    retarget_clip(omomo_clip, dataclasses.replace(base, batch=flat))
+    assert runs[-1] == (0, 20, False, {})
+    strict = dataclasses.replace(flat, max_iterations=22, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=strict))
-    coarse, count, failures = runs[-1]
-    assert (coarse, count) == (14, 7) and "object" in failures
+    coarse, count, fell_back, failures = runs[-1]
+    assert (coarse, count, fell_back) == (0, 22, False) and "object" in failures
 
 
 def _first_frames(clip, count: int):
@@ -541,10 +546,11 @@ def _first_frames(clip, count: int):
 
 
 def test_coarse_to_fine_meets_the_targets(omomo_clip, monkeypatch):
-    """`coarse_stride` 2 on the shared clip and its mirror image: every target of the
-    report, both hands' contact kept, slip within the suite's 2 cm/s, after 14 coarse and
-    4 fine iterations. Clips too short for three coarse frames (3 frames) are solved on
-    every frame; 4 frames give a coarse pass of frames 0, 2, 3."""
+    """The default, coarse to fine, on the shared clip and its mirror image: every target
+    of the report, both hands' contact kept, slip within the suite's 2 cm/s, settled
+    after 14 coarse and 4 fine iterations; and every frame from the start
+    (`coarse_stride` 1) on the shared clip too. Clips too short for three coarse frames
+    (3 frames) are solved on every frame; 4 frames give a coarse pass of frames 0, 2, 3."""
     import dataclasses
 
     import retarget.solver as solver_module
@@ -562,17 +568,17 @@ def test_coarse_to_fine_meets_the_targets(omomo_clip, monkeypatch):
         return q
 
     monkeypatch.setattr(solver_module.BatchSolver, "solve", solve)
-    base = RetargetConfig()
-    cfg = dataclasses.replace(base, batch=dataclasses.replace(base.batch, coarse_stride=2))
-    for clip in (omomo_clip, mirrored(omomo_clip)):
-        result = retarget_clip(clip, cfg)
+    cfg = RetargetConfig()
+    flat = dataclasses.replace(cfg, batch=dataclasses.replace(cfg.batch, coarse_stride=1))
+    for clip, c in ((omomo_clip, cfg), (mirrored(omomo_clip), cfg), (omomo_clip, flat)):
+        result = retarget_clip(clip, c)
         report = compute_quality(
             result.scene, result.motion, human_hand_dist_m=human_hand_object_distance(clip)
         )
         assert all(check_targets(report).values()), (clip.name, check_targets(report))
         assert min(report.contact_kept_left, report.contact_kept_right) >= 0.98
         assert report.stance_slip_mps <= 0.02
-        assert seen[-1][1] == 14
+        assert seen[-1][1] == (14 if c is cfg else 0)
     for count, coarse in ((3, 0), (4, 14)):
         result = retarget_clip(_first_frames(omomo_clip, count), cfg)
         assert result.motion.num_frames == count and np.isfinite(result.motion.qpos).all()
