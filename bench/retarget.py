@@ -25,7 +25,8 @@ Then the whole process, as a user times it (`--batch N`, default 20; `--workers 
 N variants of the first clip are written as OMOMO `.pt` files with their meshes and a
 height_dict.pkl, and each of these runs from process start to exit, wall and CPU
 seconds: `vaic retarget DIR --workers 1` (before and after the others, the best kept),
-the same with the opt-in coarse-to-fine solve (`--config.batch.coarse-stride 2`),
+the same on every frame from the start (`--config.batch.coarse-stride 1`, without the
+default coarse-to-fine pass),
 `vaic retarget DIR --workers K` for each further K (on K cores where the machine has
 them), and two converged per-frame mink scripts over the same files, on one core: the
 GMR-style keypoint baseline (`retarget_baseline`, 50 iterations, 1e-6; the speed-up's
@@ -806,8 +807,9 @@ def _unpinned_env() -> dict[str, str]:
     return env
 
 
-#: The opt-in coarse-to-fine solve (docs/retargeting.md, "Coarse to fine"), a row of its own.
-COARSE_ARGS = ("--config.batch.coarse-stride", "2")
+#: The solve on every frame from the start, without the default coarse-to-fine pass
+#: (docs/retargeting.md, "Coarse to fine"): a row of its own.
+EVERY_FRAME_ARGS = ("--config.batch.coarse-stride", "1")
 
 
 def bench_whole_process(
@@ -828,9 +830,9 @@ def bench_whole_process(
     frames = sum(load_clip(p).num_frames for p in paths)
 
     def ours_cmd(n: int, *extra: str) -> list[str]:
-        return [sys.executable, "-m", "vaic", "retarget", str(folder), "--out",
-                str(workdir / f"ours{n}{len(extra)}"), "--workers", str(n), "--no-progress",
-                *extra]  # fmt: skip
+        out = workdir / (f"ours{n}" + ("-every-frame" if extra else ""))
+        return [sys.executable, "-m", "vaic", "retarget", str(folder), "--out", str(out),
+                "--workers", str(n), "--no-progress", *extra]  # fmt: skip
 
     def base_cmd(kind: str) -> list[str]:
         return [sys.executable, str(Path(__file__).resolve()), "--baseline-process",
@@ -841,15 +843,15 @@ def bench_whole_process(
     env_module = sys.modules.get("_env")
     all_cores = getattr(env_module, "CPUS_AT_START", None) or one_core or {0}
     runs: dict[str, list[tuple[float, float]]] = {}
-    coarse = ("coarse1", ours_cmd(1, *COARSE_ARGS), 1)  # the opt-in coarse-to-fine solve
-    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), coarse]
+    every = ("every1", ours_cmd(1, *EVERY_FRAME_ARGS), 1)  # every frame from the start
+    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), every]
     rest = [(f"ours{n}", ours_cmd(n), n) for n in workers if n > 1]
     for k, kind in enumerate(baselines):
         order.append((kind, base_cmd(kind), 1))
         if k < len(rest):
             order.append(rest[k])
     order += rest[len(baselines) :]
-    order += [("ours1", ours_cmd(1), 1), coarse]
+    order += [("ours1", ours_cmd(1), 1), every]
     order += rest  # a second run of each --workers N too: one run can hit a busy moment
     for label, command, cores in order:
         if one_core is not None and cores > 1:
@@ -866,9 +868,9 @@ def bench_whole_process(
         rows.append({"process": f"vaic retarget --workers {n}", "workers": n,
                      "cores": min(n, len(all_cores)), "wall_s": wall, "cpu_s": cpu,
                      "runs": runs[f"ours{n}"]})  # fmt: skip
-    wall, cpu = min(runs["coarse1"])
-    rows.append({"process": f"vaic retarget --workers 1 {' '.join(COARSE_ARGS)}", "workers": 1,
-                 "cores": 1, "wall_s": wall, "cpu_s": cpu, "runs": runs["coarse1"]})  # fmt: skip
+    wall, cpu = min(runs["every1"])
+    rows.append({"process": f"vaic retarget --workers 1 {' '.join(EVERY_FRAME_ARGS)}", "workers": 1,
+                 "cores": 1, "wall_s": wall, "cpu_s": cpu, "runs": runs["every1"]})  # fmt: skip
     for kind in baselines:
         wall, cpu = runs[kind][0]
         rows.append({"process": f"{BASELINE_KINDS[kind]} (script)", "workers": 1, "cores": 1,

@@ -27,7 +27,8 @@ class SolverConfig:
     and ramping up in them, until settled; their solution, interpolated to every frame,
     then gets `fine_iterations` on every frame, until settled. A pass still unsettled at
     `max_iterations` makes the clip solved on every frame from the start after all
-    (`iterations`, as with 1). 1: every frame from the start."""
+    (`iterations`, as with 1). Clips of fewer than three coarse frames are solved on
+    every frame. 1: every frame from the start."""
     coarse_iterations: int = 14
     """Iterations of the coarse pass (at least; coarse_stride > 1)."""
     fine_iterations: int = 4

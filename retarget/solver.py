@@ -179,6 +179,17 @@ _GOLDEN_STEPS = 24
 class BatchSolver:
     """Solves a whole clip at once; see the module docstring."""
 
+    iterations_run: int = 0
+    """Iterations of the last pass of the last `solve` on every frame (the fine pass, or
+    the solve from the start)."""
+    coarse_iterations_run: int = 0
+    """Iterations of the last `solve`'s coarse pass (0: none)."""
+    fell_back: bool = False
+    """Whether the last `solve` fell back to every frame from the start."""
+    settle_failures: dict[str, float] | None = None
+    """What the last pass's last settle check found unsettled (`_unsettled`); {}:
+    settled; None: not checked."""
+
     compiled_object_rows: bool = True
     """The exact object penalty's candidate search in one compiled kernel
     (`hoidata._kernels.hull_near_samples`); False: the NumPy reference it is tested
@@ -237,7 +248,6 @@ class BatchSolver:
                 progress, 0, cfg.iterations,
             )  # fmt: skip
         total = cfg.coarse_iterations + cfg.fine_iterations
-        self.fell_back = False
         q_coarse = self._iterate(
             q_init[frames],
             [dataclasses.replace(p, target_w=p.target_w[frames], weight=p.weight[frames])
@@ -253,20 +263,22 @@ class BatchSolver:
             cfg.coarse_iterations, cfg.max_iterations, cfg.penalty_start, cfg.penalty_ramp,
             progress, 0, total,
         )  # fmt: skip
-        self.coarse_iterations_run = self.iterations_run
+        self.coarse_iterations_run = done = self.iterations_run
         if not self.settle_failures:
             q = self._iterate(
                 interpolate_frames(q_coarse, frames, t_count),
                 point_tasks, orientation_tasks, fps, *scene_args, hand_contact,
                 cfg.fine_iterations, cfg.max_iterations, 0, 1,
-                progress, self.coarse_iterations_run, total,
+                progress, done, done + cfg.fine_iterations,
             )  # fmt: skip
             if not self.settle_failures:
                 return q
-        # Unsettled at `max_iterations` (coarse or fine): the clip is solved on every frame
-        # from the start, as with coarse_stride 1.
+            done += self.iterations_run
+        # Unsettled at `max_iterations` (coarse or fine; the last check is the one before
+        # the last step, so this errs towards falling back): the clip is solved on every
+        # frame from the start, as with coarse_stride 1 (the result whether or not that
+        # settles, checked only where `max_iterations` exceeds `iterations`).
         self.fell_back = True
-        done = self.coarse_iterations_run + self.iterations_run
         return self._iterate(
             q_init, point_tasks, orientation_tasks, fps, *scene_args, hand_contact,
             cfg.iterations, cfg.max_iterations, cfg.penalty_start, cfg.penalty_ramp,
@@ -344,7 +356,7 @@ class BatchSolver:
         diag[:, 6:] += wn
         self.iterations_run = 0
         # (None: not checked, `max_iterations` <= `iterations`; {}: settled)
-        self.settle_failures: dict[str, float] | None = None
+        self.settle_failures = None
         budget = max(iterations, max_iterations)
         for it in range(budget):
             kin = tree.forward(q)
@@ -400,9 +412,9 @@ class BatchSolver:
         return q
 
     def _unsettled(self, depths, hand_contact, t_count: int) -> dict[str, float]:
-        """What keeps a solution from being done, name -> amount: the object's or the
-        self penalty's deepest overlap (metres; the object's at the capsules' axis
-        samples, where its penalty measures it) beyond `settle_depth_m`, or the share of
+        """What keeps a solution from being done, name -> amount: a capsule's deepest
+        overlap with the object (metres, `_capsule_depth`) or the self penalty's beyond
+        `settle_depth_m`, or the share of
         a hand's contact frames (`hand_contact`) in which none of its capsules comes
         within `settle_contact_m` of the object, beyond `settle_contact_miss` (by the
         capsules' axis samples, and by a capsule's own distance where its samples lie
@@ -590,8 +602,9 @@ class BatchSolver:
         object than the margin. Planes pick the candidates cheaply (a plane distance never
         exceeds the true distance); the exact closest points on the hull then give a
         distance and normal that are continuous across edges and corners. Returns the
-        samples within reach: (frame, geom, clearance in metres, index in _AXIS_SAMPLES,
-        the clearance's derivative along the axis: normal . (b - a), per unit of the axis
+        samples within reach: (frame, geom, clearance in metres, index in _AXIS_SAMPLES
+        (a sphere's three samples, all at its centre, may all get index 0), the
+        clearance's derivative along the axis: normal . (b - a), per unit of the axis
         parameter)."""
         g = self.geometry
         samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0),
@@ -672,15 +685,20 @@ class BatchSolver:
 
 
 def coarse_frames(t_count: int, stride: int) -> np.ndarray:
-    """The frames of the coarse pass: every `stride`-th frame and the last one."""
+    """The frames of the coarse pass: every `stride`-th frame and the last one. (The last
+    interval can be shorter than the stride; the coarse pass's smoothing treats it as a
+    full one, a bias at the clip's end that the fine pass, on every frame, does not
+    have.)"""
     return np.unique(np.r_[np.arange(0, t_count, max(stride, 1)), t_count - 1]).astype(int)
 
 
 def interpolate_frames(q_coarse: np.ndarray, frames: np.ndarray, t_count: int) -> np.ndarray:
     """(T, nq) joint positions on every frame from (F, nq) on `frames` (increasing, the
-    first 0 and the last T - 1): linear in the root position and the joint angles, the
-    root quaternion (wxyz, columns 3:7) linear in its 4 components on one hemisphere,
-    renormalized (between frames a step or two apart it is as good as the slerp)."""
+    first 0 and the last T - 1) of a floating base and hinge or slide joints (the G1's
+    qpos: root position, root quaternion, joint angles): linear in the root position and
+    the joint angles, the root quaternion (wxyz, columns 3:7) linear in its 4 components
+    on one hemisphere, renormalized (between frames a step or two apart it is as good as
+    the slerp)."""
     q_coarse = np.array(q_coarse, dtype=np.float64, copy=True)
     quat = q_coarse[:, 3:7]
     flip = np.sum(quat[1:] * quat[:-1], axis=-1) < 0

@@ -583,3 +583,87 @@ def test_coarse_to_fine_meets_the_targets(omomo_clip, monkeypatch):
         result = retarget_clip(_first_frames(omomo_clip, count), cfg)
         assert result.motion.num_frames == count and np.isfinite(result.motion.qpos).all()
         assert seen[-1][:2] == (count, coarse)
+
+
+def test_object_rows_give_each_sample_its_index_and_slope(omomo_clip):
+    """The settle check's inputs from the object penalty (`BatchSolver._object_rows`): the
+    compiled and the NumPy paths give the same samples, axis-sample indices and slopes,
+    and a slope is the derivative of the clearance along the axis (central differences),
+    outside the hull and inside it."""
+    from retarget.cache import convex_shape
+    from retarget.config import SolverConfig
+    from retarget.solver import _AXIS_SAMPLES, BatchSolver, CollisionGeometry, _Rows, _unique_planes
+
+    shape = convex_shape(omomo_clip.object.mesh_vertices)
+    rng = np.random.default_rng(11)
+    t_count, g_count = 120, 5
+    verts = shape.triangles.reshape(-1, 3)
+    corner = verts[rng.integers(0, len(verts), (t_count, g_count))]
+    length = rng.uniform(0.02, 0.3, g_count)
+    direction = rng.normal(size=(t_count, g_count, 3))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    mid = corner + rng.normal(scale=0.04, size=(t_count, g_count, 3))
+    a_w = mid - 0.5 * length[:, None] * direction
+    b_w = mid + 0.5 * length[:, None] * direction
+    radius = rng.uniform(0.01, 0.04, g_count)
+    solver = BatchSolver.__new__(BatchSolver)
+    solver.cfg = SolverConfig()
+    solver.geometry = CollisionGeometry(
+        body=np.zeros(g_count, dtype=int), a_local=np.zeros((g_count, 3)),
+        b_local=np.c_[length, np.zeros((g_count, 2))], radius=radius,
+        pairs=np.zeros((0, 2), dtype=int), names=tuple(f"g{k}" for k in range(g_count)),
+    )  # fmt: skip
+    pos, rot = np.zeros((t_count, 3)), np.tile(np.eye(3), (t_count, 1, 1))
+    v = shape.triangles.reshape(-1, 3)
+    center = 0.5 * (v.min(0) + v.max(0))
+    planes = (*_unique_planes(shape.plane_normals, shape.plane_offsets), center,
+              float(np.linalg.norm(v - center, axis=-1).max()))  # fmt: skip
+    out = []
+    for compiled in (True, False):
+        solver.compiled_object_rows = compiled
+        rows = solver._object_rows(None, a_w, b_w, _Rows(), shape, planes, pos, rot)
+        order = np.lexsort((rows[3], rows[1], rows[0]))
+        out.append(tuple(part[order] for part in rows))
+    (frame, geom, clear, index, slope), other = out
+    assert len(frame) > 200
+    for mine, theirs in zip(out[0], other, strict=True):
+        np.testing.assert_allclose(mine, theirs, atol=1e-12)
+    assert set(np.unique(index)) == {0, 1, 2}
+    s = np.array(_AXIS_SAMPLES)[index]
+    d = b_w[frame, geom] - a_w[frame, geom]
+
+    def clearance(at):
+        return shape.signed_distance(a_w[frame, geom] + at[:, None] * d) - radius[geom]
+
+    np.testing.assert_allclose(clearance(s), clear, atol=1e-12)
+    h = 1e-6
+    hi, lo = np.minimum(s + h, 1.0), np.maximum(s - h, 0.0)
+    numeric = (clearance(hi) - clearance(lo)) / (hi - lo)
+    # (where the nearest feature changes within h the difference is one-sided: rare)
+    close = np.abs(numeric - slope) < 1e-5
+    assert close.mean() > 0.99
+    assert (clear + radius[geom] < 0).sum() > 20  # samples inside the hull too
+
+
+def test_progress_across_the_fall_back(omomo_clip):
+    """The progress callback across the coarse pass and the fall-back: never more done
+    than its total, never backwards; the fall-back gives exactly the result of
+    coarse_stride 1."""
+    import dataclasses
+
+    from retarget.config import RetargetConfig
+    from retarget.pipeline import retarget_clip
+
+    clip = _first_frames(omomo_clip, 40)
+    calls = []
+    base = RetargetConfig()
+    strict = dataclasses.replace(base.batch, max_iterations=22, settle_depth_m=-1.0)
+    coarse = retarget_clip(
+        clip, dataclasses.replace(base, batch=strict), progress=lambda d, t: calls.append((d, t))
+    )
+    assert all(d <= t for d, t in calls)
+    assert all(b[0] >= a[0] for a, b in zip(calls, calls[1:], strict=False))
+    assert calls[-1][0] == 22 + 22  # the coarse pass, then the solve from the start
+    flat = dataclasses.replace(strict, coarse_stride=1)
+    every = retarget_clip(clip, dataclasses.replace(base, batch=flat))
+    np.testing.assert_array_equal(coarse.motion.qpos, every.motion.qpos)
