@@ -144,7 +144,7 @@ def run_one(job: BatchJob, progress=None) -> ClipOutcome:
         if result.targets.terrain is not None:  # the terrain beside the motion
             extra = {TERRAIN_SUFFIX: result.targets.terrain.to_mjcf()}
         motion_path = commit_unit(
-            job, result.motion, {"clip": name, "source": src, **quality}, extra
+            job, result.motion, {"clip": name, "source": src, **quality}, extra, result.solver
         )
         return ClipOutcome(src, name, "ok", quality=quality, motion_path=str(motion_path))
     except VaicError as exc:
@@ -265,10 +265,13 @@ def _temp_beside(target: Path, suffix: str = "") -> Path:
     return Path(tmp)
 
 
-def commit_unit(job: BatchJob, motion, quality: dict, extra: dict | None = None) -> Path:
+def commit_unit(
+    job: BatchJob, motion, quality: dict, extra: dict | None = None, solver: dict | None = None
+) -> Path:
     """Write the clip's motion and quality report as one unit (module doc); returns the
     motion's path. `extra` maps a suffix to the text of a further file of the unit,
-    OUT/<clip><suffix> (the terrain, `TERRAIN_SUFFIX`)."""
+    OUT/<clip><suffix> (the terrain, `TERRAIN_SUFFIX`). `solver`: what the batched solver
+    did (`RetargetResult.solver`), recorded in the manifest."""
     motion_path, quality_path = output_paths(job.out_dir, job.clip_path, job.tag)
     extra_paths = [
         (job.out_dir / f"{job.clip_path.stem}{job.tag}{suffix}", text)
@@ -302,6 +305,8 @@ def commit_unit(job: BatchJob, motion, quality: dict, extra: dict | None = None)
                 **{p.name: _sha256(t) for (p, _), t in zip(extra_paths, temps[2:], strict=True)},
             },
         }
+        if solver:
+            record["solver"] = solver
         manifest.unlink(missing_ok=True)  # from here until the end, no manifest vouches
         try:
             os.replace(temps[0], motion_path)

@@ -36,6 +36,12 @@ class RetargetResult:
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     """Seconds spent in each step: scene_s (model compile), targets_s, solve_s, post_s
     (floor pass, body poses, keypoint errors)."""
+    solver: dict = dataclasses.field(default_factory=dict)
+    """What the batched solver did (empty for the other methods): coarse_iterations (the
+    coarse pass's, 0: none), iterations (on every frame, in the last pass), fell_back
+    (to every frame from the start), unsettled (what its last settle check found: {}
+    settled, None not checked; `BatchSolver._unsettled`). `vaic retarget` writes it into
+    the clip's manifest."""
 
 
 def floor_pass(
@@ -67,8 +73,9 @@ def frame_points(model, tree: KinematicTree, specs) -> dict[str, tuple[int, np.n
 
 def solve_batch(
     scene, tree, geometry, targets, specs, frame_map, cfg, fps, obj, progress=None
-) -> np.ndarray:
-    """All frames at once with the batched solver, from the same targets as the mink method."""
+) -> tuple[np.ndarray, dict]:
+    """All frames at once with the batched solver, from the same targets as the mink method;
+    returns qpos (T, nq) and what the solver did (`RetargetResult.solver`)."""
     model = scene.model
     w = cfg.weights
     points = frame_points(model, tree, specs)
@@ -113,7 +120,7 @@ def solve_batch(
     )
     q_init = _initial_batch_qpos(model, tree, targets, frame_map)
     shape = convex_shape(obj.mesh_vertices) if targets.object_pos_w is not None else None
-    return solver.solve(
+    qpos = solver.solve(
         q_init,
         point_tasks,
         orientation_tasks,
@@ -125,6 +132,13 @@ def solve_batch(
         terrain=targets.terrain,
         hand_contact=_hand_contact(scene, targets),
     )
+    record = {
+        "coarse_iterations": int(solver.coarse_iterations_run),
+        "iterations": int(solver.iterations_run),
+        "fell_back": bool(solver.fell_back),
+        "unsettled": solver.settle_failures,
+    }
+    return qpos, record
 
 
 def _hand_contact(scene, targets) -> tuple:
@@ -299,6 +313,7 @@ def retarget_clip(
     specs = task_specs(targets, frame_map, cfg)
     tree = KinematicTree.from_model(scene.model, scene.robot.body_names)
     geometry = CollisionGeometry.from_scene(scene, tree)
+    solver_record: dict = {}
     if cfg.method == "mink":
         ik = FrameIK(scene, targets, frame_map, cfg)
         qpos = np.empty((t_count, scene.model.nq))
@@ -319,7 +334,7 @@ def retarget_clip(
         if progress is not None:
             progress(t_count, t_count)
     else:
-        qpos = solve_batch(
+        qpos, solver_record = solve_batch(
             scene, tree, geometry, targets, specs, frame_map, cfg, clip.fps, obj, progress
         )
     timings["solve_s"] = time.perf_counter() - tick
@@ -367,4 +382,4 @@ def retarget_clip(
         clip, scene, targets, qpos, body_pos, body_quat, settings=settings, extras=extras
     )
     timings["post_s"] = time.perf_counter() - tick
-    return RetargetResult(motion, scene, targets, errors, names, timings)
+    return RetargetResult(motion, scene, targets, errors, names, timings, solver_record)

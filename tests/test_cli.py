@@ -83,6 +83,14 @@ def test_batch_with_a_bad_clip(tmp_path, capsys):
     )
     quality = json.loads((out / "sub3_largebox_003.quality.json").read_text())
     assert quality["contact_kept"] >= 0.9 and quality["ground_penetration_max_m"] <= 0.02
+    # what the solver did, in the manifest: coarse to fine, settled
+    manifest = json.loads((out / "sub3_largebox_003.manifest.json").read_text())
+    assert manifest["solver"] == {
+        "coarse_iterations": 14,
+        "iterations": 4,
+        "fell_back": False,
+        "unsettled": {},
+    }
 
     # Resume: the good clip is skipped, the bad one fails again.
     code = main(
