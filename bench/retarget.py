@@ -829,8 +829,9 @@ def bench_whole_process(
     paths = write_batch(clip, folder, count)
     frames = sum(load_clip(p).num_frames for p in paths)
 
-    def ours_cmd(n: int, *extra: str) -> list[str]:
-        out = workdir / (f"ours{n}" + ("-every-frame" if extra else ""))
+    def ours_cmd(n: int, every_frame: bool = False) -> list[str]:
+        out = workdir / (f"ours{n}" + ("-every-frame" if every_frame else ""))
+        extra = EVERY_FRAME_ARGS if every_frame else ()
         return [sys.executable, "-m", "vaic", "retarget", str(folder), "--out", str(out),
                 "--workers", str(n), "--no-progress", *extra]  # fmt: skip
 
@@ -843,7 +844,7 @@ def bench_whole_process(
     env_module = sys.modules.get("_env")
     all_cores = getattr(env_module, "CPUS_AT_START", None) or one_core or {0}
     runs: dict[str, list[tuple[float, float]]] = {}
-    every = ("every1", ours_cmd(1, *EVERY_FRAME_ARGS), 1)  # every frame from the start
+    every = ("every1", ours_cmd(1, every_frame=True), 1)  # every frame from the start
     order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), every]
     rest = [(f"ours{n}", ours_cmd(n), n) for n in workers if n > 1]
     for k, kind in enumerate(baselines):

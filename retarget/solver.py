@@ -338,15 +338,7 @@ class BatchSolver:
         # (fps / 30)^4 keeps the smoothing of a motion the same at any frame rate.
         accel_w = cfg.accel_weight**2 * (fps / REFERENCE_FPS) ** 4
         banded = _BandedSystem(t_count, nv, accel_w)
-        planes = None
-        if object_shape is not None:
-            verts = object_shape.triangles.reshape(-1, 3)
-            center_o = 0.5 * (verts.min(0) + verts.max(0))
-            planes = (
-                *_unique_planes(object_shape.plane_normals, object_shape.plane_offsets),
-                center_o,
-                float(np.linalg.norm(verts - center_o, axis=-1).max()),
-            )
+        planes = None if object_shape is None else object_planes(object_shape)
         lo, hi = self.joint_range[:, 0], self.joint_range[:, 1]
         chain, chain_len = _ancestor_chains(tree)
         ori_body = np.array([o.body for o in orientation_tasks], dtype=np.int64)
@@ -709,6 +701,19 @@ def interpolate_frames(q_coarse: np.ndarray, frames: np.ndarray, t_count: int) -
         out[:, j] = np.interp(t, frames, q_coarse[:, j])
     out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=-1, keepdims=True)
     return out
+
+
+def object_planes(shape: ConvexShape) -> tuple:
+    """What the object penalty needs of a hull (`BatchSolver._object_rows`): at most 64 of
+    its face planes (`_unique_planes`: normals, offsets), the centre of its bounding box
+    in the object frame and the radius about it that holds every vertex."""
+    verts = shape.triangles.reshape(-1, 3)
+    center_o = 0.5 * (verts.min(0) + verts.max(0))
+    return (
+        *_unique_planes(shape.plane_normals, shape.plane_offsets),
+        center_o,
+        float(np.linalg.norm(verts - center_o, axis=-1).max()),
+    )
 
 
 def _unique_planes(

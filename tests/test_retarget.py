@@ -410,32 +410,28 @@ def test_capsule_clearance_is_the_least_hull_distance_along_the_axis(omomo_clip)
     np.testing.assert_array_equal(solver._capsule_clearance(frames, geoms), np.diag(got))
 
 
-def test_capsule_depth_finds_every_overlap_the_samples_miss(omomo_clip):
-    """The settle check's object depth (`BatchSolver._capsule_depth`) from the penalty's
-    three axis samples: for random capsules across the box's edges, corners and faces,
-    whenever a capsule with a sample within reach overlaps the box by more than
-    `settle_depth_m` (2001 points along its axis), the depth found is that overlap; it
-    never exceeds the capsule's own."""
-    from retarget.cache import convex_shape
+def _capsules_across_the_box(shape, seed, t_count, g_count, spread_m, sphere):
+    """Random capsules about the hull's vertices (each frame a fresh pose; with `sphere`
+    the first geom has no length) and a bare `BatchSolver` holding them and the object
+    at the origin, unrotated: (solver, a_w, b_w, radius)."""
     from retarget.config import SolverConfig
-    from retarget.solver import _AXIS_SAMPLES, BatchSolver, CollisionGeometry
+    from retarget.solver import BatchSolver, CollisionGeometry
 
-    shape = convex_shape(omomo_clip.object.mesh_vertices)
-    cfg = SolverConfig()
-    reach = cfg.object_margin_m + cfg.penalty_band_m
-    rng = np.random.default_rng(7)
-    t_count, g_count = 200, 6
+    rng = np.random.default_rng(seed)
     verts = shape.triangles.reshape(-1, 3)
     corner = verts[rng.integers(0, len(verts), (t_count, g_count))]
-    length = np.r_[0.0, rng.uniform(0.02, 0.3, g_count - 1)]  # a sphere too
+    if sphere:
+        length = np.r_[0.0, rng.uniform(0.02, 0.3, g_count - 1)]
+    else:
+        length = rng.uniform(0.02, 0.3, g_count)
     direction = rng.normal(size=(t_count, g_count, 3))
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
-    mid = corner + rng.normal(scale=0.03, size=(t_count, g_count, 3))
+    mid = corner + rng.normal(scale=spread_m, size=(t_count, g_count, 3))
     a_w = mid - 0.5 * length[:, None] * direction
     b_w = mid + 0.5 * length[:, None] * direction
     radius = rng.uniform(0.01, 0.04, g_count)
     solver = BatchSolver.__new__(BatchSolver)
-    solver.cfg = cfg
+    solver.cfg = SolverConfig()
     solver.geometry = CollisionGeometry(
         body=np.zeros(g_count, dtype=int), a_local=np.zeros((g_count, 3)),
         b_local=np.c_[length, np.zeros((g_count, 2))], radius=radius,
@@ -443,6 +439,25 @@ def test_capsule_depth_finds_every_overlap_the_samples_miss(omomo_clip):
     )  # fmt: skip
     solver._object = (shape, np.zeros((t_count, 3)), np.tile(np.eye(3), (t_count, 1, 1)))
     solver._segments = (a_w, b_w)
+    return solver, a_w, b_w, radius
+
+
+def test_capsule_depth_finds_every_overlap_the_samples_miss(omomo_clip):
+    """The settle check's object depth (`BatchSolver._capsule_depth`) from the penalty's
+    three axis samples: for random capsules across the box's edges, corners and faces,
+    whenever a capsule with a sample within reach overlaps the box by more than
+    `settle_depth_m` (2001 points along its axis), the depth found is that overlap; it
+    never exceeds the capsule's own."""
+    from retarget.cache import convex_shape
+    from retarget.solver import _AXIS_SAMPLES
+
+    shape = convex_shape(omomo_clip.object.mesh_vertices)
+    t_count, g_count = 200, 6
+    solver, a_w, b_w, radius = _capsules_across_the_box(
+        shape, 7, t_count, g_count, spread_m=0.03, sphere=True
+    )
+    cfg = solver.cfg
+    reach = cfg.object_margin_m + cfg.penalty_band_m
     # the penalty's samples: those within reach
     rows = []
     for k, frac in enumerate(_AXIS_SAMPLES):
@@ -591,33 +606,14 @@ def test_object_rows_give_each_sample_its_index_and_slope(omomo_clip):
     and a slope is the derivative of the clearance along the axis (central differences),
     outside the hull and inside it."""
     from retarget.cache import convex_shape
-    from retarget.config import SolverConfig
-    from retarget.solver import _AXIS_SAMPLES, BatchSolver, CollisionGeometry, _Rows, _unique_planes
+    from retarget.solver import _AXIS_SAMPLES, _Rows, object_planes
 
     shape = convex_shape(omomo_clip.object.mesh_vertices)
-    rng = np.random.default_rng(11)
-    t_count, g_count = 120, 5
-    verts = shape.triangles.reshape(-1, 3)
-    corner = verts[rng.integers(0, len(verts), (t_count, g_count))]
-    length = rng.uniform(0.02, 0.3, g_count)
-    direction = rng.normal(size=(t_count, g_count, 3))
-    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
-    mid = corner + rng.normal(scale=0.04, size=(t_count, g_count, 3))
-    a_w = mid - 0.5 * length[:, None] * direction
-    b_w = mid + 0.5 * length[:, None] * direction
-    radius = rng.uniform(0.01, 0.04, g_count)
-    solver = BatchSolver.__new__(BatchSolver)
-    solver.cfg = SolverConfig()
-    solver.geometry = CollisionGeometry(
-        body=np.zeros(g_count, dtype=int), a_local=np.zeros((g_count, 3)),
-        b_local=np.c_[length, np.zeros((g_count, 2))], radius=radius,
-        pairs=np.zeros((0, 2), dtype=int), names=tuple(f"g{k}" for k in range(g_count)),
-    )  # fmt: skip
-    pos, rot = np.zeros((t_count, 3)), np.tile(np.eye(3), (t_count, 1, 1))
-    v = shape.triangles.reshape(-1, 3)
-    center = 0.5 * (v.min(0) + v.max(0))
-    planes = (*_unique_planes(shape.plane_normals, shape.plane_offsets), center,
-              float(np.linalg.norm(v - center, axis=-1).max()))  # fmt: skip
+    solver, a_w, b_w, radius = _capsules_across_the_box(
+        shape, 11, 120, 5, spread_m=0.04, sphere=False
+    )
+    _, pos, rot = solver._object
+    planes = object_planes(shape)
     out = []
     for compiled in (True, False):
         solver.compiled_object_rows = compiled
