@@ -10,7 +10,6 @@ slip from the foot sites, joint jerk and joint-limit violations from `qpos`.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -348,17 +347,41 @@ def hand_columns(scene: Scene, side: str) -> np.ndarray:
     return np.flatnonzero(np.isin(scene.robot_geom_ids, hand_collision_geoms(scene, side)))
 
 
-def _near(model, data, xpos: np.ndarray, rbound: np.ndarray, other: int, reach: float):
-    """Indices of the geoms (centres xpos (G, 3), bounding radii rbound (G,)) whose
-    bounding spheres come within `reach` of geom `other`: of its plane for a plane, of its
-    bounding sphere otherwise (all of them when it has none)."""
+def _near_frames(model, geom_xpos, geom_xmat, xpos, rbound, other: int, reach: float):
+    """(T, G) which of the geoms (centres xpos (T, G, 3), bounding radii rbound (G,)) come
+    within `reach` of geom `other` in each frame (every geom's pose geom_xpos (T, ngeom,
+    3), geom_xmat (T, ngeom, 9)), by their bounding spheres: against its plane for a
+    plane, its bounding sphere otherwise (all of them when it has none)."""
     if int(model.geom_type[other]) == int(mujoco.mjtGeom.mjGEOM_PLANE):
-        normal = data.geom_xmat[other].reshape(3, 3)[:, 2]
-        return np.flatnonzero((xpos - data.geom_xpos[other]) @ normal - rbound < reach)
+        normal = geom_xmat[:, other].reshape(-1, 3, 3)[:, :, 2]  # (T, 3)
+        height = np.einsum("tgi,ti->tg", xpos - geom_xpos[:, other, None], normal)
+        return height - rbound < reach
     if model.geom_rbound[other] <= 0:
-        return np.arange(len(xpos))
-    gap = np.linalg.norm(xpos - data.geom_xpos[other], axis=1) - rbound - model.geom_rbound[other]
-    return np.flatnonzero(gap < reach)
+        return np.ones(xpos.shape[:2], dtype=bool)
+    centre = geom_xpos[:, other, None]
+    gap = np.linalg.norm(xpos - centre, axis=-1) - rbound - model.geom_rbound[other]
+    return gap < reach
+
+
+def _plane_distances(model, geom_xpos, geom_xmat, geom_ids, plane: int, distmax: float):
+    """Where geom `plane` is a plane: (columns, (T, C) distances) of the spheres and
+    capsules among geom_ids (G,) to it, as mj_geomDistance gives them (the lowest point of
+    the sphere, or of the sphere around either end of the capsule's segment, above the
+    plane; distmax where farther), for every frame of the poses geom_xpos (T, ngeom, 3),
+    geom_xmat (T, ngeom, 9). None for any other geom."""
+    if int(model.geom_type[plane]) != int(mujoco.mjtGeom.mjGEOM_PLANE):
+        return None
+    types = model.geom_type[geom_ids]
+    sphere = types == int(mujoco.mjtGeom.mjGEOM_SPHERE)
+    capsule = types == int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+    cols = np.flatnonzero(sphere | capsule)
+    ids = geom_ids[cols]
+    normal = geom_xmat[:, plane].reshape(-1, 3, 3)[:, :, 2]  # (T, 3)
+    centre = np.einsum("tgi,ti->tg", geom_xpos[:, ids] - geom_xpos[:, plane, None], normal)
+    axis = np.einsum("tgi,ti->tg", geom_xmat[:, ids].reshape(*centre.shape, 3, 3)[..., 2], normal)
+    half = np.where(capsule[cols], model.geom_size[ids, 1], 0.0)
+    dist = centre - np.abs(axis) * half - model.geom_size[ids, 0]
+    return cols, np.minimum(dist, distmax)
 
 
 def _share(mask: np.ndarray) -> float:
@@ -460,40 +483,18 @@ def compute_quality(
     data = scene.new_data()
     if scene.object_mocap_id is not None and not with_object:
         scene.set_object_pose(data, _FAR_AWAY_M, np.array([1.0, 0.0, 0.0, 0.0]))
-    geom_distance = mujoco.mj_geomDistance
-    # mj_geomDistance returns distmax for geoms farther apart than distmax: pairs whose
-    # bounding spheres (or a sphere and the floor plane) are that far apart get it without
-    # the call. The same values, for half the calls.
     robot_ids = np.asarray(robot_geoms, dtype=int)
-    robot_rbound = model.geom_rbound[robot_ids]
-    terrain_ids = [int(h) for h in scene.terrain_geom_ids]
+    # Pass 1, per frame: the kinematics (every geom's pose kept) and the self contacts.
+    geom_xpos = np.empty((t_frames, model.ngeom, 3))
+    geom_xmat = np.empty((t_frames, model.ngeom, 9))
     for t in range(t_frames):
         data.qpos[:] = motion.qpos[t]
         if with_object:
             scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
-        robot_xpos = data.geom_xpos[robot_ids]
-        near = functools.partial(_near, model, data, robot_xpos, robot_rbound)
-        floor_dist[t] = _FLOOR_DISTMAX_M
-        for k in near(floor, _FLOOR_DISTMAX_M):
-            floor_dist[t, k] = geom_distance(
-                model, data, robot_geoms[k], floor, _FLOOR_DISTMAX_M, None
-            )
-        if terrain_dist is not None:
-            terrain_dist[t] = _FLOOR_DISTMAX_M
-            for h in terrain_ids:
-                for k in near(h, _FLOOR_DISTMAX_M):
-                    terrain_dist[t, k] = min(
-                        terrain_dist[t, k],
-                        geom_distance(model, data, robot_geoms[k], h, _FLOOR_DISTMAX_M, None),
-                    )
-        if obj_dist is not None:
-            obj_dist[t] = _OBJECT_DISTMAX_M
-            for k in near(obj_geom, _OBJECT_DISTMAX_M):
-                obj_dist[t, k] = geom_distance(
-                    model, data, robot_geoms[k], obj_geom, _OBJECT_DISTMAX_M, None
-                )
+        geom_xpos[t] = data.geom_xpos
+        geom_xmat[t] = data.geom_xmat
         ncon = data.ncon
         if ncon:
             con = data.contact[:ncon]
@@ -501,14 +502,59 @@ def compute_quality(
             if robot_pair.any():
                 self_depth[t] = max(0.0, -float(np.min(con.dist[robot_pair])))
         site_pos[t] = data.site_xpos[foot_sites]
-        if physics:
-            sole_xpos[t] = data.geom_xpos[sole_geoms]
-            sole_xmat[t] = data.geom_xmat[sole_geoms]
-            for k, geoms in enumerate(hand_geoms):
-                hand_pts[t, k] = data.geom_xpos[geoms].mean(axis=0)
-            if with_object:
-                obj_floor[t] = geom_distance(model, data, obj_geom, floor, _FLOOR_DISTMAX_M, None)
         site_mat[t] = data.site_xmat[foot_sites].reshape(-1, 3, 3)
+    # Pass 2: the distances, by mj_geomDistance with the poses of pass 1 written back.
+    # mj_geomDistance returns distmax for geoms farther apart than distmax: pairs whose
+    # bounding spheres (or a sphere and the floor plane) are that far apart get it without
+    # the call (`_near_frames`, all frames at once). The same values, for half the calls.
+    robot_xpos = geom_xpos[:, robot_ids]
+    robot_rbound = model.geom_rbound[robot_ids]
+    # (distance array, other geom, distmax, candidates (T, G)); the terrain's are kept
+    # apart and min-reduced into terrain_dist
+    pairs = [(floor_dist, floor, _FLOOR_DISTMAX_M)]
+    terrain_parts = []
+    for h in scene.terrain_geom_ids:
+        part = np.full((t_frames, len(robot_geoms)), _FLOOR_DISTMAX_M)
+        terrain_parts.append(part)
+        pairs.append((part, int(h), _FLOOR_DISTMAX_M))
+    if obj_dist is not None:
+        pairs.append((obj_dist, obj_geom, _OBJECT_DISTMAX_M))
+    floor_dist[:] = _FLOOR_DISTMAX_M
+    if obj_dist is not None:
+        obj_dist[:] = _OBJECT_DISTMAX_M
+    calls = []  # (frame, k, distance array, other, distmax), by frame
+    for dist, other, distmax in pairs:
+        near = _near_frames(model, geom_xpos, geom_xmat, robot_xpos, robot_rbound, other, distmax)
+        closed = _plane_distances(model, geom_xpos, geom_xmat, robot_ids, other, distmax)
+        if closed is not None:  # spheres and capsules against a plane: in closed form
+            dist[:, closed[0]] = closed[1]
+            near[:, closed[0]] = False
+        near_t, near_k = np.nonzero(near)
+        calls += [
+            (t, k, dist, other, distmax)
+            for t, k in zip(near_t.tolist(), near_k.tolist(), strict=True)
+        ]
+    calls.sort(key=lambda c: c[0])  # stable: per frame, the order of `pairs`
+    object_lifted = physics and with_object
+    geom_distance = mujoco.mj_geomDistance
+    frame_calls = iter(calls)
+    pending = next(frame_calls, None)
+    for t in range(t_frames) if object_lifted else sorted({c[0] for c in calls}):
+        data.geom_xpos[:] = geom_xpos[t]
+        data.geom_xmat[:] = geom_xmat[t]
+        while pending is not None and pending[0] == t:
+            _, k, dist, other, distmax = pending
+            dist[t, k] = geom_distance(model, data, robot_geoms[k], other, distmax, None)
+            pending = next(frame_calls, None)
+        if object_lifted:
+            obj_floor[t] = geom_distance(model, data, obj_geom, floor, _FLOOR_DISTMAX_M, None)
+    if terrain_dist is not None:
+        terrain_dist[:] = np.minimum.reduce(terrain_parts)
+    if physics:
+        sole_xpos[:] = geom_xpos[:, sole_geoms]
+        sole_xmat[:] = geom_xmat[:, sole_geoms]
+        for k, geoms in enumerate(hand_geoms):
+            hand_pts[:, k] = geom_xpos[:, geoms].mean(axis=1)
 
     terrain_max = edge_share = None
     if terrain_dist is not None:

@@ -11,6 +11,9 @@ import mujoco
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from rich.console import Console
 
 from hoidata.clip import REQUIRED_ROLES, HOIClip, ObjectTrack
@@ -302,15 +305,83 @@ def test_targets_and_table(scene, rest):
     assert "missed: ground" in text and "ok" in text
 
 
-def test_quality_is_fast(scene, rest):
-    import time
+def test_distances_are_mj_geom_distance_on_every_pair(scene, rest):
+    """The report prunes pairs by bounding spheres, takes the spheres' and capsules'
+    distances to the floor in closed form and calls mj_geomDistance on the rest with the
+    poses of its first pass: its metrics equal those of mj_geomDistance on every robot
+    geom against the floor and the object in every frame, recomputed here frame by frame."""
+    from retarget.quality import ROBOT_CONTACT_M, hand_columns
 
-    qpos = standing(rest, 200)
-    qpos[:, 7:] += 0.05 * np.sin(np.linspace(0, 6, 200))[:, None]
-    motion = make_motion(scene, qpos, object_pos=rest["palms"].mean(axis=0))
-    start = time.perf_counter()
-    compute_quality(scene, motion, human_wrist_dist_m=np.zeros((200, 2)))
-    assert time.perf_counter() - start < 2.0
+    frames = 60
+    phase = np.linspace(0.0, 6.0, frames)
+    qpos = standing(rest, frames)
+    qpos[:, 2] -= np.linspace(-0.02, 0.03, frames)  # from 2 cm up to 3 cm into the floor
+    qpos[:, 7:] += 0.2 * np.sin(phase)[:, None]
+    # the box between the palms, moving through them
+    object_pos = rest["palms"].mean(axis=0) + np.outer(np.sin(phase), [0.0, 0.15, 0.03])
+    motion = make_motion(scene, qpos, object_pos=object_pos)
+    report = compute_quality(scene, motion, human_wrist_dist_m=np.zeros((frames, 2)), physics=False)
+    model, data = scene.model, scene.new_data()
+    floor_d = np.empty((frames, len(scene.robot_geom_ids)))
+    obj_d = np.empty_like(floor_d)
+    for t in range(frames):
+        data.qpos[:] = qpos[t]
+        scene.set_object_pose(data, object_pos[t], IDENTITY)
+        mujoco.mj_kinematics(model, data)
+        for k, g in enumerate(scene.robot_geom_ids):
+            floor_d[t, k] = mujoco.mj_geomDistance(
+                model, data, int(g), scene.floor_geom_id, 0.05, None
+            )
+            obj_d[t, k] = mujoco.mj_geomDistance(
+                model, data, int(g), scene.object_geom_id, 0.05, None
+            )
+    ground = np.maximum(0.0, -floor_d.min(axis=1))
+    assert ground.max() > 0.02  # the motion goes into the floor, and out of it
+    assert report.ground_penetration_max_m == pytest.approx(ground.max(), abs=1e-12)
+    assert report.ground_penetration_frames_over_1cm == pytest.approx(np.mean(ground > 0.01))
+    obj = np.maximum(0.0, -obj_d.min(axis=1))
+    assert obj.max() > 0.01
+    assert report.hand_object_penetration_max_m == pytest.approx(obj.max(), abs=1e-12)
+    kept = [
+        np.mean(obj_d[:, hand_columns(scene, s)].min(axis=1) <= ROBOT_CONTACT_M)
+        for s in ("left", "right")
+    ]
+    assert 0.0 < min(kept) < 1.0  # contact made and lost
+    assert [report.contact_kept_left, report.contact_kept_right] == pytest.approx(kept)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    quat=arrays(np.float64, 4, elements=st.floats(-1, 1)).filter(lambda q: np.linalg.norm(q) > 0.1),
+    pos=arrays(np.float64, 3, elements=st.floats(-0.3, 0.3)),
+    tilt=st.floats(-0.4, 0.4),
+    size=st.tuples(st.floats(0.01, 0.1), st.floats(0.0, 0.2)),
+    distmax=st.sampled_from([0.01, 0.05, 1.0]),
+)
+def test_plane_distances_in_closed_form_are_mj_geom_distance(quat, pos, tilt, size, distmax):
+    """A sphere's and a capsule's distance to a tilted plane, in closed form
+    (`_plane_distances`), equals mj_geomDistance's for any pose, size and distmax."""
+    from retarget.quality import _plane_distances
+
+    radius, half = size
+    xml = f"""<mujoco><worldbody>
+      <geom name="plane" type="plane" size="5 5 0.1" euler="{tilt} {0.5 * tilt} 0"/>
+      <body mocap="true"><geom type="sphere" size="{radius}"/></body>
+      <body mocap="true"><geom type="capsule" size="{radius} {half + 1e-3}"/></body>
+    </worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    data.mocap_pos[:] = pos
+    data.mocap_pos[1, 2] += 0.05
+    data.mocap_quat[:] = quat / np.linalg.norm(quat)
+    mujoco.mj_kinematics(model, data)
+    ids = np.array([1, 2])
+    cols, dist = _plane_distances(
+        model, data.geom_xpos[None], data.geom_xmat[None], ids, 0, distmax
+    )
+    expected = [mujoco.mj_geomDistance(model, data, int(g), 0, distmax, None) for g in ids]
+    assert list(cols) == [0, 1]
+    assert dist[0] == pytest.approx(expected, abs=1e-12)
 
 
 # -- the human side -------------------------------------------------------------------
@@ -373,10 +444,10 @@ def test_human_wrist_distance_uses_the_object_pose():
 
 def test_distance_calls_skipped_by_bounding_spheres_would_return_distmax(omomo_retarget):
     """The report calls mj_geomDistance only for pairs within reach of each other's
-    bounding spheres (`quality._near`, a plane such as the floor by its plane): on every frame of the
-    shared clip, every pair it skips returns exactly distmax when called, and about half
-    are skipped."""
-    from retarget.quality import _near
+    bounding spheres (`quality._near_frames`, a plane such as the floor by its plane): on
+    every frame of the shared clip, every pair it skips returns exactly distmax when
+    called, and about half are skipped."""
+    from retarget.quality import _near_frames
 
     scene, motion = omomo_retarget.scene, omomo_retarget.motion
     model = scene.model
@@ -384,23 +455,30 @@ def test_distance_calls_skipped_by_bounding_spheres_would_return_distmax(omomo_r
     robot = np.asarray(scene.robot_geom_ids, dtype=int)
     floor, obj = int(scene.floor_geom_id), int(scene.object_geom_id)
     reach = 0.05
-    skipped = total = 0
-    for t in range(motion.num_frames):
+    t_count = motion.num_frames
+    geom_xpos, geom_xmat = np.empty((t_count, model.ngeom, 3)), np.empty((t_count, model.ngeom, 9))
+    for t in range(t_count):
         data.qpos[:] = motion.qpos[t]
         scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
         mujoco.mj_kinematics(model, data)
-        xpos, rb = data.geom_xpos[robot], model.geom_rbound[robot]
-        above = (xpos - data.geom_xpos[floor]) @ data.geom_xmat[floor].reshape(3, 3)[:, 2]
-        near = {
-            floor: set(np.flatnonzero(above - rb < reach)),
-            obj: set(_near(model, data, xpos, rb, obj, reach)),
-        }
+        geom_xpos[t], geom_xmat[t] = data.geom_xpos, data.geom_xmat
+    rb = model.geom_rbound[robot]
+    near = {
+        other: _near_frames(model, geom_xpos, geom_xmat, geom_xpos[:, robot], rb, other, reach)
+        for other in (floor, obj)
+    }
+    skipped = total = 0
+    for t in range(t_count):
+        data.geom_xpos[:], data.geom_xmat[:] = geom_xpos[t], geom_xmat[t]
         # the floor, a plane, by its plane
-        assert set(_near(model, data, xpos, rb, floor, reach)) == near[floor]
+        above = (geom_xpos[t, robot] - geom_xpos[t, floor]) @ geom_xmat[t, floor].reshape(3, 3)[
+            :, 2
+        ]
+        assert np.array_equal(near[floor][t], above - rb < reach)
         for other, kept in near.items():
             for k, g in enumerate(robot):
                 total += 1
-                if k not in kept:
+                if not kept[t, k]:
                     skipped += 1
                     assert mujoco.mj_geomDistance(model, data, int(g), other, reach, None) == reach
     assert 0.3 < skipped / total < 0.9
