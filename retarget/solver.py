@@ -16,8 +16,8 @@ import dataclasses
 import mujoco
 import numpy as np
 from scipy.linalg import solveh_banded
-from scipy.ndimage import gaussian_filter1d
 
+from hoidata.filters import gaussian_filter1d_nearest
 from hoidata.geometry import ConvexShape
 from hoidata.kinematics import Kinematics, KinematicTree
 from hoidata.rotations import quat_to_mat
@@ -777,11 +777,11 @@ class _BandedSystem:
 
 
 def _smoothed(q: np.ndarray, sigma: float) -> np.ndarray:
-    out = gaussian_filter1d(q, sigma=sigma, axis=0, mode="nearest")
+    out = gaussian_filter1d_nearest(q, sigma=sigma, axis=0)
     quat = q[:, 3:7].copy()
     flip = np.sum(quat[1:] * quat[:-1], axis=-1) < 0
     sign = np.cumprod(np.concatenate([[1.0], np.where(flip, -1.0, 1.0)]))
     quat *= sign[:, None]
-    quat = gaussian_filter1d(quat, sigma=sigma, axis=0, mode="nearest")
+    quat = gaussian_filter1d_nearest(quat, sigma=sigma, axis=0)
     out[:, 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
     return out

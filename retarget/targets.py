@@ -19,9 +19,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from hoidata.clip import HOIClip
+from hoidata.filters import gaussian_filter1d_nearest, maximum_filter1d_nearest
 from hoidata.geometry import ConvexShape
 from hoidata.rotations import (
     frame_from_axes,
@@ -147,7 +147,7 @@ def contact_blend(
     beta = b * b * (3 - 2 * b)
     n_lead = _frames_at(fps, lead_frames)
     if n_lead > 0:
-        beta = maximum_filter1d(beta, size=2 * n_lead + 1, axis=0, mode="nearest")
+        beta = maximum_filter1d_nearest(beta, size=2 * n_lead + 1, axis=0)
     return beta
 
 
@@ -290,7 +290,7 @@ def _object_map(
         known = frames[inside]
         for d in range(2):
             held[~inside, d] = np.interp(frames[~inside], known, offset[inside, d])
-        held = gaussian_filter1d(held, sigma=max(1.0, clip.fps / 15), axis=0, mode="nearest")
+        held = gaussian_filter1d_nearest(held, sigma=max(1.0, clip.fps / 15), axis=0)
     out = np.empty_like(pos)
     out[:, :2] = origin_xy + s * (pos[:, :2] - origin_xy) + held
     out[:, 2] = pos[:, 2] - (1.0 - s) * lift

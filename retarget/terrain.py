@@ -34,10 +34,10 @@ import math
 
 import mujoco
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from hoidata.clip import HOIClip
 from hoidata.errors import ConfigError
+from hoidata.filters import gaussian_filter1d_nearest, maximum_filter1d_nearest
 from hoidata.rotations import frame_from_axes, mat_to_quat, quat_from_yaw, quat_mul, quat_to_mat
 from hoidata.terrain import Terrain, generated_terrain
 from retarget.targets import SIDES, Targets, _frames_to, _segments
@@ -317,7 +317,7 @@ def lift_targets(
         xy = pos[name][:, :2]
         top, normal = _footprint_top(terrain, fp, xy, yaw)
         if not segs:
-            base[:, k] = gaussian_filter1d(top, sigma=2.0, mode="nearest")
+            base[:, k] = gaussian_filter1d_nearest(top, sigma=2.0)
             support[:, k] = base[:, k]
         else:
             heights = []
@@ -345,14 +345,12 @@ def lift_targets(
             b_k[b_last:] = np.maximum(b_k[b_last:], top[b_last:])
             base[:, k] = b_k
         pos[name][:, 2] += base[:, k]
-        n_s = gaussian_filter1d(normal, sigma=2.0, axis=0, mode="nearest")
+        n_s = gaussian_filter1d_nearest(normal, sigma=2.0, axis=0)
         n_s /= np.linalg.norm(n_s, axis=-1, keepdims=True)
         if np.abs(n_s[:, 2] - 1.0).max() > 1e-9:
             fwd = np.stack([np.cos(yaw), np.sin(yaw), np.zeros(t_count)], axis=-1)
             ori[name] = mat_to_quat(frame_from_axes(fwd, n_s))
-    body = gaussian_filter1d(
-        support.mean(axis=1), sigma=max(BODY_SIGMA_S * fps, 1.0), mode="nearest"
-    )
+    body = gaussian_filter1d_nearest(support.mean(axis=1), sigma=max(BODY_SIGMA_S * fps, 1.0))
 
     obj_pos = targets.object_pos_w
     obj_off = body.copy()
@@ -412,9 +410,9 @@ def _object_offset(
         if need.max() <= 1e-4:
             break
         sigma = max(OBJECT_RAMP_S * fps / 4, 1.0)
-        env = maximum_filter1d(need, size=int(6 * sigma) | 1, mode="nearest")
+        env = maximum_filter1d_nearest(need, size=int(6 * sigma) | 1)
         # The smooth envelope fades out with w towards the rests (a resting object stays
         # where it is); the frames next to a rest get their own need (it grows from 0).
-        smooth = w * (gaussian_filter1d(env, sigma=sigma, mode="nearest") + 1e-3)
+        smooth = w * (gaussian_filter1d_nearest(env, sigma=sigma) + 1e-3)
         off = off + np.maximum(smooth, np.where(need > 0, need + 1e-3, 0.0))
     return off

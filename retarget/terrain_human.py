@@ -39,9 +39,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from hoidata.clip import HOIClip
+from hoidata.filters import gaussian_filter1d_nearest
 from hoidata.rotations import quat_to_mat
 from hoidata.terrain import Terrain
 from retarget.config import RetargetConfig
@@ -85,7 +85,7 @@ def support_heights(clip: HOIClip, terrain: Terrain, cfg: RetargetConfig) -> np.
         if segs:
             out[:, k] = _piecewise(segs, [float(np.median(under[a:b])) for a, b in segs], t_count)
         else:
-            out[:, k] = gaussian_filter1d(under, sigma=2.0, mode="nearest")
+            out[:, k] = gaussian_filter1d_nearest(under, sigma=2.0)
     return out
 
 
@@ -125,9 +125,7 @@ def flatten_clip(clip: HOIClip, terrain: Terrain, cfg: RetargetConfig) -> HOICli
     """The clip brought to flat ground (module doc), in the human's world."""
     fps = clip.fps
     support = support_heights(clip, terrain, cfg)
-    body = gaussian_filter1d(
-        support.mean(axis=1), sigma=max(BODY_SIGMA_S * fps, 1.0), mode="nearest"
-    )
+    body = gaussian_filter1d_nearest(support.mean(axis=1), sigma=max(BODY_SIGMA_S * fps, 1.0))
     off = np.tile(body[:, None], (1, len(clip.joint_names)))  # (T, J)
     obj_off = _object_offset(clip, terrain, body)
     for k, side in enumerate(SIDES):
