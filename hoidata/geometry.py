@@ -54,12 +54,12 @@ class ConvexShape:
 
         The normal is the unit direction from the surface point to an outside query point,
         and the face normal for points inside or on the surface."""
-        from hoidata._kernels import hull_closest_points
+        from hoidata.kernels import KERNELS
 
         p = np.asarray(points, dtype=np.float64)
         batch = p.shape[:-1]
         q = np.ascontiguousarray(p.reshape(-1, 3))
-        closest, dist, normal = hull_closest_points(
+        closest, dist, normal = KERNELS.hull_closest_points(
             q, self._tris_c, self._normals_c, self._offsets_c
         )
         return closest.reshape(*batch, 3), dist.reshape(batch), normal.reshape(*batch, 3)

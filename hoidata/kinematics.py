@@ -18,8 +18,8 @@ import functools
 import mujoco
 import numpy as np
 
-from hoidata import _kernels
 from hoidata.errors import RobotError
+from hoidata.kernels import KERNELS as _kernels
 from hoidata.rotations import quat_to_mat
 
 

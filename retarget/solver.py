@@ -22,8 +22,8 @@ from hoidata.geometry import ConvexShape
 from hoidata.kinematics import Kinematics, KinematicTree
 from hoidata.rotations import quat_to_mat
 from hoidata.scene import Scene
-from retarget import _kernels as _k
 from retarget.config import SolverConfig  # noqa: F401  (its home was here)
+from retarget.kernels import KERNELS as _k
 
 REFERENCE_FPS = 30.0
 """The frame rate at which `SolverConfig.accel_weight` applies as given."""
@@ -613,9 +613,9 @@ class BatchSolver:
         if len(near_t) == 0:
             return samples
         if self.cfg.exact_object_distance and self.compiled_object_rows:
-            from hoidata._kernels import hull_near_samples
+            from hoidata.kernels import KERNELS
 
-            count, frame, geom, point_w, sdist, n_w = hull_near_samples(
+            count, frame, geom, point_w, sdist, n_w = KERNELS.hull_near_samples(
                 np.ascontiguousarray(a_w),
                 np.ascontiguousarray(b_w),
                 near_t.astype(np.int64),

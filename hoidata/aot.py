@@ -1,0 +1,333 @@
+"""numba kernels compiled ahead of time, so that a process need not start numba.
+
+numba's JIT with its on-disk cache costs every process about 0.6 s before the first
+kernel runs: importing numba (about 0.18 s), building its typing and target context on
+the first kernel it loads (about 0.25 s), then about 0.02 s for each further kernel. A
+`KernelSet` compiles the kernels of one module once per environment with `numba.pycc`
+into an extension module in the user's cache folder (`cache_root`); later processes
+import that (under a millisecond) and never import numba.
+
+- **What is compiled**: each kernel for one signature, the one the pipeline calls it
+  with (C-contiguous float64 and int64 arrays). The exported function only forwards its
+  arguments to the module's own `@njit` function, which is compiled with its own
+  options (error model, fastmath), for this machine's CPU as numba's JIT compiles it:
+  the same code, the same results (`tests/test_kernels_aot.py` checks them bit for bit).
+- **When**: on the first use of a kernel set in an environment whose cache holds no
+  build for it (its key hashes the module's source, this file, the signatures, the
+  numba, llvmlite and Python versions and the CPU). About half a minute per set, once;
+  a message on stderr says so.
+- **Falling back to the JIT**: a call whose arguments do not match the compiled
+  signature (a float32 or strided array, say) runs under numba's JIT instead, with the
+  same result. Where the build fails (no C compiler, a numba without `pycc`) or the
+  cache cannot be written, the failure is recorded beside the build (``.failed``, not
+  retried for that key), one warning says why, and every kernel runs under the JIT, as
+  before. ``VAIC_KERNELS=jit`` skips the ahead-of-time build altogether.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib
+import importlib.machinery
+import importlib.util
+import os
+import platform
+import sys
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+#: Environment variable: "jit" runs every kernel under numba's JIT (no ahead-of-time
+#: build); "aot" (the default) builds and loads the compiled modules.
+MODE_ENV = "VAIC_KERNELS"
+#: Environment variable: the cache folder (default: $XDG_CACHE_HOME/vaic or ~/.cache/vaic).
+CACHE_ENV = "VAIC_CACHE_DIR"
+MODES = ("aot", "jit")
+
+
+def cache_root() -> Path:
+    """The folder of the compiled kernel modules: $VAIC_CACHE_DIR/kernels, else
+    $XDG_CACHE_HOME/vaic/kernels, else ~/.cache/vaic/kernels."""
+    base = os.environ.get(CACHE_ENV)
+    if not base:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        base = str(Path(xdg) / "vaic") if xdg else str(Path.home() / ".cache" / "vaic")
+    return Path(base) / "kernels"
+
+
+def kernel_mode() -> str:
+    """$VAIC_KERNELS ("aot" by default); a ConfigError names the valid values."""
+    mode = os.environ.get(MODE_ENV, "aot").strip().lower() or "aot"
+    if mode not in MODES:
+        from hoidata.errors import ConfigError
+
+        raise ConfigError(
+            f"environment variable {MODE_ENV}={mode!r}: expected one of {', '.join(MODES)}"
+        )
+    return mode
+
+
+def _file_text(module: str, name: str) -> bytes:
+    """The bytes of file `name` of an installed package (without importing it)."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or not spec.submodule_search_locations:
+        return b""
+    path = Path(next(iter(spec.submodule_search_locations))) / name
+    return path.read_bytes() if path.is_file() else b""
+
+
+def _cpu_identity() -> bytes:
+    """The CPU the build is for (compiled for the host's instruction set): its model and
+    feature flags on Linux, platform.processor() elsewhere."""
+    try:
+        with open("/proc/cpuinfo", "rb") as fh:
+            lines = [ln for ln in fh.read().splitlines()
+                     if ln.startswith((b"model name", b"flags", b"Features"))]  # fmt: skip
+        return b"\n".join(sorted(set(lines)))
+    except OSError:
+        return platform.processor().encode()
+
+
+class KernelSet:
+    """The `@njit` kernels of module `module`, each for the signature given in
+    `signatures` (name -> numba signature string), compiled ahead of time (module doc).
+    Attribute access gives a kernel: `KERNELS.forward_kinematics(...)`."""
+
+    def __init__(self, module: str, signatures: dict[str, str], depends: tuple[str, ...] = ()):
+        self.module = module
+        self.signatures = dict(signatures)
+        self.depends = tuple(depends)
+        """Modules whose kernels `module`'s kernels call (their source is in the key)."""
+        self._compiled = None  # the extension module, False where none is used
+        self.status = "not loaded"
+        """How the kernels run: 'compiled ahead of time', 'JIT (...why...)'."""
+        self.jit_calls: dict[str, int] = {}
+        """Calls of compiled kernels that ran under the JIT instead, by kernel: their
+        arguments did not match the compiled signature."""
+
+    # -- the build's identity and place -------------------------------------------------
+    def _source(self, module: str) -> bytes:
+        spec = importlib.util.find_spec(module)
+        return Path(spec.origin).read_bytes() if spec is not None and spec.origin else b""
+
+    def key(self) -> str:
+        """Hash of what the build depends on (module doc)."""
+        h = hashlib.sha256()
+        for module in (self.module, *self.depends):
+            h.update(module.encode() + b"\0" + self._source(module) + b"\0")
+        h.update(Path(__file__).read_bytes())
+        h.update(repr(sorted(self.signatures.items())).encode())
+        h.update(_file_text("numba", "_version.py") + _file_text("llvmlite", "_version.py"))
+        h.update(sys.version.encode() + platform.machine().encode() + _cpu_identity())
+        return h.hexdigest()[:24]
+
+    def path(self) -> Path:
+        """Where this set's compiled module lives (or will)."""
+        suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+        return cache_root() / f"{self._name()}{suffix}"
+
+    def _name(self) -> str:
+        return f"vaic_{self.module.replace('.', '_').strip('_')}_{self.key()}"
+
+    # -- loading ------------------------------------------------------------------------
+    def __getattr__(self, name: str) -> Callable:
+        if name.startswith("_") or name not in self.__dict__.get("signatures", {}):
+            raise AttributeError(
+                f"{type(self).__name__} of {self.__dict__.get('module')!r} has no kernel "
+                f"{name!r}; kernels: {', '.join(sorted(self.__dict__.get('signatures', {})))}"
+            )
+        if self._compiled is None:
+            self._compiled = self._load()
+        fn = self._kernel(name)
+        setattr(self, name, fn)  # later lookups skip __getattr__
+        return fn
+
+    def _jit(self, name: str) -> Callable:
+        return getattr(importlib.import_module(self.module), name)
+
+    def _kernel(self, name: str) -> Callable:
+        if self._compiled is False:
+            return self._jit(name)
+        compiled = getattr(self._compiled, name)
+        matches = _argument_check(self.signatures[name])
+        fallback: list[Callable] = []
+
+        def kernel(*args):
+            # The compiled module does not check its arguments (a strided or float32
+            # array would be read as the signature's): a call that does not match the
+            # signature exactly runs under the JIT.
+            if matches(args):
+                return compiled(*args)
+            self.jit_calls[name] = self.jit_calls.get(name, 0) + 1
+            if not fallback:
+                fallback.append(self._jit(name))
+            return fallback[0](*args)
+
+        kernel.__name__ = kernel.__qualname__ = name
+        kernel.__doc__ = getattr(compiled, "__doc__", None)
+        return kernel
+
+    def _load(self):
+        """The compiled module (built first where there is none), or False (the JIT)."""
+        if kernel_mode() == "jit":
+            self.status = f"JIT ({MODE_ENV}=jit)"
+            return False
+        path = self.path()
+        failed = path.with_name(path.name + ".failed")
+        if not path.is_file():
+            if failed.is_file():
+                self.status = f"JIT (the build failed before: {failed})"
+                return False
+            try:
+                self._build(path)
+            except Exception as exc:  # no compiler, no pycc, no cache folder: the JIT
+                reason = f"{type(exc).__name__}: {exc}".strip()
+                with contextlib.suppress(OSError):
+                    failed.parent.mkdir(parents=True, exist_ok=True)
+                    failed.write_text(reason + "\n")
+                warnings.warn(
+                    f"vaic: could not compile the kernels of {self.module} ahead of time "
+                    f"({reason.splitlines()[0][:300]}); using numba's JIT (set "
+                    f"{MODE_ENV}=jit to skip the attempt)",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                self.status = f"JIT (the build failed: {reason.splitlines()[0][:200]})"
+                return False
+        try:
+            spec = importlib.util.spec_from_file_location(self._name(), path)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+        except (ImportError, OSError) as exc:
+            self.status = f"JIT (could not load {path}: {exc})"
+            return False
+        self.status = f"compiled ahead of time ({path})"
+        return module
+
+    def _build(self, path: Path) -> None:
+        """Compile the kernels with numba.pycc into `path` (through a temporary folder
+        beside it, renamed into place: a concurrent build or an interrupted one leaves no
+        half-written module)."""
+        from numba.core import sigutils
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pycc's pending deprecation
+            from numba.pycc import CC
+        print(
+            f"vaic: compiling the kernels of {self.module} ahead of time, once for this "
+            f"environment (about half a minute) into {path.parent}",
+            file=sys.stderr,
+            flush=True,
+        )
+        source = importlib.import_module(self.module)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
+            cc = CC(self._name())
+            cc.output_dir = tmp
+            cc.target_cpu = "host"
+            cc.verbose = False
+            for name, signature in self.signatures.items():
+                args, _ = sigutils.normalize_signature(signature)
+                cc.export(name, signature)(_forwarder(getattr(source, name), len(args)))
+            with _quiet():
+                cc.compile()
+            built = Path(tmp) / path.name
+            if not built.is_file():
+                raise FileNotFoundError(f"numba.pycc wrote no {built.name}")
+            os.replace(built, path)
+
+
+def _split_top(text: str) -> list[str]:
+    """`text` split at the commas outside brackets and parentheses."""
+    parts, depth, start = [], 0, 0
+    for k, ch in enumerate(text):
+        if ch in "([":
+            depth += 1
+        elif ch in ")]":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(text[start:k].strip())
+            start = k + 1
+    tail = text[start:].strip()
+    return parts + ([tail] if tail else [])
+
+
+def _argument_check(signature: str) -> Callable[[tuple], bool]:
+    """A test of a call's arguments against a signature string of this module's form
+    ("ret(float64[:, ::1], int64[::1], float64)"): each array argument a writeable,
+    aligned ndarray of that dtype and number of dimensions, C-contiguous where the
+    signature says ::1; each scalar a real number (an integer for int64)."""
+    import numbers
+
+    import numpy as np
+
+    depth = 0
+    for k in range(len(signature) - 1, -1, -1):  # the last parenthesized group: the args
+        depth += {")": 1, "(": -1}.get(signature[k], 0)
+        if depth == 0:
+            break
+    specs = []
+    for arg in _split_top(signature[k + 1 : -1]):
+        if "[" in arg:
+            dtype, dims = arg.split("[", 1)
+            dims = dims.rstrip("]").split(",")
+            specs.append((np.dtype(dtype.strip()), len(dims), dims[-1].strip() == "::1"))
+        else:
+            specs.append((numbers.Integral if arg.startswith("int") else numbers.Real, None, None))
+
+    def matches(args: tuple) -> bool:
+        if len(args) != len(specs):
+            return False
+        for a, (kind, ndim, contiguous) in zip(args, specs, strict=True):
+            if ndim is None:
+                if not isinstance(a, kind) or isinstance(a, (bool, np.bool_)):
+                    return False
+                continue
+            if not (
+                isinstance(a, np.ndarray)
+                and a.dtype == kind
+                and a.ndim == ndim
+                and a.flags.writeable
+                and a.flags.aligned
+                and (a.flags.c_contiguous or not contiguous)
+            ):
+                return False
+        return True
+
+    return matches
+
+
+def _forwarder(kernel, nargs: int):
+    """A Python function of `nargs` arguments that calls `kernel` with them: what pycc
+    compiles and exports, so that the kernel itself is compiled with its own options."""
+    names = ", ".join(f"a{k}" for k in range(nargs))
+    namespace = {"kernel": kernel}
+    exec(f"def forward({names}):\n    return kernel({names})\n", namespace)  # noqa: S102
+    return namespace["forward"]
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Silence the C compiler's and distutils' output of a build (stdout, stderr), unless
+    the build fails: then it is re-raised with the output's end in its message."""
+    with tempfile.TemporaryFile(mode="w+b") as log:
+        saved = [os.dup(1), os.dup(2)]
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+        try:
+            yield
+        except Exception as exc:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            log.seek(0)
+            tail = log.read()[-2000:].decode(errors="replace")
+            raise RuntimeError(f"{exc}\n{tail}") from exc
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
