@@ -39,22 +39,17 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+from hoidata.user_cache import user_cache_dir
+
 #: Environment variable: "jit" runs every kernel under numba's JIT (no ahead-of-time
 #: build); "aot" (the default) builds and loads the compiled modules.
 MODE_ENV = "VAIC_KERNELS"
-#: Environment variable: the cache folder (default: $XDG_CACHE_HOME/vaic or ~/.cache/vaic).
-CACHE_ENV = "VAIC_CACHE_DIR"
 MODES = ("aot", "jit")
 
 
 def cache_root() -> Path:
-    """The folder of the compiled kernel modules: $VAIC_CACHE_DIR/kernels, else
-    $XDG_CACHE_HOME/vaic/kernels, else ~/.cache/vaic/kernels."""
-    base = os.environ.get(CACHE_ENV)
-    if not base:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        base = str(Path(xdg) / "vaic") if xdg else str(Path.home() / ".cache" / "vaic")
-    return Path(base) / "kernels"
+    """The folder of the compiled kernel modules (`hoidata.user_cache`: kernels)."""
+    return user_cache_dir("kernels")
 
 
 def kernel_mode() -> str:

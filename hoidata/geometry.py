@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from hoidata.errors import MeshError
 
@@ -28,6 +27,8 @@ class ConvexShape:
 
     @classmethod
     def from_vertices(cls, vertices: np.ndarray) -> ConvexShape:
+        from scipy.spatial import ConvexHull, QhullError  # (0.15 s to import: here)
+
         v = np.asarray(vertices, dtype=np.float64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
             raise MeshError(f"expected (V >= 4, 3) vertices for a convex hull, got shape {v.shape}")

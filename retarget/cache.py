@@ -1,16 +1,22 @@
 """Per-process caches of per-object work: a batch retargets many clips of the same few
 objects, and the hull of a mesh, its parsed file and the compiled IK scene do not change
 from one clip to the next. Keys are content hashes, so a cache never serves a stale
-entry; each holds a few entries only (objects of a batch, not clips)."""
+entry; each holds a few entries only (objects of a batch, not clips). The hulls are also
+stored on disk (`convex_shape`), for the next process."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
 from collections import OrderedDict
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
+
+from hoidata.user_cache import user_cache_dir
 
 T = TypeVar("T")
 
@@ -52,7 +58,58 @@ def clear() -> None:
 
 
 def convex_shape(vertices: np.ndarray):
-    """`ConvexShape.from_vertices(vertices)`, once per distinct vertex array."""
+    """`ConvexShape.from_vertices(vertices)`, once per distinct vertex array: kept in this
+    process, and on disk (`hull_file`), so that a later process reads the hull instead
+    of importing scipy.spatial (about 0.15 s) to compute it."""
+    return cached("hull", array_key(vertices), lambda: _stored_hull(vertices))
+
+
+def hull_file(vertices: np.ndarray) -> Path:
+    """Where the hull of `vertices` is stored (`hoidata.user_cache`: hulls/<hash>.npz; the
+    hash covers the vertices, the code that computes the hull (`hoidata/geometry.py`) and
+    SciPy's version, read from its files without importing scipy.spatial)."""
+    import importlib.util
+
+    h = hashlib.blake2b(digest_size=16)
+    h.update(array_key(np.asarray(vertices, dtype=np.float64)).encode())
+    geometry = importlib.util.find_spec("hoidata.geometry")
+    scipy = importlib.util.find_spec("scipy")
+    for path in (
+        Path(geometry.origin) if geometry and geometry.origin else None,
+        Path(scipy.origin).parent / "version.py" if scipy and scipy.origin else None,
+    ):
+        if path is not None and path.is_file():
+            h.update(path.read_bytes())
+    return user_cache_dir("hulls") / f"{h.hexdigest()}.npz"
+
+
+def _stored_hull(vertices: np.ndarray):
+    """The hull of `vertices` from its file, or computed (and stored: written to a
+    temporary file and renamed; a folder that cannot be written is skipped)."""
     from hoidata.geometry import ConvexShape
 
-    return cached("hull", array_key(vertices), lambda: ConvexShape.from_vertices(vertices))
+    path = hull_file(vertices)
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            shape = ConvexShape(
+                triangles=stored["triangles"],
+                plane_normals=stored["plane_normals"],
+                plane_offsets=stored["plane_offsets"],
+            )
+        f = len(shape.plane_offsets)
+        if shape.triangles.shape == (f, 3, 3) and shape.plane_normals.shape == (f, 3) and f:
+            return shape
+    except (OSError, KeyError, ValueError):  # missing, or not a hull file: recompute
+        pass
+    shape = ConvexShape.from_vertices(vertices)
+    with contextlib.suppress(OSError):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+        np.savez(
+            tmp,
+            triangles=shape.triangles,
+            plane_normals=shape.plane_normals,
+            plane_offsets=shape.plane_offsets,
+        )
+        os.replace(tmp, path)
+    return shape

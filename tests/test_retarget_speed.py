@@ -217,3 +217,41 @@ def test_compiled_object_rows_match_numpy(omomo_clip, monkeypatch):
         reference = retarget_clip(c).motion.qpos
         monkeypatch.setattr(BatchSolver, "compiled_object_rows", True)
         np.testing.assert_allclose(compiled, reference, atol=1e-6)
+
+
+def test_hulls_are_stored_and_read_back(omomo_clip, tmp_path, monkeypatch):
+    """`convex_shape` stores a mesh's hull in the user cache (hulls/<hash>.npz) and a
+    later process reads it back, bit for bit, without computing it (nor importing
+    scipy.spatial); a file that is not a hull is recomputed and replaced, and a cache
+    that cannot be written only costs the storing."""
+    from hoidata.geometry import ConvexShape
+    from retarget import cache
+
+    monkeypatch.setenv("VAIC_CACHE_DIR", str(tmp_path / "cache"))
+    verts = omomo_clip.object.mesh_vertices
+    cache.clear()
+    computed = cache.convex_shape(verts)
+    path = cache.hull_file(verts)
+    assert path.parent == tmp_path / "cache" / "hulls" and path.is_file()
+    assert [p.name for p in path.parent.iterdir()] == [path.name]  # no temporary left
+    cache.clear()  # a new process
+
+    def no_hull(*args):
+        raise AssertionError("the hull was computed instead of read")
+
+    with monkeypatch.context() as m:
+        m.setattr(ConvexShape, "from_vertices", no_hull)
+        stored = cache.convex_shape(verts)
+    for field in ("triangles", "plane_normals", "plane_offsets"):
+        assert np.array_equal(getattr(stored, field), getattr(computed, field))
+    assert cache.hull_file(verts * 1.5) != path  # another mesh, another file
+    path.write_bytes(b"not a hull")
+    cache.clear()
+    again = cache.convex_shape(verts)
+    assert np.array_equal(again.triangles, computed.triangles)
+    with np.load(path, allow_pickle=False) as fixed:
+        assert np.array_equal(fixed["plane_offsets"], computed.plane_offsets)
+    monkeypatch.setenv("VAIC_CACHE_DIR", str(path))  # a file where the folder would be
+    cache.clear()
+    assert np.array_equal(cache.convex_shape(verts).triangles, computed.triangles)
+    cache.clear()
