@@ -18,8 +18,8 @@ the same quality report (`retarget.quality.compute_quality`) on the same scene:
 One warm-up round, then `--repeat` rounds, each running every method once (so that the
 shared machine's load changes hit all methods alike); the best run of each is reported.
 The warm-up's wall time is printed too: for `vaic batch` it is the first call in the
-process, which loads (or, with no cache yet, compiles) its numba kernels. See
-bench/README.md.
+process, which loads its kernels (compiled ahead of time, `hoidata.aot`; or, with no
+build yet, builds them). See bench/README.md.
 
 Then the whole process, as a user times it (`--batch N`, default 20; `--workers 1 2`):
 N variants of the first clip are written as OMOMO `.pt` files with their meshes and a
@@ -445,7 +445,7 @@ def bench_clip(
             wall = time.perf_counter() - tick
             if k == 0:
                 # The first call in this process: for vaic batch it includes loading (or,
-                # without a cache, compiling) the numba kernels.
+                # without a build, compiling) its kernels.
                 first_call[method] = wall
             else:
                 timings = dict(result.timings)
@@ -812,6 +812,11 @@ def _unpinned_env() -> dict[str, str]:
 EVERY_FRAME_ARGS = ("--config.batch.coarse-stride", "1")
 
 
+#: The kernels under numba's JIT instead of compiled ahead of time (`hoidata.aot`), as
+#: before session 10: a row of its own.
+JIT_ENV = ("VAIC_KERNELS", "jit")
+
+
 def bench_whole_process(
     clip: HOIClip,
     count: int,
@@ -845,20 +850,23 @@ def bench_whole_process(
     all_cores = getattr(env_module, "CPUS_AT_START", None) or one_core or {0}
     runs: dict[str, list[tuple[float, float]]] = {}
     every = ("every1", ours_cmd(1, every_frame=True), 1)  # every frame from the start
-    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), every]
+    jit = ("jit1", ours_cmd(1), 1)  # the kernels under numba's JIT, not compiled ahead
+    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), every, jit]
     rest = [(f"ours{n}", ours_cmd(n), n) for n in workers if n > 1]
     for k, kind in enumerate(baselines):
         order.append((kind, base_cmd(kind), 1))
         if k < len(rest):
             order.append(rest[k])
     order += rest[len(baselines) :]
-    order += [("ours1", ours_cmd(1), 1), every]
+    order += [("ours1", ours_cmd(1), 1), every, jit]
     order += rest  # a second run of each --workers N too: one run can hit a busy moment
     for label, command, cores in order:
         if one_core is not None and cores > 1:
             os.sched_setaffinity(0, all_cores)  # the child inherits it
         try:
             env = _unpinned_env() if cores > 1 else None
+            if label == "jit1":
+                env = {**os.environ, JIT_ENV[0]: JIT_ENV[1]}
             runs.setdefault(label, []).append(_timed(command, env))
         finally:
             if one_core is not None:
@@ -869,6 +877,9 @@ def bench_whole_process(
         rows.append({"process": f"vaic retarget --workers {n}", "workers": n,
                      "cores": min(n, len(all_cores)), "wall_s": wall, "cpu_s": cpu,
                      "runs": runs[f"ours{n}"]})  # fmt: skip
+    wall, cpu = min(runs["jit1"])
+    rows.append({"process": f"{JIT_ENV[0]}={JIT_ENV[1]} vaic retarget --workers 1", "workers": 1,
+                 "cores": 1, "wall_s": wall, "cpu_s": cpu, "runs": runs["jit1"]})  # fmt: skip
     wall, cpu = min(runs["every1"])
     rows.append({"process": f"vaic retarget --workers 1 {' '.join(EVERY_FRAME_ARGS)}", "workers": 1,
                  "cores": 1, "wall_s": wall, "cpu_s": cpu, "runs": runs["every1"]})  # fmt: skip
@@ -1032,9 +1043,9 @@ def main(argv: list[str] | None = None) -> int:
         out.print(
             f"[dim]{clip_name}: vaic batch's first call in this process (the warm-up, "
             f"not timed above) took {batch.extra['first_call_s']:.2f} s against "
-            f"{batch.end_to_end_s:.2f} s later: it loads its numba kernels from the on-disk "
-            f"cache, or compiles them (once per environment, 20-25 s on this machine) "
-            f"where there is none yet.[/dim]"
+            f"{batch.end_to_end_s:.2f} s later: it loads its kernels, compiled ahead of "
+            f"time in the user's cache (hoidata.aot), or builds them (once per environment, "
+            f"15-20 s on this machine) where there is no build yet.[/dim]"
         )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

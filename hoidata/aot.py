@@ -14,8 +14,8 @@ import that (under a millisecond) and never import numba.
   the same code, the same results (`tests/test_kernels_aot.py` checks them bit for bit).
 - **When**: on the first use of a kernel set in an environment whose cache holds no
   build for it (its key hashes the module's source, this file, the signatures, the
-  numba, llvmlite and Python versions and the CPU). About half a minute per set, once;
-  a message on stderr says so.
+  numba, llvmlite and Python versions and the CPU). 10-20 s for both of the
+  pipeline's sets on the development machine, once; a message on stderr says so.
 - **Falling back to the JIT**: a call whose arguments do not match the compiled
   signature (a float32 or strided array, say) runs under numba's JIT instead, with the
   same result. Where the build fails (no C compiler, a numba without `pycc`) or the
@@ -108,7 +108,12 @@ class KernelSet:
         return Path(spec.origin).read_bytes() if spec is not None and spec.origin else b""
 
     def key(self) -> str:
-        """Hash of what the build depends on (module doc)."""
+        """Hash of what the build depends on (module doc), computed once per set."""
+        if "_key" not in self.__dict__:
+            self._key = self._hash()
+        return self._key
+
+    def _hash(self) -> str:
         h = hashlib.sha256()
         for module in (self.module, *self.depends):
             h.update(module.encode() + b"\0" + self._source(module) + b"\0")
@@ -212,7 +217,7 @@ class KernelSet:
             from numba.pycc import CC
         print(
             f"vaic: compiling the kernels of {self.module} ahead of time, once for this "
-            f"environment (about half a minute) into {path.parent}",
+            f"environment (some seconds) into {path.parent}",
             file=sys.stderr,
             flush=True,
         )

@@ -237,5 +237,6 @@ def test_the_key_changes_with_the_source(tmp_path, monkeypatch):
     key = kernels.key()
     assert key == KernelSet("hoidata._kernels", {"integrate": _INTEGRATE}).key()
     assert kernels._source("hoidata._kernels").startswith(b'"""')  # the module's file
+    assert kernels.key() is key  # computed once
     monkeypatch.setattr(KernelSet, "_source", lambda self, module: b"# another source")
-    assert kernels.key() != key
+    assert KernelSet("hoidata._kernels", {"integrate": _INTEGRATE}).key() != key
