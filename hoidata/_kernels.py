@@ -1,8 +1,11 @@
 """Compiled (numba) kernels of `hoidata.kinematics`: forward kinematics and the
 tangent-space step of a batch of configurations, one frame after another.
 
-Compiled on first use and cached on disk (`cache=True`): the first call in a fresh
-environment compiles for a few seconds, later processes load the cache.
+The pipeline calls them through `hoidata.kernels`, compiled ahead of time once per
+environment (`hoidata.aot`), so that its processes never import numba. Here they are
+numba's JIT functions (`cache=True`: compiled on first use, cached on disk), which run
+where the ahead-of-time build is not available or a call's arguments do not match its
+signature.
 """
 
 from __future__ import annotations

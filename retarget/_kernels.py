@@ -7,8 +7,11 @@ body, so each row costs (6 + depth)^2 instead of nv^2, and no (T, R, nv) arrays 
 built. The rows are those of `hoidata.kinematics.KinematicTree.point_jacobian` and
 `angular_jacobian` (the tests check that they agree).
 
-Compiled on first use and cached on disk (`cache=True`): the first call in a fresh
-environment takes a few seconds to compile, later processes load the cache.
+The pipeline calls them through `retarget.kernels`, compiled ahead of time once per
+environment (`hoidata.aot`), so that its processes never import numba. Here they are
+numba's JIT functions (`cache=True`: compiled on first use, cached on disk), which run
+where the ahead-of-time build is not available or a call's arguments do not match its
+signature.
 """
 
 from __future__ import annotations
