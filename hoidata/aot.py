@@ -22,6 +22,9 @@ import that (under a millisecond) and never import numba.
   cache cannot be written, the failure is recorded beside the build (``.failed``, not
   retried for that key), one warning says why, and every kernel runs under the JIT, as
   before. ``VAIC_KERNELS=jit`` skips the ahead-of-time build altogether.
+- **Only its own builds are loaded**: a compiled module runs as code in the process, so
+  one whose file or folder belongs to another user, or is writable by group or others
+  (a shared ``VAIC_CACHE_DIR``, say), is not loaded (a warning says why; the JIT runs).
 """
 
 from __future__ import annotations
@@ -196,6 +199,15 @@ class KernelSet:
                 )
                 self.status = f"JIT (the build failed: {reason.splitlines()[0][:200]})"
                 return False
+        unsafe = _not_ours(path)
+        if unsafe:  # a module someone else could have written: never load it
+            self.status = f"JIT (not loading {path}: {unsafe})"
+            warnings.warn(
+                f"vaic: not loading the compiled kernels {path}: {unsafe}; using numba's JIT",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            return False
         try:
             spec = importlib.util.spec_from_file_location(self._name(), path)
             module = importlib.util.module_from_spec(spec)
@@ -223,6 +235,9 @@ class KernelSet:
         )
         source = importlib.import_module(self.module)
         path.parent.mkdir(parents=True, exist_ok=True)
+        folder = path.parent.stat()
+        if hasattr(os, "getuid") and folder.st_uid == os.getuid() and folder.st_mode & 0o022:
+            path.parent.chmod(folder.st_mode & 0o755)  # (a umask of 002: `_not_ours`)
         with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
             cc = CC(self._name())
             cc.output_dir = tmp
@@ -236,7 +251,23 @@ class KernelSet:
             built = Path(tmp) / path.name
             if not built.is_file():
                 raise FileNotFoundError(f"numba.pycc wrote no {built.name}")
+            built.chmod(0o755)
             os.replace(built, path)
+
+
+def _not_ours(path: Path) -> str:
+    """Why a compiled module at `path` must not be loaded (it runs as code in this
+    process): the file or its folder owned by another user, or writable by others.
+    Empty where it is safe (POSIX); nothing is checked where there are no owners."""
+    if not hasattr(os, "getuid"):
+        return ""
+    for item in (path, path.parent):
+        st = item.stat()
+        if st.st_uid != os.getuid():
+            return f"{item} belongs to another user (uid {st.st_uid})"
+        if st.st_mode & 0o022:
+            return f"{item} is writable by its group or by others (mode {st.st_mode & 0o777:o})"
+    return ""
 
 
 def _split_top(text: str) -> list[str]:

@@ -193,6 +193,7 @@ def test_a_build_is_made_once_per_key_and_loaded(tmp_path, monkeypatch):
         pytest.skip(f"no ahead-of-time build on this machine: {first.status}")
     built = sorted(p.name for p in (tmp_path / "kernels").iterdir())
     assert built == [first.path().name]
+    assert not (first.path().stat().st_mode & 0o022)  # loadable (`_not_ours`) under any umask
     builds = []
     monkeypatch.setattr(KernelSet, "_build", lambda self, path: builds.append(path))
     second = KernelSet("hoidata._kernels", {"integrate": _INTEGRATE})
@@ -240,3 +241,25 @@ def test_the_key_changes_with_the_source(tmp_path, monkeypatch):
     assert kernels.key() is key  # computed once
     monkeypatch.setattr(KernelSet, "_source", lambda self, module: b"# another source")
     assert KernelSet("hoidata._kernels", {"integrate": _INTEGRATE}).key() != key
+
+
+def test_a_module_others_could_have_written_is_not_loaded(tmp_path, monkeypatch):
+    """A compiled module runs as code: one in a folder writable by others (a shared
+    VAIC_CACHE_DIR) is not loaded, with a warning, and the JIT runs."""
+    monkeypatch.setenv("VAIC_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("VAIC_KERNELS", raising=False)
+    kernels = KernelSet("hoidata._kernels", {"integrate": _INTEGRATE})
+    path = kernels.path()
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"\x7fELF planted")  # never executed
+    path.parent.chmod(0o777)
+    from hoidata import _kernels
+
+    with pytest.warns(RuntimeWarning, match="writable by its group or by others"):
+        assert kernels.integrate is _kernels.integrate
+    assert kernels.status.startswith("JIT (not loading")
+    path.parent.chmod(0o755)
+    path.chmod(0o666)
+    again = KernelSet("hoidata._kernels", {"integrate": _INTEGRATE})
+    with pytest.warns(RuntimeWarning, match="writable by its group or by others"):
+        assert again.integrate is _kernels.integrate
