@@ -1045,7 +1045,7 @@ def main(argv: list[str] | None = None) -> int:
             f"not timed above) took {batch.extra['first_call_s']:.2f} s against "
             f"{batch.end_to_end_s:.2f} s later: it loads its kernels, compiled ahead of "
             f"time in the user's cache (hoidata.aot), or builds them (once per environment, "
-            f"15-20 s on this machine) where there is no build yet.[/dim]"
+            f"about 20 s on this machine) where there is no build yet.[/dim]"
         )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -14,14 +14,17 @@ import that (under a millisecond) and never import numba.
   the same code, the same results (`tests/test_kernels_aot.py` checks them bit for bit).
 - **When**: on the first use of a kernel set in an environment whose cache holds no
   build for it (its key hashes the module's source, this file, the signatures, the
-  numba, llvmlite and Python versions and the CPU). 10-20 s for both of the
-  pipeline's sets on the development machine, once; a message on stderr says so.
+  numba, llvmlite, NumPy and Python versions, numba's NUMBA_* settings and the CPU).
+  About 20 s for both of the pipeline's sets on the development machine, once; a
+  message on stderr says so.
 - **Falling back to the JIT**: a call whose arguments do not match the compiled
   signature (a float32 or strided array, say) runs under numba's JIT instead, with the
-  same result. Where the build fails (no C compiler, a numba without `pycc`) or the
-  cache cannot be written, the failure is recorded beside the build (``.failed``, not
-  retried for that key), one warning says why, and every kernel runs under the JIT, as
-  before. ``VAIC_KERNELS=jit`` skips the ahead-of-time build altogether.
+  same result. Where the build fails (no C compiler, a numba without `pycc`) the
+  failure is recorded beside the build (``.failed``, not retried for that key; the
+  warning names the file to delete to try again); where the cache cannot be written
+  nothing is built or recorded. Either way a warning says why (once per process) and
+  every kernel runs under the JIT, as before. ``VAIC_KERNELS=jit`` skips the
+  ahead-of-time build altogether.
 - **Only its own builds are loaded**: a compiled module runs as code in the process, so
   one whose file or folder belongs to another user, or is writable by group or others
   (a shared ``VAIC_CACHE_DIR``, say), is not loaded (a warning says why; the JIT runs).
@@ -42,12 +45,14 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-from hoidata.user_cache import user_cache_dir
+from hoidata.user_cache import user_cache_dir, user_cache_unsafe
 
 #: Environment variable: "jit" runs every kernel under numba's JIT (no ahead-of-time
 #: build); "aot" (the default) builds and loads the compiled modules.
 MODE_ENV = "VAIC_KERNELS"
 MODES = ("aot", "jit")
+#: Why-the-JIT messages already warned about in this process.
+_WARNED: set[str] = set()
 
 
 def cache_root() -> Path:
@@ -93,11 +98,9 @@ class KernelSet:
     `signatures` (name -> numba signature string), compiled ahead of time (module doc).
     Attribute access gives a kernel: `KERNELS.forward_kinematics(...)`."""
 
-    def __init__(self, module: str, signatures: dict[str, str], depends: tuple[str, ...] = ()):
+    def __init__(self, module: str, signatures: dict[str, str]):
         self.module = module
         self.signatures = dict(signatures)
-        self.depends = tuple(depends)
-        """Modules whose kernels `module`'s kernels call (their source is in the key)."""
         self._compiled = None  # the extension module, False where none is used
         self.status = "not loaded"
         """How the kernels run: 'compiled ahead of time', 'JIT (...why...)'."""
@@ -118,11 +121,15 @@ class KernelSet:
 
     def _hash(self) -> str:
         h = hashlib.sha256()
-        for module in (self.module, *self.depends):
-            h.update(module.encode() + b"\0" + self._source(module) + b"\0")
+        h.update(self.module.encode() + b"\0" + self._source(self.module) + b"\0")
         h.update(Path(__file__).read_bytes())
         h.update(repr(sorted(self.signatures.items())).encode())
-        h.update(_file_text("numba", "_version.py") + _file_text("llvmlite", "_version.py"))
+        for package in ("numba", "llvmlite", "numpy"):  # numpy: the module's C API
+            h.update(_file_text(package, "_version.py") + _file_text(package, "version.py"))
+        # numba's settings from the environment (NUMBA_OPT, NUMBA_BOUNDSCHECK, ...)
+        h.update(
+            repr(sorted((k, v) for k, v in os.environ.items() if k.startswith("NUMBA_"))).encode()
+        )
         h.update(sys.version.encode() + platform.machine().encode() + _cpu_identity())
         return h.hexdigest()[:24]
 
@@ -181,42 +188,46 @@ class KernelSet:
         failed = path.with_name(path.name + ".failed")
         if not path.is_file():
             if failed.is_file():
-                self.status = f"JIT (the build failed before: {failed})"
-                return False
+                return self._jit_instead(
+                    f"the build failed before (why: {failed}; delete it to try again)"
+                )
+            unwritable = _unwritable(path.parent)
+            if unwritable:  # nothing can be built or recorded there
+                return self._jit_instead(f"the cache cannot be written: {unwritable}")
             try:
                 self._build(path)
-            except Exception as exc:  # no compiler, no pycc, no cache folder: the JIT
+            except Exception as exc:  # no compiler, no pycc: the JIT
                 reason = f"{type(exc).__name__}: {exc}".strip()
                 with contextlib.suppress(OSError):
-                    failed.parent.mkdir(parents=True, exist_ok=True)
                     failed.write_text(reason + "\n")
-                warnings.warn(
-                    f"vaic: could not compile the kernels of {self.module} ahead of time "
-                    f"({reason.splitlines()[0][:300]}); using numba's JIT (set "
-                    f"{MODE_ENV}=jit to skip the attempt)",
-                    RuntimeWarning,
-                    stacklevel=3,
+                return self._jit_instead(
+                    f"the build failed: {reason.splitlines()[0][:300]} (recorded in {failed}; "
+                    f"delete it to try again)"
                 )
-                self.status = f"JIT (the build failed: {reason.splitlines()[0][:200]})"
-                return False
-        unsafe = _not_ours(path)
+        unsafe = user_cache_unsafe(path)
         if unsafe:  # a module someone else could have written: never load it
-            self.status = f"JIT (not loading {path}: {unsafe})"
-            warnings.warn(
-                f"vaic: not loading the compiled kernels {path}: {unsafe}; using numba's JIT",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            return False
+            return self._jit_instead(f"not loading {path}: {unsafe}")
         try:
             spec = importlib.util.spec_from_file_location(self._name(), path)
             module = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(module)
         except (ImportError, OSError) as exc:
-            self.status = f"JIT (could not load {path}: {exc})"
-            return False
+            return self._jit_instead(f"could not load {path}: {exc}")
         self.status = f"compiled ahead of time ({path})"
         return module
+
+    def _jit_instead(self, why: str) -> bool:
+        """Warn (once per process and reason) that the kernels run under the JIT; False."""
+        self.status = f"JIT ({why})"
+        if why not in _WARNED:
+            _WARNED.add(why)
+            warnings.warn(
+                f"vaic: the kernels of {self.module} run under numba's JIT, not compiled "
+                f"ahead of time: {why} (set {MODE_ENV}=jit to skip the attempt)",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+        return False
 
     def _build(self, path: Path) -> None:
         """Compile the kernels with numba.pycc into `path` (through a temporary folder
@@ -234,10 +245,9 @@ class KernelSet:
             flush=True,
         )
         source = importlib.import_module(self.module)
-        path.parent.mkdir(parents=True, exist_ok=True)
         folder = path.parent.stat()
         if hasattr(os, "getuid") and folder.st_uid == os.getuid() and folder.st_mode & 0o022:
-            path.parent.chmod(folder.st_mode & 0o755)  # (a umask of 002: `_not_ours`)
+            path.parent.chmod(folder.st_mode & 0o755)  # (a umask of 002: see user_cache_unsafe)
         with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
             cc = CC(self._name())
             cc.output_dir = tmp
@@ -255,18 +265,14 @@ class KernelSet:
             os.replace(built, path)
 
 
-def _not_ours(path: Path) -> str:
-    """Why a compiled module at `path` must not be loaded (it runs as code in this
-    process): the file or its folder owned by another user, or writable by others.
-    Empty where it is safe (POSIX); nothing is checked where there are no owners."""
-    if not hasattr(os, "getuid"):
-        return ""
-    for item in (path, path.parent):
-        st = item.stat()
-        if st.st_uid != os.getuid():
-            return f"{item} belongs to another user (uid {st.st_uid})"
-        if st.st_mode & 0o022:
-            return f"{item} is writable by its group or by others (mode {st.st_mode & 0o777:o})"
+def _unwritable(folder: Path) -> str:
+    """Why `folder` (created here where missing) cannot hold a build; empty if it can."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        return f"{folder}: {exc.strerror or exc}"
     return ""
 
 

@@ -3,9 +3,12 @@
 The retargeter smooths its targets and solutions with a Gaussian and widens contact phases
 with a running maximum. These are `scipy.ndimage.gaussian_filter1d` and
 `maximum_filter1d` with ``mode="nearest"``, written here so that `vaic retarget` does not
-import `scipy.ndimage` (about 0.1 s of its start-up). They give SciPy's values: the same
-kernel (radius ``int(truncate * sigma + 0.5)``, normalized by its sum) summed in the order
-of SciPy's symmetric correlation (`tests/test_filters.py` compares them bit for bit).
+import `scipy.ndimage` (about 0.1 s of its start-up). On floating-point input without NaN
+they give SciPy's values: the same kernel (radius ``int(truncate * sigma + 0.5)``,
+normalized by its sum) summed in the order of SciPy's symmetric correlation
+(`tests/test_filters.py` compares them bit for bit on x86-64, where SciPy's loop uses no
+fused multiply-add). Unlike SciPy, integer input gives float64 and the running maximum
+passes NaN on.
 """
 
 from __future__ import annotations
@@ -26,6 +29,11 @@ def gaussian_kernel(sigma: float, truncate: float = 4.0) -> np.ndarray:
     return phi / phi.sum()
 
 
+def _check_dimensions(values: np.ndarray) -> None:
+    if values.ndim == 0:
+        raise ConfigError("a 1-D filter needs an array of at least one dimension, got a scalar")
+
+
 def _padded(values: np.ndarray, radius: int, axis: int) -> np.ndarray:
     """values extended by `radius` copies of its first and last entry along `axis`."""
     pad = [(0, 0)] * values.ndim
@@ -40,6 +48,7 @@ def gaussian_filter1d_nearest(
     by their nearest value (SciPy's ``mode="nearest"``). Computed in float64; returned in
     the input's floating dtype (float64 for other inputs)."""
     values = np.asarray(values)
+    _check_dimensions(values)
     dtype = values.dtype if np.issubdtype(values.dtype, np.floating) else np.float64
     x = values.astype(np.float64, copy=False)
     axis = axis % x.ndim
@@ -67,6 +76,7 @@ def maximum_filter1d_nearest(values: np.ndarray, size: int, axis: int = -1) -> n
     if size < 1:
         raise ConfigError(f"maximum filter: size must be >= 1, got {size}")
     x = np.asarray(values)
+    _check_dimensions(x)
     axis = axis % x.ndim
     if x.shape[axis] == 0:
         return x.copy()

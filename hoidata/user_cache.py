@@ -18,3 +18,22 @@ def user_cache_dir(kind: str) -> Path:
         xdg = os.environ.get("XDG_CACHE_HOME")
         base = str(Path(xdg) / "vaic") if xdg else str(Path.home() / ".cache" / "vaic")
     return Path(base) / kind
+
+
+def user_cache_unsafe(path: Path) -> str:
+    """Why a cached file must not be trusted (read as data or loaded as code): it or its
+    folder belongs to another user, is writable by its group or by others (a shared
+    cache folder), or cannot be checked. Empty where it is safe; on systems without
+    file owners nothing is checked."""
+    if not hasattr(os, "getuid"):
+        return ""
+    for item in (path, path.parent):
+        try:
+            st = item.stat()
+        except OSError as exc:
+            return f"{item} cannot be checked: {exc.strerror or exc}"
+        if st.st_uid != os.getuid():
+            return f"{item} belongs to another user (uid {st.st_uid})"
+        if st.st_mode & 0o022:
+            return f"{item} is writable by its group or by others (mode {st.st_mode & 0o777:o})"
+    return ""

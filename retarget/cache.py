@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from hoidata.user_cache import user_cache_dir
+from hoidata.user_cache import user_cache_dir, user_cache_unsafe
 
 T = TypeVar("T")
 
@@ -89,27 +89,48 @@ def _stored_hull(vertices: np.ndarray):
     from hoidata.geometry import ConvexShape
 
     path = hull_file(vertices)
-    try:
-        with np.load(path, allow_pickle=False) as stored:
-            shape = ConvexShape(
-                triangles=stored["triangles"],
-                plane_normals=stored["plane_normals"],
-                plane_offsets=stored["plane_offsets"],
-            )
-        f = len(shape.plane_offsets)
-        if shape.triangles.shape == (f, 3, 3) and shape.plane_normals.shape == (f, 3) and f:
-            return shape
-    except (OSError, KeyError, ValueError):  # missing, or not a hull file: recompute
-        pass
+    stored = _read_hull(path) if path.is_file() and not user_cache_unsafe(path) else None
+    if stored is not None:
+        return stored
     shape = ConvexShape.from_vertices(vertices)
-    with contextlib.suppress(OSError):
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+    try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+        folder = path.parent.stat()
+        if hasattr(os, "getuid") and folder.st_uid == os.getuid() and folder.st_mode & 0o022:
+            path.parent.chmod(folder.st_mode & 0o755)  # (a umask of 002: user_cache_unsafe)
         np.savez(
             tmp,
             triangles=shape.triangles,
             plane_normals=shape.plane_normals,
             plane_offsets=shape.plane_offsets,
         )
+        tmp.chmod(0o644)
         os.replace(tmp, path)
+    except OSError:  # a cache that cannot be written: the hull is not stored
+        with contextlib.suppress(OSError):
+            tmp.unlink()
     return shape
+
+
+def _read_hull(path: Path):
+    """The hull stored at `path`, or None where the file is not a whole, finite hull
+    (truncated, corrupt, of another layout): it is then recomputed and replaced."""
+    from hoidata.geometry import ConvexShape
+
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            tris, normals, offsets = (
+                np.asarray(stored[k]) for k in ("triangles", "plane_normals", "plane_offsets")
+            )
+    except Exception:  # (zipfile.BadZipFile, EOFError, KeyError, ValueError, OSError...)
+        return None
+    f = offsets.shape[0] if offsets.ndim == 1 else 0
+    if not (
+        f > 0
+        and tris.shape == (f, 3, 3)
+        and normals.shape == (f, 3)
+        and all(a.dtype == np.float64 and np.isfinite(a).all() for a in (tris, normals, offsets))
+    ):
+        return None
+    return ConvexShape(triangles=tris, plane_normals=normals, plane_offsets=offsets)

@@ -347,28 +347,29 @@ def hand_columns(scene: Scene, side: str) -> np.ndarray:
     return np.flatnonzero(np.isin(scene.robot_geom_ids, hand_collision_geoms(scene, side)))
 
 
-def _near_frames(model, geom_xpos, geom_xmat, xpos, rbound, other: int, reach: float):
+def _near_frames(model, other_xpos, other_xmat, xpos, rbound, other: int, reach: float):
     """(T, G) which of the geoms (centres xpos (T, G, 3), bounding radii rbound (G,)) come
-    within `reach` of geom `other` in each frame (every geom's pose geom_xpos (T, ngeom,
-    3), geom_xmat (T, ngeom, 9)), by their bounding spheres: against its plane for a
-    plane, its bounding sphere otherwise (all of them when it has none)."""
+    within `reach` of geom `other` (its pose in each frame: other_xpos (T, 3), other_xmat
+    (T, 9)), by their bounding spheres: against its plane for a plane, its bounding
+    sphere otherwise (all of them when it has none)."""
     if int(model.geom_type[other]) == int(mujoco.mjtGeom.mjGEOM_PLANE):
-        normal = geom_xmat[:, other].reshape(-1, 3, 3)[:, :, 2]  # (T, 3)
-        height = np.einsum("tgi,ti->tg", xpos - geom_xpos[:, other, None], normal)
+        normal = other_xmat.reshape(-1, 3, 3)[:, :, 2]  # (T, 3)
+        height = np.einsum("tgi,ti->tg", xpos - other_xpos[:, None], normal)
         return height - rbound < reach
     if model.geom_rbound[other] <= 0:
         return np.ones(xpos.shape[:2], dtype=bool)
-    centre = geom_xpos[:, other, None]
-    gap = np.linalg.norm(xpos - centre, axis=-1) - rbound - model.geom_rbound[other]
+    gap = np.linalg.norm(xpos - other_xpos[:, None], axis=-1) - rbound - model.geom_rbound[other]
     return gap < reach
 
 
-def _plane_distances(model, geom_xpos, geom_xmat, geom_ids, plane: int, distmax: float):
+def _plane_distances(model, xpos, xmat, geom_ids, plane: int, plane_xpos, plane_xmat,
+                     distmax: float):  # fmt: skip
     """Where geom `plane` is a plane: (columns, (T, C) distances) of the spheres and
-    capsules among geom_ids (G,) to it, as mj_geomDistance gives them (the lowest point of
-    the sphere, or of the sphere around either end of the capsule's segment, above the
-    plane; distmax where farther), for every frame of the poses geom_xpos (T, ngeom, 3),
-    geom_xmat (T, ngeom, 9). None for any other geom."""
+    capsules among geom_ids (G,) (poses xpos (T, G, 3), xmat (T, G, 9)) to it (its pose
+    plane_xpos (T, 3), plane_xmat (T, 9)), as mj_geomDistance gives them: the lowest
+    point of the sphere, or of the sphere about either end of the capsule's segment,
+    above the plane; distmax where farther. Exactly MuJoCo's value on the z = 0 floor,
+    within a unit in the last place on other planes. None for any other geom."""
     if int(model.geom_type[plane]) != int(mujoco.mjtGeom.mjGEOM_PLANE):
         return None
     types = model.geom_type[geom_ids]
@@ -376,9 +377,9 @@ def _plane_distances(model, geom_xpos, geom_xmat, geom_ids, plane: int, distmax:
     capsule = types == int(mujoco.mjtGeom.mjGEOM_CAPSULE)
     cols = np.flatnonzero(sphere | capsule)
     ids = geom_ids[cols]
-    normal = geom_xmat[:, plane].reshape(-1, 3, 3)[:, :, 2]  # (T, 3)
-    centre = np.einsum("tgi,ti->tg", geom_xpos[:, ids] - geom_xpos[:, plane, None], normal)
-    axis = np.einsum("tgi,ti->tg", geom_xmat[:, ids].reshape(*centre.shape, 3, 3)[..., 2], normal)
+    normal = plane_xmat.reshape(-1, 3, 3)[:, :, 2]  # (T, 3)
+    centre = np.einsum("tgi,ti->tg", xpos[:, cols] - plane_xpos[:, None], normal)
+    axis = np.einsum("tgi,ti->tg", xmat[:, cols].reshape(*centre.shape, 3, 3)[..., 2], normal)
     half = np.where(capsule[cols], model.geom_size[ids, 1], 0.0)
     dist = centre - np.abs(axis) * half - model.geom_size[ids, 0]
     return cols, np.minimum(dist, distmax)
@@ -484,17 +485,20 @@ def compute_quality(
     if scene.object_mocap_id is not None and not with_object:
         scene.set_object_pose(data, _FAR_AWAY_M, np.array([1.0, 0.0, 0.0, 0.0]))
     robot_ids = np.asarray(robot_geoms, dtype=int)
-    # Pass 1, per frame: the kinematics (every geom's pose kept) and the self contacts.
-    geom_xpos = np.empty((t_frames, model.ngeom, 3))
-    geom_xmat = np.empty((t_frames, model.ngeom, 9))
+    # Pass 1, per frame: the kinematics and the self contacts. The poses of the geoms that
+    # move (the robot's, the object's) are kept; the others (floor, terrain) stand still.
+    moving = np.unique(np.r_[robot_ids, [obj_geom] if with_object else []]).astype(int)
+    column = {int(g): k for k, g in enumerate(moving)}
+    moving_xpos = np.empty((t_frames, len(moving), 3))
+    moving_xmat = np.empty((t_frames, len(moving), 9))
     for t in range(t_frames):
         data.qpos[:] = motion.qpos[t]
         if with_object:
             scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
-        geom_xpos[t] = data.geom_xpos
-        geom_xmat[t] = data.geom_xmat
+        moving_xpos[t] = data.geom_xpos[moving]
+        moving_xmat[t] = data.geom_xmat[moving]
         ncon = data.ncon
         if ncon:
             con = data.contact[:ncon]
@@ -503,31 +507,39 @@ def compute_quality(
                 self_depth[t] = max(0.0, -float(np.min(con.dist[robot_pair])))
         site_pos[t] = data.site_xpos[foot_sites]
         site_mat[t] = data.site_xmat[foot_sites].reshape(-1, 3, 3)
-    # Pass 2: the distances, by mj_geomDistance with the poses of pass 1 written back.
-    # mj_geomDistance returns distmax for geoms farther apart than distmax: pairs whose
-    # bounding spheres (or a sphere and the floor plane) are that far apart get it without
-    # the call (`_near_frames`, all frames at once). The same values, for half the calls.
-    robot_xpos = geom_xpos[:, robot_ids]
+
+    def pose(geom: int) -> tuple[np.ndarray, np.ndarray]:
+        """(T, 3), (T, 9): a geom's pose in every frame (one pose for a still geom)."""
+        if geom in column:
+            return moving_xpos[:, column[geom]], moving_xmat[:, column[geom]]
+        shape = (t_frames, 3), (t_frames, 9)
+        return (np.broadcast_to(data.geom_xpos[geom], shape[0]),
+                np.broadcast_to(data.geom_xmat[geom], shape[1]))  # fmt: skip
+
+    # Pass 2: the distances, by mj_geomDistance with the moving geoms' poses of pass 1
+    # written back. mj_geomDistance returns distmax for geoms farther apart than distmax:
+    # pairs whose bounding spheres (or a sphere and the floor plane) are that far apart
+    # get it without the call (`_near_frames`, all frames at once).
+    robot_cols = [column[g] for g in robot_geoms]
+    robot_xpos, robot_xmat = moving_xpos[:, robot_cols], moving_xmat[:, robot_cols]
     robot_rbound = model.geom_rbound[robot_ids]
-    # (distance array, other geom, distmax, candidates (T, G)); the terrain's are kept
-    # apart and min-reduced into terrain_dist
+    # (distance array, other geom, distmax); the terrain pieces' distances go into
+    # terrain_dist as their minimum
     pairs = [(floor_dist, floor, _FLOOR_DISTMAX_M)]
-    terrain_parts = []
-    for h in scene.terrain_geom_ids:
-        part = np.full((t_frames, len(robot_geoms)), _FLOOR_DISTMAX_M)
-        terrain_parts.append(part)
-        pairs.append((part, int(h), _FLOOR_DISTMAX_M))
+    pairs += [(terrain_dist, int(h), _FLOOR_DISTMAX_M) for h in scene.terrain_geom_ids]
     if obj_dist is not None:
         pairs.append((obj_dist, obj_geom, _OBJECT_DISTMAX_M))
-    floor_dist[:] = _FLOOR_DISTMAX_M
-    if obj_dist is not None:
-        obj_dist[:] = _OBJECT_DISTMAX_M
+    for dist, _, distmax in pairs:
+        dist[:] = distmax
     calls = []  # (frame, k, distance array, other, distmax), by frame
     for dist, other, distmax in pairs:
-        near = _near_frames(model, geom_xpos, geom_xmat, robot_xpos, robot_rbound, other, distmax)
-        closed = _plane_distances(model, geom_xpos, geom_xmat, robot_ids, other, distmax)
+        other_xpos, other_xmat = pose(other)
+        near = _near_frames(model, other_xpos, other_xmat, robot_xpos, robot_rbound, other,
+                            distmax)  # fmt: skip
+        closed = _plane_distances(model, robot_xpos, robot_xmat, robot_ids, other,
+                                  other_xpos, other_xmat, distmax)  # fmt: skip
         if closed is not None:  # spheres and capsules against a plane: in closed form
-            dist[:, closed[0]] = closed[1]
+            dist[:, closed[0]] = np.minimum(dist[:, closed[0]], closed[1])
             near[:, closed[0]] = False
         near_t, near_k = np.nonzero(near)
         calls += [
@@ -540,21 +552,21 @@ def compute_quality(
     frame_calls = iter(calls)
     pending = next(frame_calls, None)
     for t in range(t_frames) if object_lifted else sorted({c[0] for c in calls}):
-        data.geom_xpos[:] = geom_xpos[t]
-        data.geom_xmat[:] = geom_xmat[t]
+        data.geom_xpos[moving] = moving_xpos[t]
+        data.geom_xmat[moving] = moving_xmat[t]
         while pending is not None and pending[0] == t:
             _, k, dist, other, distmax = pending
-            dist[t, k] = geom_distance(model, data, robot_geoms[k], other, distmax, None)
+            d = geom_distance(model, data, robot_geoms[k], other, distmax, None)
+            dist[t, k] = min(dist[t, k], d)  # (the terrain: the nearest of its pieces)
             pending = next(frame_calls, None)
         if object_lifted:
             obj_floor[t] = geom_distance(model, data, obj_geom, floor, _FLOOR_DISTMAX_M, None)
-    if terrain_dist is not None:
-        terrain_dist[:] = np.minimum.reduce(terrain_parts)
     if physics:
-        sole_xpos[:] = geom_xpos[:, sole_geoms]
-        sole_xmat[:] = geom_xmat[:, sole_geoms]
+        sole_cols = [column[int(g)] for g in sole_geoms]
+        sole_xpos[:] = moving_xpos[:, sole_cols]
+        sole_xmat[:] = moving_xmat[:, sole_cols]
         for k, geoms in enumerate(hand_geoms):
-            hand_pts[:, k] = geom_xpos[:, geoms].mean(axis=1)
+            hand_pts[:, k] = moving_xpos[:, [column[int(g)] for g in geoms]].mean(axis=1)
 
     terrain_max = edge_share = None
     if terrain_dist is not None:

@@ -58,6 +58,8 @@ def test_the_dtype_is_kept_and_the_kernel_sums_to_one():
     [
         (lambda: gaussian_filter1d_nearest(np.ones(5), sigma=0.0), "sigma must be > 0"),
         (lambda: maximum_filter1d_nearest(np.ones(5), size=0), "size must be >= 1"),
+        (lambda: gaussian_filter1d_nearest(np.float64(2.0), sigma=1.0), "got a scalar"),
+        (lambda: maximum_filter1d_nearest(np.float64(2.0), size=3), "got a scalar"),
     ],
 )
 def test_settings_that_define_no_filter_are_refused(call, message):

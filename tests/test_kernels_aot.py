@@ -10,7 +10,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import warnings
 
 import numpy as np
 import pytest
@@ -146,7 +145,7 @@ def test_a_failed_build_is_recorded_once_and_the_jit_runs(tmp_path, monkeypatch)
 
     monkeypatch.setattr(KernelSet, "_build", failing_build)
     kernels = KernelSet("hoidata._kernels", {"integrate": _INTEGRATE})
-    with pytest.warns(RuntimeWarning, match="no C compiler here.*numba's JIT"):
+    with pytest.warns(RuntimeWarning, match="numba's JIT.*no C compiler here.*delete it"):
         integrate = kernels.integrate
     q, dq = np.zeros((2, 36)), np.zeros((2, 35))
     q[:, 3] = 1.0
@@ -155,10 +154,24 @@ def test_a_failed_build_is_recorded_once_and_the_jit_runs(tmp_path, monkeypatch)
     failed = kernels.path().with_name(kernels.path().name + ".failed")
     assert "no C compiler here" in failed.read_text()
     again = KernelSet("hoidata._kernels", {"integrate": _INTEGRATE})
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        again.integrate  # noqa: B018  (not retried: no warning, no build)
+    with pytest.warns(RuntimeWarning, match=f"failed before.*{failed.name}; delete it"):
+        again.integrate  # noqa: B018  (not retried, and the warning names the record)
     assert len(attempts) == 1 and again.status.startswith("JIT (the build failed before")
+
+
+def test_an_unwritable_cache_builds_nothing_and_the_jit_runs(tmp_path, monkeypatch):
+    """A cache that cannot be written (here a file where its folder would be): no build
+    is tried (nothing imported, nothing compiled), one warning says why."""
+    blocker = tmp_path / "cache"
+    blocker.write_text("a file, not a folder")
+    monkeypatch.setenv("VAIC_CACHE_DIR", str(blocker))
+    monkeypatch.delenv("VAIC_KERNELS", raising=False)
+    monkeypatch.setattr(KernelSet, "_build", lambda self, path: pytest.fail("built"))
+    kernels = KernelSet("hoidata._kernels", {"integrate": _INTEGRATE})
+    from hoidata import _kernels
+
+    with pytest.warns(RuntimeWarning, match="the cache cannot be written"):
+        assert kernels.integrate is _kernels.integrate
 
 
 def test_the_mode_and_the_kernel_names_are_checked(monkeypatch, tmp_path):

@@ -354,7 +354,7 @@ def test_distances_are_mj_geom_distance_on_every_pair(scene, rest):
 @given(
     quat=arrays(np.float64, 4, elements=st.floats(-1, 1)).filter(lambda q: np.linalg.norm(q) > 0.1),
     pos=arrays(np.float64, 3, elements=st.floats(-0.3, 0.3)),
-    tilt=st.floats(-0.4, 0.4),
+    tilt=st.one_of(st.just(0.0), st.floats(-0.4, 0.4)),
     size=st.tuples(st.floats(0.01, 0.1), st.floats(0.0, 0.2)),
     distmax=st.sampled_from([0.01, 0.05, 1.0]),
 )
@@ -376,11 +376,14 @@ def test_plane_distances_in_closed_form_are_mj_geom_distance(quat, pos, tilt, si
     data.mocap_quat[:] = quat / np.linalg.norm(quat)
     mujoco.mj_kinematics(model, data)
     ids = np.array([1, 2])
+    xpos, xmat = data.geom_xpos[None], data.geom_xmat[None]
     cols, dist = _plane_distances(
-        model, data.geom_xpos[None], data.geom_xmat[None], ids, 0, distmax
+        model, xpos[:, ids], xmat[:, ids], ids, 0, xpos[:, 0], xmat[:, 0], distmax
     )
     expected = [mujoco.mj_geomDistance(model, data, int(g), 0, distmax, None) for g in ids]
     assert list(cols) == [0, 1]
+    if tilt == 0.0:  # the floor: MuJoCo's value exactly
+        assert list(dist[0]) == expected
     assert dist[0] == pytest.approx(expected, abs=1e-12)
 
 
@@ -464,7 +467,9 @@ def test_distance_calls_skipped_by_bounding_spheres_would_return_distmax(omomo_r
         geom_xpos[t], geom_xmat[t] = data.geom_xpos, data.geom_xmat
     rb = model.geom_rbound[robot]
     near = {
-        other: _near_frames(model, geom_xpos, geom_xmat, geom_xpos[:, robot], rb, other, reach)
+        other: _near_frames(
+            model, geom_xpos[:, other], geom_xmat[:, other], geom_xpos[:, robot], rb, other, reach
+        )
         for other in (floor, obj)
     }
     skipped = total = 0

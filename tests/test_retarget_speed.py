@@ -222,8 +222,9 @@ def test_compiled_object_rows_match_numpy(omomo_clip, monkeypatch):
 def test_hulls_are_stored_and_read_back(omomo_clip, tmp_path, monkeypatch):
     """`convex_shape` stores a mesh's hull in the user cache (hulls/<hash>.npz) and a
     later process reads it back, bit for bit, without computing it (nor importing
-    scipy.spatial); a file that is not a hull is recomputed and replaced, and a cache
-    that cannot be written only costs the storing."""
+    scipy.spatial); a file that is not a whole hull is recomputed and replaced, one that
+    others could have written is not trusted, and a cache that cannot be written only
+    costs the storing."""
     from hoidata.geometry import ConvexShape
     from retarget import cache
 
@@ -245,12 +246,22 @@ def test_hulls_are_stored_and_read_back(omomo_clip, tmp_path, monkeypatch):
     for field in ("triangles", "plane_normals", "plane_offsets"):
         assert np.array_equal(getattr(stored, field), getattr(computed, field))
     assert cache.hull_file(verts * 1.5) != path  # another mesh, another file
-    path.write_bytes(b"not a hull")
+    whole = path.read_bytes()
+    for broken in (b"not a hull", whole[: len(whole) // 2]):  # not a zip; truncated
+        path.write_bytes(broken)
+        cache.clear()
+        again = cache.convex_shape(verts)
+        assert np.array_equal(again.triangles, computed.triangles)
+        with np.load(path, allow_pickle=False) as fixed:
+            assert np.array_equal(fixed["plane_offsets"], computed.plane_offsets)
+    assert not (path.stat().st_mode & 0o022)
+    path.chmod(0o666)  # writable by others: not trusted, recomputed
     cache.clear()
-    again = cache.convex_shape(verts)
-    assert np.array_equal(again.triangles, computed.triangles)
-    with np.load(path, allow_pickle=False) as fixed:
-        assert np.array_equal(fixed["plane_offsets"], computed.plane_offsets)
+    computed_again = []
+    with monkeypatch.context() as m:
+        m.setattr(ConvexShape, "from_vertices", lambda v: computed_again.append(1) or computed)
+        cache.convex_shape(verts)
+    assert computed_again == [1]
     monkeypatch.setenv("VAIC_CACHE_DIR", str(path))  # a file where the folder would be
     cache.clear()
     assert np.array_equal(cache.convex_shape(verts).triangles, computed.triangles)
