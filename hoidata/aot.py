@@ -45,7 +45,13 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-from hoidata.user_cache import user_cache_dir, user_cache_unsafe
+from hoidata.user_cache import (
+    module_file,
+    package_file,
+    prepare_folder,
+    user_cache_dir,
+    user_cache_unsafe,
+)
 
 #: Environment variable: "jit" runs every kernel under numba's JIT (no ahead-of-time
 #: build); "aot" (the default) builds and loads the compiled modules.
@@ -70,15 +76,6 @@ def kernel_mode() -> str:
             f"environment variable {MODE_ENV}={mode!r}: expected one of {', '.join(MODES)}"
         )
     return mode
-
-
-def _file_text(module: str, name: str) -> bytes:
-    """The bytes of file `name` of an installed package (without importing it)."""
-    spec = importlib.util.find_spec(module)
-    if spec is None or not spec.submodule_search_locations:
-        return b""
-    path = Path(next(iter(spec.submodule_search_locations))) / name
-    return path.read_bytes() if path.is_file() else b""
 
 
 def _cpu_identity() -> bytes:
@@ -110,8 +107,7 @@ class KernelSet:
 
     # -- the build's identity and place -------------------------------------------------
     def _source(self, module: str) -> bytes:
-        spec = importlib.util.find_spec(module)
-        return Path(spec.origin).read_bytes() if spec is not None and spec.origin else b""
+        return module_file(module)
 
     def key(self) -> str:
         """Hash of what the build depends on (module doc), computed once per set."""
@@ -125,7 +121,7 @@ class KernelSet:
         h.update(Path(__file__).read_bytes())
         h.update(repr(sorted(self.signatures.items())).encode())
         for package in ("numba", "llvmlite", "numpy"):  # numpy: the module's C API
-            h.update(_file_text(package, "_version.py") + _file_text(package, "version.py"))
+            h.update(package_file(package, "_version.py") + package_file(package, "version.py"))
         # numba's settings from the environment (NUMBA_OPT, NUMBA_BOUNDSCHECK, ...)
         h.update(
             repr(sorted((k, v) for k, v in os.environ.items() if k.startswith("NUMBA_"))).encode()
@@ -191,7 +187,7 @@ class KernelSet:
                 return self._jit_instead(
                     f"the build failed before (why: {failed}; delete it to try again)"
                 )
-            unwritable = _unwritable(path.parent)
+            unwritable = prepare_folder(path.parent)
             if unwritable:  # nothing can be built or recorded there
                 return self._jit_instead(f"the cache cannot be written: {unwritable}")
             try:
@@ -244,10 +240,7 @@ class KernelSet:
             file=sys.stderr,
             flush=True,
         )
-        source = importlib.import_module(self.module)
-        folder = path.parent.stat()
-        if hasattr(os, "getuid") and folder.st_uid == os.getuid() and folder.st_mode & 0o022:
-            path.parent.chmod(folder.st_mode & 0o755)  # (a umask of 002: see user_cache_unsafe)
+        source = importlib.import_module(self.module)  # (`_load` prepared the folder)
         with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
             cc = CC(self._name())
             cc.output_dir = tmp
@@ -263,17 +256,6 @@ class KernelSet:
                 raise FileNotFoundError(f"numba.pycc wrote no {built.name}")
             built.chmod(0o755)
             os.replace(built, path)
-
-
-def _unwritable(folder: Path) -> str:
-    """Why `folder` (created here where missing) cannot hold a build; empty if it can."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as exc:
-        return f"{folder}: {exc.strerror or exc}"
-    return ""
 
 
 def _split_top(text: str) -> list[str]:

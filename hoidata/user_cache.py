@@ -3,7 +3,9 @@ rebuilt from their sources whenever missing, keyed by content hashes, safe to de
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import tempfile
 from pathlib import Path
 
 #: Environment variable: the cache folder (default: $XDG_CACHE_HOME/vaic or ~/.cache/vaic).
@@ -37,3 +39,38 @@ def user_cache_unsafe(path: Path) -> str:
         if st.st_mode & 0o022:
             return f"{item} is writable by its group or by others (mode {st.st_mode & 0o777:o})"
     return ""
+
+
+def prepare_folder(folder: Path) -> str:
+    """Create `folder` where missing and make it safe to trust (`user_cache_unsafe`): a
+    folder of ours that its group or others may write (a umask of 002) loses those
+    bits. Returns why it cannot hold cached files (it cannot be created or written), or
+    "" where it can."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        st = folder.stat()
+        if hasattr(os, "getuid") and st.st_uid == os.getuid() and st.st_mode & 0o022:
+            folder.chmod(st.st_mode & 0o755)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        return f"{folder}: {exc.strerror or exc}"
+    return ""
+
+
+def module_file(module: str) -> bytes:
+    """The bytes of a module's source file, found without importing it (for the keys of
+    cached files); empty where there is none."""
+    spec = importlib.util.find_spec(module)
+    origin = Path(spec.origin) if spec is not None and spec.origin else None
+    return origin.read_bytes() if origin is not None and origin.is_file() else b""
+
+
+def package_file(package: str, name: str) -> bytes:
+    """The bytes of file `name` in an installed package's folder (its version file, say),
+    without importing more than the package; empty where there is none."""
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        return b""
+    path = Path(next(iter(spec.submodule_search_locations))) / name
+    return path.read_bytes() if path.is_file() else b""

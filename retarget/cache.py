@@ -16,7 +16,13 @@ from typing import TypeVar
 
 import numpy as np
 
-from hoidata.user_cache import user_cache_dir, user_cache_unsafe
+from hoidata.user_cache import (
+    module_file,
+    package_file,
+    prepare_folder,
+    user_cache_dir,
+    user_cache_unsafe,
+)
 
 T = TypeVar("T")
 
@@ -68,18 +74,9 @@ def hull_file(vertices: np.ndarray) -> Path:
     """Where the hull of `vertices` is stored (`hoidata.user_cache`: hulls/<hash>.npz; the
     hash covers the vertices, the code that computes the hull (`hoidata/geometry.py`) and
     SciPy's version, read from its files without importing scipy.spatial)."""
-    import importlib.util
-
     h = hashlib.blake2b(digest_size=16)
     h.update(array_key(np.asarray(vertices, dtype=np.float64)).encode())
-    geometry = importlib.util.find_spec("hoidata.geometry")
-    scipy = importlib.util.find_spec("scipy")
-    for path in (
-        Path(geometry.origin) if geometry and geometry.origin else None,
-        Path(scipy.origin).parent / "version.py" if scipy and scipy.origin else None,
-    ):
-        if path is not None and path.is_file():
-            h.update(path.read_bytes())
+    h.update(module_file("hoidata.geometry") + package_file("scipy", "version.py"))
     return user_cache_dir("hulls") / f"{h.hexdigest()}.npz"
 
 
@@ -94,11 +91,9 @@ def _stored_hull(vertices: np.ndarray):
         return stored
     shape = ConvexShape.from_vertices(vertices)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+    if prepare_folder(path.parent):  # a cache that cannot be written: not stored
+        return shape
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        folder = path.parent.stat()
-        if hasattr(os, "getuid") and folder.st_uid == os.getuid() and folder.st_mode & 0o022:
-            path.parent.chmod(folder.st_mode & 0o755)  # (a umask of 002: user_cache_unsafe)
         np.savez(
             tmp,
             triangles=shape.triangles,

@@ -547,11 +547,11 @@ def compute_quality(
             for t, k in zip(near_t.tolist(), near_k.tolist(), strict=True)
         ]
     calls.sort(key=lambda c: c[0])  # stable: per frame, the order of `pairs`
-    object_lifted = physics and with_object
+    object_floor_needed = physics and with_object
     geom_distance = mujoco.mj_geomDistance
     frame_calls = iter(calls)
     pending = next(frame_calls, None)
-    for t in range(t_frames) if object_lifted else sorted({c[0] for c in calls}):
+    for t in range(t_frames) if object_floor_needed else sorted({c[0] for c in calls}):
         data.geom_xpos[moving] = moving_xpos[t]
         data.geom_xmat[moving] = moving_xmat[t]
         while pending is not None and pending[0] == t:
@@ -559,7 +559,7 @@ def compute_quality(
             d = geom_distance(model, data, robot_geoms[k], other, distmax, None)
             dist[t, k] = min(dist[t, k], d)  # (the terrain: the nearest of its pieces)
             pending = next(frame_calls, None)
-        if object_lifted:
+        if object_floor_needed:
             obj_floor[t] = geom_distance(model, data, obj_geom, floor, _FLOOR_DISTMAX_M, None)
     if physics:
         sole_cols = [column[int(g)] for g in sole_geoms]
