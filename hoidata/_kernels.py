@@ -194,11 +194,13 @@ def _argmax_first(values):
 
 
 @njit(**_JIT)
-def _hull_closest(p, tris, normals, nx, ny, nz, offsets, plane, cp, closest, normal):
+def _hull_closest(p, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, closest, normal):
     """One point p (3,) against a convex hull (`hull_closest_points`): writes its closest
     surface point and normal into closest (3,) and normal (3,), returns the signed
-    distance. nx, ny, nz: the columns of normals (F, 3); plane (F,) and cp (3,) are
-    scratch space."""
+    distance and the face it lies on (outside: the face of the closest point; inside:
+    the nearest face plane). nx, ny, nz: the columns of normals (F, 3); spheres (F, 4):
+    each face's bounding sphere (`_face_spheres`); plane (F,) and cp (3,) are scratch
+    space."""
     f = tris.shape[0]
     _plane_distances(nx, ny, nz, offsets, p[0], p[1], p[2], plane)
     best_plane, best_face = _argmax_first(plane)
@@ -206,8 +208,9 @@ def _hull_closest(p, tris, normals, nx, ny, nz, offsets, plane, cp, closest, nor
         for j in range(3):
             closest[j] = p[j] - best_plane * normals[best_face, j]
             normal[j] = normals[best_face, j]
-        return best_plane
-    best = 1e300
+        return best_plane, best_face
+    best, face = 1e300, best_face
+    reach = 1e300  # (sqrt(best) + ...)^2 bounds for the spheres: past the first face
     lower = best_plane * best_plane * (1.0 + 1e-12)
     for j in range(f + 1):
         # The face of largest plane distance first: its closest point bounds the rest.
@@ -215,11 +218,19 @@ def _hull_closest(p, tris, normals, nx, ny, nz, offsets, plane, cp, closest, nor
         d = plane[k]
         if d <= 0.0 or d * d >= best:
             continue  # behind this face, or its plane is already farther than the best
+        if j > 0:
+            # No point of a face is nearer than its bounding sphere: faces whose sphere
+            # lies beyond the best distance found (with a rounding allowance) are skipped.
+            s0, s1, s2 = p[0] - spheres[k, 0], p[1] - spheres[k, 1], p[2] - spheres[k, 2]
+            lim = reach + spheres[k, 3]
+            if s0 * s0 + s1 * s1 + s2 * s2 > lim * lim * (1.0 + 1e-9):
+                continue
         _closest_on_triangle(p, tris[k, 0], tris[k, 1], tris[k, 2], cp)
         e0, e1, e2 = p[0] - cp[0], p[1] - cp[1], p[2] - cp[2]
         d2 = e0 * e0 + e1 * e1 + e2 * e2
         if d2 < best:
-            best = d2
+            best, face = d2, k
+            reach = np.sqrt(best)
             closest[0], closest[1], closest[2] = cp[0], cp[1], cp[2]
         if best <= lower:
             # Every face plane separates the point from the hull, so no point of it is
@@ -232,7 +243,49 @@ def _hull_closest(p, tris, normals, nx, ny, nz, offsets, plane, cp, closest, nor
     else:
         for j in range(3):
             normal[j] = normals[best_face, j]
+    return r, face
+
+
+@njit(**_JIT)
+def _on_face(p, tris, nx, ny, nz, offsets, k, cp, closest, normal):
+    """The signed distance of p (3,) to the hull when its projection onto face k's
+    plane, in front of that plane, lies on face k (its closest point written to closest
+    (3,) and its normal to normal (3,)), else -1. Exact: every face plane supports the
+    hull, so no hull point is nearer than the largest plane distance, which is at least
+    this one's; and this face's point is that near (the stopping rule of `_hull_closest`,
+    with the same rounding allowance)."""
+    d = nx[k] * p[0] + ny[k] * p[1] + nz[k] * p[2] + offsets[k]
+    if d <= 0.0:
+        return -1.0
+    _closest_on_triangle(p, tris[k, 0], tris[k, 1], tris[k, 2], cp)
+    e0, e1, e2 = p[0] - cp[0], p[1] - cp[1], p[2] - cp[2]
+    d2 = e0 * e0 + e1 * e1 + e2 * e2
+    if d2 > d * d * (1.0 + 1e-12):
+        return -1.0
+    r = np.sqrt(d2)
+    if r <= 1e-9:
+        return -1.0  # on the surface: the full search picks the normal
+    closest[0], closest[1], closest[2] = cp[0], cp[1], cp[2]
+    normal[0], normal[1], normal[2] = e0 / r, e1 / r, e2 / r
     return r
+
+
+@njit(**_JIT)
+def _face_spheres(tris):
+    """(F, 4) a bounding sphere of each triangle (F, 3, 3): its centroid and the largest
+    distance of its corners from it."""
+    out = np.empty((tris.shape[0], 4))
+    for k in range(tris.shape[0]):
+        for j in range(3):
+            out[k, j] = (tris[k, 0, j] + tris[k, 1, j] + tris[k, 2, j]) / 3.0
+        r2 = 0.0
+        for v in range(3):
+            e0 = tris[k, v, 0] - out[k, 0]
+            e1 = tris[k, v, 1] - out[k, 1]
+            e2 = tris[k, v, 2] - out[k, 2]
+            r2 = max(r2, e0 * e0 + e1 * e1 + e2 * e2)
+        out[k, 3] = np.sqrt(r2)
+    return out
 
 
 @njit(**_JIT)
@@ -251,7 +304,9 @@ def hull_closest_points(q, tris, normals, offsets):
     convex hull given by its outward triangles (F, 3, 3) and face planes. Inside (every
     plane distance <= 0) the nearest plane is exact; outside, the closest point lies on
     a face whose plane the point is in front of, so only those faces are searched, the
-    one of largest plane distance first."""
+    one of largest plane distance first; where the closest point lies on the face of the
+    point before (neighbouring points: the next joint, the next frame), that face alone
+    (`_on_face`)."""
     n, f = q.shape[0], tris.shape[0]
     closest = np.empty((n, 3))
     dist = np.empty(n)
@@ -259,11 +314,47 @@ def hull_closest_points(q, tris, normals, offsets):
     cp = np.empty(3)
     plane = np.empty(f)
     nx, ny, nz = _columns3(normals)
+    spheres = _face_spheres(tris)
+    face = -1
     for i in range(n):
-        dist[i] = _hull_closest(
-            q[i], tris, normals, nx, ny, nz, offsets, plane, cp, closest[i], normal[i]
-        )
+        # the face of the point before first: where this point's closest point is on it
+        # too, no other face need be looked at (`_on_face`)
+        r = -1.0
+        if face >= 0:
+            r = _on_face(q[i], tris, nx, ny, nz, offsets, face, cp, closest[i], normal[i])
+        if r < 0.0:
+            r, face = _hull_closest(
+                q[i],
+                tris,
+                normals,
+                nx,
+                ny,
+                nz,
+                offsets,
+                spheres,
+                plane,
+                cp,
+                closest[i],
+                normal[i],
+            )
+        dist[i] = r
     return closest, dist, normal
+
+
+@njit(**_JIT)
+def _beyond(nx, ny, nz, offsets, p, radius, reach, last, g):
+    """Whether some plane (normals in columns nx, ny, nz, offsets) lies at least reach +
+    radius from p (3,): as the largest plane distance's test `max - radius >= reach`
+    (subtracting the radius keeps the order). Tries plane last[g] first; a plane that
+    rules p out is stored there."""
+    k = last[g]
+    if k >= 0 and nx[k] * p[0] + ny[k] * p[1] + nz[k] * p[2] + offsets[k] - radius >= reach:
+        return True
+    for k in range(nx.shape[0]):
+        if nx[k] * p[0] + ny[k] * p[1] + nz[k] * p[2] + offsets[k] - radius >= reach:
+            last[g] = k
+            return True
+    return False
 
 
 @njit(**_JIT)
@@ -275,10 +366,12 @@ def hull_near_samples(
     the surface of a convex object moving with obj_pos (T, 3), obj_rot (T, 3, 3).
 
     For each fraction along the axis (outer loop) and each candidate (frame near_t[i],
-    geom near_g[i]) in order: the sample's plane bound (the largest distance to the
-    planes sel_normals, sel_offsets, a lower bound of the true distance) minus the radius
-    picks it; its exact distance to the hull (`_hull_closest`) minus the radius keeps it
-    when under `reach`. Returns (count, frame, geom, point_w (N, 3), clearance (N,),
+    geom near_g[i]) in order: the sample's exact distance to the hull minus the radius
+    keeps it when under `reach`. The distance comes from the face its geom's sample lay on
+    in the candidate before, where the sample's closest point is still on that face
+    (`_on_face`), else from the plane bound (the largest distance to the planes
+    sel_normals, sel_offsets, a lower bound of the true distance: a sample it puts at
+    `reach` or beyond is left out) and the full search (`_hull_closest`). Returns (count, frame, geom, point_w (N, 3), clearance (N,),
     normal_w (N, 3)), the first `count` rows filled."""
     n = near_t.shape[0]
     cap = n * fractions.shape[0]
@@ -294,11 +387,15 @@ def hull_near_samples(
     p_w = np.empty(3)
     p_o = np.empty(3)
     nx, ny, nz = _columns3(normals)
+    spheres = _face_spheres(tris)
     sx, sy, sz = _columns3(sel_normals)
-    sel_plane = np.empty(sel_normals.shape[0])
     count = 0
+    last_face = np.empty(a_w.shape[1], dtype=np.int64)
+    last_out = np.empty(a_w.shape[1], dtype=np.int64)
     for fi in range(fractions.shape[0]):
         frac = fractions[fi]
+        last_face[:] = -1
+        last_out[:] = -1
         for i in range(n):
             t, g = near_t[i], near_g[i]
             for j in range(3):
@@ -309,14 +406,21 @@ def hull_near_samples(
                     + obj_rot[t, 1, j] * (p_w[1] - obj_pos[t, 1])
                     + obj_rot[t, 2, j] * (p_w[2] - obj_pos[t, 2])
                 )
-            _plane_distances(sx, sy, sz, sel_offsets, p_o[0], p_o[1], p_o[2], sel_plane)
-            bound = _argmax_first(sel_plane)[0]
-            if bound - radius[g] >= reach:
-                continue
-            sd = (
-                _hull_closest(p_o, tris, normals, nx, ny, nz, offsets, plane, cp, closest, n_o)
-                - radius[g]
-            )
+            # The face this geom's sample lay on in the frame before (candidates come by
+            # frame) first: where the sample's closest point is still on it, that is its
+            # distance (`_on_face`), and no other face need be looked at.
+            sd = -1.0
+            if last_face[g] >= 0:
+                sd = _on_face(p_o, tris, nx, ny, nz, offsets, last_face[g], cp, closest, n_o)
+            if sd < 0.0:
+                # The plane bound: a selected plane this far from the sample rules it out
+                # (the plane that did so in the frame before is tried first).
+                if _beyond(sx, sy, sz, sel_offsets, p_o, radius[g], reach, last_out, g):
+                    continue
+                sd, last_face[g] = _hull_closest(
+                    p_o, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, closest, n_o
+                )
+            sd -= radius[g]
             if sd >= reach:
                 continue
             frame[count] = t
@@ -331,3 +435,73 @@ def hull_near_samples(
                 )
             count += 1
     return count, frame, geom, point_w, clearance, normal_w
+
+
+@njit(**_JIT)
+def segment_hull_distance(a, d, pos, rot, tris, normals, offsets, steps):
+    """(N,) the least signed distance to a convex hull (outward triangles (F, 3, 3), face
+    planes) of the points a + s d, s in [0, 1], of N segments (a, d (N, 3) in the world)
+    against the hull moved to pos (N, 3), rot (N, 3, 3): the distance is convex in s, so
+    golden-section search (`steps` steps) finds it, and the ends are checked as well.
+    Each evaluation starts from the face of the one before (`_on_face`)."""
+    n, f = a.shape[0], tris.shape[0]
+    out = np.empty(n)
+    plane = np.empty(f)
+    cp = np.empty(3)
+    closest = np.empty(3)
+    normal = np.empty(3)
+    p_o = np.empty(3)
+    nx, ny, nz = _columns3(normals)
+    spheres = _face_spheres(tris)
+    face = np.zeros(1, dtype=np.int64)
+    ratio = 0.5 * (np.sqrt(5.0) - 1.0)
+    for i in range(n):
+        face[0] = -1
+        lo, hi = 0.0, 1.0
+        x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        f1 = _segment_point_distance(a, d, pos, rot, i, x1, tris, normals, nx, ny, nz,
+                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
+        f2 = _segment_point_distance(a, d, pos, rot, i, x2, tris, normals, nx, ny, nz,
+                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
+        for _ in range(steps):
+            if f1 < f2:  # the minimum lies in [lo, x2]
+                hi = x2
+                x2, f2 = x1, f1
+                x1 = hi - ratio * (hi - lo)
+                f1 = _segment_point_distance(a, d, pos, rot, i, x1, tris, normals, nx, ny,
+                                             nz, offsets, spheres, plane, cp, closest, normal, p_o,
+                                             face)  # fmt: skip
+            else:
+                lo = x1
+                x1, f1 = x2, f2
+                x2 = lo + ratio * (hi - lo)
+                f2 = _segment_point_distance(a, d, pos, rot, i, x2, tris, normals, nx, ny,
+                                             nz, offsets, spheres, plane, cp, closest, normal, p_o,
+                                             face)  # fmt: skip
+        e0 = _segment_point_distance(a, d, pos, rot, i, 0.0, tris, normals, nx, ny, nz,
+                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
+        e1 = _segment_point_distance(a, d, pos, rot, i, 1.0, tris, normals, nx, ny, nz,
+                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
+        out[i] = min(min(f1, f2), min(e0, e1))
+    return out
+
+
+@njit(**_JIT)
+def _segment_point_distance(a, d, pos, rot, i, s, tris, normals, nx, ny, nz, offsets,
+                            spheres, plane, cp, closest, normal, p_o, face):  # fmt: skip
+    """Signed hull distance of segment i's point at s (`segment_hull_distance`), from the
+    face face[0] first (updated)."""
+    for j in range(3):
+        p_o[j] = (
+            rot[i, 0, j] * (a[i, 0] + s * d[i, 0] - pos[i, 0])
+            + rot[i, 1, j] * (a[i, 1] + s * d[i, 1] - pos[i, 1])
+            + rot[i, 2, j] * (a[i, 2] + s * d[i, 2] - pos[i, 2])
+        )
+    if face[0] >= 0:
+        r = _on_face(p_o, tris, nx, ny, nz, offsets, face[0], cp, closest, normal)
+        if r >= 0.0:
+            return r
+    r, face[0] = _hull_closest(
+        p_o, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, closest, normal
+    )
+    return r

@@ -296,22 +296,22 @@ def _argument_check(signature: str) -> Callable[[tuple], bool]:
         else:
             specs.append((numbers.Integral if arg.startswith("int") else numbers.Real, None, None))
 
+    ndarray, plain = np.ndarray, (float, int)
+
     def matches(args: tuple) -> bool:
         if len(args) != len(specs):
             return False
         for a, (kind, ndim, contiguous) in zip(args, specs, strict=True):
             if ndim is None:
+                if type(a) in plain and (kind is numbers.Real or type(a) is int):
+                    continue  # the common case, without the abstract-class checks
                 if not isinstance(a, kind) or isinstance(a, (bool, np.bool_)):
                     return False
                 continue
-            if not (
-                isinstance(a, np.ndarray)
-                and a.dtype == kind
-                and a.ndim == ndim
-                and a.flags.writeable
-                and a.flags.aligned
-                and (a.flags.c_contiguous or not contiguous)
-            ):
+            if not (isinstance(a, ndarray) and a.dtype == kind and a.ndim == ndim):
+                return False
+            flags = a.flags  # behaved: aligned and writeable; carray: and C-contiguous
+            if not (flags.carray if contiguous else flags.behaved):
                 return False
         return True
 

@@ -23,6 +23,7 @@ KERNELS = KernelSet(
         "hull_near_samples": f"Tuple((int64, {_I1}, {_I1}, {_F2}, {_F1}, {_F2}))"
         f"({_F3}, {_F3}, {_I1}, {_I1}, {_F1}, {_F2}, {_F3}, {_F1}, {_F2}, {_F1}, {_F3}, "
         f"{_F2}, {_F1}, float64)",
+        "segment_hull_distance": f"{_F1}({_F2}, {_F2}, {_F2}, {_F3}, {_F3}, {_F2}, {_F1}, int64)",
     },
 )
 """Attribute access gives a kernel: `KERNELS.forward_kinematics(...)`."""

@@ -486,37 +486,27 @@ class BatchSolver:
         """Distance of each geom's capsule to the object's hull in a frame, for frames and
         geoms that broadcast against each other (frames (F, 1), geoms (G,): (F, G); both
         (N,): N pairs): the least hull distance along its axis (convex in the axis
-        parameter: found by golden-section search) less its radius."""
+        parameter: found by golden-section search, `hoidata._kernels.segment_hull_distance`)
+        less its radius."""
+        from hoidata.kernels import KERNELS
+
         shape, obj_pos, obj_rot = self._object
         a_w, b_w = self._segments
         frames, geoms = np.broadcast_arrays(frames, geoms)
         a = a_w[frames, geoms]  # (..., 3)
         d = b_w[frames, geoms] - a
         pos, rot = obj_pos[frames], obj_rot[frames]
-
-        def dist(s: np.ndarray) -> np.ndarray:
-            p_w = a + s[..., None] * d
-            p_o = np.einsum("...ji,...j->...i", rot, p_w - pos)
-            return shape.signed_distance(p_o)
-
-        lo, hi = np.zeros(a.shape[:-1]), np.ones(a.shape[:-1])
-        ratio = 0.5 * (np.sqrt(5.0) - 1.0)
-        x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-        f1, f2 = dist(x1), dist(x2)
-        for _ in range(_GOLDEN_STEPS):
-            left = f1 < f2  # the minimum lies in [lo, x2]
-            hi = np.where(left, x2, hi)
-            lo = np.where(left, lo, x1)
-            x2n = np.where(left, x1, lo + ratio * (hi - lo))
-            x1n = np.where(left, hi - ratio * (hi - lo), x2)
-            f2n = np.where(left, f1, np.nan)
-            f1n = np.where(left, np.nan, f2)
-            fresh = dist(np.where(left, x1n, x2n))
-            f1 = np.where(left, fresh, f1n)
-            f2 = np.where(left, f2n, fresh)
-            x1, x2 = x1n, x2n
-        ends = np.minimum(dist(np.zeros_like(lo)), dist(np.ones_like(lo)))
-        return np.minimum(np.minimum(f1, f2), ends) - self.geometry.radius[geoms]
+        dist = KERNELS.segment_hull_distance(
+            np.ascontiguousarray(a.reshape(-1, 3)),
+            np.ascontiguousarray(d.reshape(-1, 3)),
+            np.ascontiguousarray(pos.reshape(-1, 3), dtype=np.float64),
+            np.ascontiguousarray(rot.reshape(-1, 3, 3), dtype=np.float64),
+            shape._tris_c,
+            shape._normals_c,
+            shape._offsets_c,
+            _GOLDEN_STEPS,
+        )
+        return dist.reshape(frames.shape) - self.geometry.radius[geoms]
 
     # -- penalties -----------------------------------------------------------------------
     def _band_weights(self, err: np.ndarray, weight: float) -> np.ndarray:

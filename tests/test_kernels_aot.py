@@ -65,7 +65,8 @@ def _same(a, b) -> bool:
 @pytest.mark.slow
 def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
     """Every kernel the pipeline calls on the shared clip (the solver, the targets, the
-    object's exact distances, the plane-only object penalty too): the compiled module's
+    object's exact distances, the plane-only object penalty too, and the settle check's
+    capsule distances, which the box at half its size needs): the compiled module's
     result and the arguments it writes into equal numba's JIT's bit for bit, and none of
     the pipeline's calls falls back to the JIT."""
     import dataclasses
@@ -82,6 +83,7 @@ def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
     def run():
         retarget_clip(omomo_clip, RetargetConfig())
         retarget_clip(omomo_clip, RetargetConfig(batch=plane_only))
+        retarget_clip(omomo_clip, RetargetConfig(object_scale=0.5))
 
     calls = _recorded_calls((HOIDATA_KERNELS, RETARGET_KERNELS), run)
     for kernels in (HOIDATA_KERNELS, RETARGET_KERNELS):

@@ -129,6 +129,36 @@ def test_compiled_hull_distances_near_the_surface(omomo_clip):
         np.testing.assert_allclose(ours, ref, atol=1e-9)
 
 
+def test_compiled_hull_distances_along_paths(omomo_clip):
+    """Points in sequence, each near the one before, on paths over the hull's faces,
+    edges and corners, inside and out: the kernel's start from the face of the point
+    before (`hoidata._kernels._on_face`) and its bounding-sphere pruning agree with the
+    exhaustive NumPy search; a path's points in shuffled order give the same result."""
+    from retarget.cache import convex_shape
+
+    shape = convex_shape(omomo_clip.object.mesh_vertices)
+    rng = np.random.default_rng(11)
+    verts = shape.triangles.reshape(-1, 3)
+    centre = 0.5 * (verts.min(0) + verts.max(0))
+    radius = np.linalg.norm(verts - centre, axis=1).max()
+    paths = []
+    for _ in range(12):  # great circles around the centre, at the surface and off it
+        u, v = np.linalg.qr(rng.normal(size=(3, 2)))[0].T
+        angle = np.linspace(0.0, 2.0 * np.pi, 400)
+        ray = np.cos(angle)[:, None] * u + np.sin(angle)[:, None] * v
+        far = centre + ray * 2.0 * radius
+        on = shape.closest_points_numpy(far)[0]  # the surface point under each ray
+        lift = rng.uniform(-0.02, 0.06) + 0.01 * np.sin(5.0 * angle)
+        paths.append(on + ray * lift[:, None])
+    points = np.concatenate(paths)
+    ref = shape.closest_points_numpy(points)
+    for ours, want in zip(shape.closest_points(points), ref, strict=True):
+        np.testing.assert_allclose(ours, want, atol=1e-9)
+    order = rng.permutation(len(points))
+    for ours, want in zip(shape.closest_points(points[order]), ref, strict=True):
+        np.testing.assert_allclose(ours, want[order], atol=1e-9)
+
+
 def test_ik_scene_compiled_once_from_the_hull(omomo_clip):
     import mujoco
 
