@@ -59,3 +59,7 @@ class OutputError(InputError):
 
 class TerrainError(InputError):
     """A terrain file (mesh or MJCF of static geometry) could not be read or used."""
+
+
+class SolverError(VaicError):
+    """A numerical failure of a solver: a linear system that is not positive definite."""

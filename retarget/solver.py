@@ -15,8 +15,8 @@ import dataclasses
 
 import mujoco
 import numpy as np
-from scipy.linalg import solveh_banded
 
+from hoidata.banded import solve_spd_banded
 from hoidata.filters import gaussian_filter1d_nearest
 from hoidata.geometry import ConvexShape
 from hoidata.kinematics import Kinematics, KinematicTree
@@ -762,7 +762,7 @@ class _BandedSystem:
         # Single precision: a Gauss-Newton step needs no more, and it halves the time.
         ab = self.base.copy()
         _k.assemble_band(ab, hess, diag)
-        x = solveh_banded(ab, rhs, lower=False, check_finite=False, overwrite_ab=True)
+        x = solve_spd_banded(ab, rhs)
         return x.reshape(t_count, nv).astype(np.float64)
 
 
