@@ -389,6 +389,13 @@ def _share(mask: np.ndarray) -> float:
     return float(np.mean(mask)) if mask.size else math.nan
 
 
+def _rows(ids: np.ndarray) -> slice | np.ndarray:
+    """ids (increasing) as a slice where they are consecutive, else themselves."""
+    if len(ids) and ids[-1] - ids[0] == len(ids) - 1:
+        return slice(int(ids[0]), int(ids[-1]) + 1)
+    return ids
+
+
 def compute_quality(
     scene: Scene,
     motion: RobotMotion,
@@ -489,6 +496,9 @@ def compute_quality(
     # move (the robot's, the object's) are kept; the others (floor, terrain) stand still.
     moving = np.unique(np.r_[robot_ids, [obj_geom] if with_object else []]).astype(int)
     column = {int(g): k for k, g in enumerate(moving)}
+    # their rows of MuJoCo's pose arrays: a slice where they are consecutive (the usual
+    # scene: robot, then object), which copies faster than an index array
+    rows = _rows(moving)
     moving_xpos = np.empty((t_frames, len(moving), 3))
     moving_xmat = np.empty((t_frames, len(moving), 9))
     for t in range(t_frames):
@@ -497,8 +507,8 @@ def compute_quality(
             scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
-        moving_xpos[t] = data.geom_xpos[moving]
-        moving_xmat[t] = data.geom_xmat[moving]
+        moving_xpos[t] = data.geom_xpos[rows]
+        moving_xmat[t] = data.geom_xmat[rows]
         ncon = data.ncon
         if ncon:
             con = data.contact[:ncon]
@@ -531,8 +541,8 @@ def compute_quality(
         pairs.append((obj_dist, obj_geom, _OBJECT_DISTMAX_M))
     for dist, _, distmax in pairs:
         dist[:] = distmax
-    calls = []  # (frame, k, distance array, other, distmax), by frame
-    for dist, other, distmax in pairs:
+    call_t, call_k, call_pair = [], [], []  # each call's frame, robot column and pair
+    for p, (dist, other, distmax) in enumerate(pairs):
         other_xpos, other_xmat = pose(other)
         near = _near_frames(model, other_xpos, other_xmat, robot_xpos, robot_rbound, other,
                             distmax)  # fmt: skip
@@ -542,25 +552,31 @@ def compute_quality(
             dist[:, closed[0]] = np.minimum(dist[:, closed[0]], closed[1])
             near[:, closed[0]] = False
         near_t, near_k = np.nonzero(near)
-        calls += [
-            (t, k, dist, other, distmax)
-            for t, k in zip(near_t.tolist(), near_k.tolist(), strict=True)
-        ]
-    calls.sort(key=lambda c: c[0])  # stable: per frame, the order of `pairs`
+        call_t.append(near_t)
+        call_k.append(near_k)
+        call_pair.append(np.full(len(near_t), p))
+    call_t, call_k, call_pair = (np.concatenate(c).astype(int) for c in (call_t, call_k, call_pair))
+    by_frame = np.argsort(call_t, kind="stable")  # per frame, the order of `pairs`
+    call_t, call_k, call_pair = call_t[by_frame], call_k[by_frame], call_pair[by_frame]
+    geom1 = robot_ids[call_k].tolist()
+    geom2 = [pairs[p][1] for p in call_pair.tolist()]
+    distmaxes = [pairs[p][2] for p in call_pair.tolist()]
     object_floor_needed = physics and with_object
+    frames = range(t_frames) if object_floor_needed else np.unique(call_t).tolist()
+    ends = np.searchsorted(call_t, np.asarray(frames, dtype=int), side="right").tolist()
     geom_distance = mujoco.mj_geomDistance
-    frame_calls = iter(calls)
-    pending = next(frame_calls, None)
-    for t in range(t_frames) if object_floor_needed else sorted({c[0] for c in calls}):
-        data.geom_xpos[moving] = moving_xpos[t]
-        data.geom_xmat[moving] = moving_xmat[t]
-        while pending is not None and pending[0] == t:
-            _, k, dist, other, distmax = pending
-            d = geom_distance(model, data, robot_geoms[k], other, distmax, None)
-            dist[t, k] = min(dist[t, k], d)  # (the terrain: the nearest of its pieces)
-            pending = next(frame_calls, None)
+    found: list[float] = []
+    for t, end in zip(frames, ends, strict=True):
+        data.geom_xpos[rows] = moving_xpos[t]
+        data.geom_xmat[rows] = moving_xmat[t]
+        for i in range(len(found), end):
+            found.append(geom_distance(model, data, geom1[i], geom2[i], distmaxes[i], None))
         if object_floor_needed:
             obj_floor[t] = geom_distance(model, data, obj_geom, floor, _FLOOR_DISTMAX_M, None)
+    found = np.asarray(found, dtype=np.float64)
+    for p, (dist, _, _) in enumerate(pairs):  # (the terrain: the nearest of its pieces)
+        mine = call_pair == p
+        np.minimum.at(dist, (call_t[mine], call_k[mine]), found[mine])
     if physics:
         sole_cols = [column[int(g)] for g in sole_geoms]
         sole_xpos[:] = moving_xpos[:, sole_cols]
