@@ -9,6 +9,10 @@ batched solver needs, so `solve_spd_banded` loads scipy's compiled LAPACK wrappe
 scipy's installed package folder, and calls its ?pbsv as solveh_banded does: the same
 routine, the same result, bit for bit (`tests/test_banded.py`). Where that wrapper cannot
 be found or loaded (another scipy layout), `scipy.linalg.solveh_banded` is used.
+
+The wrapper, and scipy's BLAS with it, is loaded on the first solve (`load_lapack`), not at
+import: a threadpoolctl limit on BLAS threads set before then does not reach it (the
+tests call `load_lapack` first; `vaic retarget` sets OPENBLAS_NUM_THREADS, which does).
 """
 
 from __future__ import annotations
@@ -27,9 +31,12 @@ _NAME = "scipy.linalg._flapack"
 _FLAPACK = None
 
 
-def _flapack():
-    """scipy's LAPACK wrapper module, loaded without its package; False where it cannot
-    be (then scipy.linalg is imported instead)."""
+def load_lapack():
+    """scipy's LAPACK wrapper module, loaded without its package (once per process; the
+    first `solve_spd_banded` does it too); False where it cannot be (then scipy.linalg is
+    imported instead). Its BLAS is loaded with it: a thread limit set by threadpoolctl
+    before reaches it only if this ran first (OPENBLAS_NUM_THREADS in the environment
+    always does). `vaic retarget` sets that variable before its first solve."""
     global _FLAPACK
     if _FLAPACK is None:
         _FLAPACK = sys.modules.get(_NAME) or _load_flapack() or False
@@ -62,7 +69,7 @@ def solve_spd_banded(ab: np.ndarray, b: np.ndarray) -> np.ndarray:
     ab (u + 1, n) (LAPACK's upper band storage, as `scipy.linalg.solveh_banded` with
     lower=False), float32 or float64, b (n,) of the same dtype. ab is overwritten (with
     its Cholesky factor). A SolverError where A is not positive definite."""
-    flapack = _flapack()
+    flapack = load_lapack()
     if flapack is False:
         from scipy.linalg import LinAlgError, solveh_banded
 

@@ -31,7 +31,7 @@ class SolverConfig:
     every frame. 1: every frame from the start."""
     coarse_iterations: int = 11
     """Iterations of the coarse pass (at least; coarse_stride > 1)."""
-    fine_iterations: int = 3
+    fine_iterations: int = 4
     """Iterations on every frame after the coarse pass (at least; coarse_stride > 1), the
     penalties at full weight."""
     iterations: int = 20

@@ -24,6 +24,11 @@ def _one_blas_thread():
     OpenBLAS threads made a banded solve 50x slower on the busy shared machine."""
     from threadpoolctl import threadpool_limits
 
+    from hoidata.banded import load_lapack
+
+    # The solver's LAPACK (scipy's, `hoidata.banded`) is loaded on first use: loaded now,
+    # so that the limit reaches its BLAS too (threadpoolctl limits the loaded ones).
+    load_lapack()
     with threadpool_limits(limits=1, user_api="blas"):
         yield
 

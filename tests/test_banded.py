@@ -36,7 +36,7 @@ def test_the_same_as_scipy_bit_for_bit(dtype):
     bit, and solves the system."""
     from scipy.linalg import solveh_banded
 
-    assert banded._flapack() is not False  # this environment's scipy has the wrapper
+    assert banded.load_lapack() is not False  # this environment's scipy has the wrapper
     rng = np.random.default_rng(0)
     for n, u in ((50, 2), (350, 70), (700, 70)):
         ab, b = _system(rng, n, u, dtype)
@@ -90,3 +90,14 @@ def test_does_not_import_scipy_linalg():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_the_tests_run_the_solvers_blas_on_one_thread():
+    """conftest limits every BLAS to one thread, as `vaic retarget` runs (the solver's
+    single-precision solve rounds differently with more): that includes scipy's, which
+    `hoidata.banded` loads on first use rather than at import."""
+    from threadpoolctl import threadpool_info
+
+    banded.load_lapack()
+    blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
+    assert blas and all(i["num_threads"] == 1 for i in blas), blas
