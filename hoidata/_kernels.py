@@ -210,7 +210,7 @@ def _hull_closest(p, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, clo
             normal[j] = normals[best_face, j]
         return best_plane, best_face
     best, face = 1e300, best_face
-    reach = 1e300  # (sqrt(best) + ...)^2 bounds for the spheres: past the first face
+    best_r = 1e300  # sqrt(best): the spheres' test, past the first face
     lower = best_plane * best_plane * (1.0 + 1e-12)
     for j in range(f + 1):
         # The face of largest plane distance first: its closest point bounds the rest.
@@ -222,7 +222,7 @@ def _hull_closest(p, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, clo
             # No point of a face is nearer than its bounding sphere: faces whose sphere
             # lies beyond the best distance found (with a rounding allowance) are skipped.
             s0, s1, s2 = p[0] - spheres[k, 0], p[1] - spheres[k, 1], p[2] - spheres[k, 2]
-            lim = reach + spheres[k, 3]
+            lim = best_r + spheres[k, 3]
             if s0 * s0 + s1 * s1 + s2 * s2 > lim * lim * (1.0 + 1e-9):
                 continue
         _closest_on_triangle(p, tris[k, 0], tris[k, 1], tris[k, 2], cp)
@@ -230,7 +230,7 @@ def _hull_closest(p, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, clo
         d2 = e0 * e0 + e1 * e1 + e2 * e2
         if d2 < best:
             best, face = d2, k
-            reach = np.sqrt(best)
+            best_r = np.sqrt(best)
             closest[0], closest[1], closest[2] = cp[0], cp[1], cp[2]
         if best <= lower:
             # Every face plane separates the point from the hull, so no point of it is
@@ -323,20 +323,8 @@ def hull_closest_points(q, tris, normals, offsets):
         if face >= 0:
             r = _on_face(q[i], tris, nx, ny, nz, offsets, face, cp, closest[i], normal[i])
         if r < 0.0:
-            r, face = _hull_closest(
-                q[i],
-                tris,
-                normals,
-                nx,
-                ny,
-                nz,
-                offsets,
-                spheres,
-                plane,
-                cp,
-                closest[i],
-                normal[i],
-            )
+            r, face = _hull_closest(q[i], tris, normals, nx, ny, nz, offsets, spheres, plane,
+                                    cp, closest[i], normal[i])  # fmt: skip
         dist[i] = r
     return closest, dist, normal
 
@@ -371,8 +359,9 @@ def hull_near_samples(
     in the candidate before, where the sample's closest point is still on that face
     (`_on_face`), else from the plane bound (the largest distance to the planes
     sel_normals, sel_offsets, a lower bound of the true distance: a sample it puts at
-    `reach` or beyond is left out) and the full search (`_hull_closest`). Returns (count, frame, geom, point_w (N, 3), clearance (N,),
-    normal_w (N, 3)), the first `count` rows filled."""
+    `reach` or beyond is left out) and the full search (`_hull_closest`). Returns (count,
+    frame, geom, point_w (N, 3), clearance (N,), normal_w (N, 3)), the first `count` rows
+    filled."""
     n = near_t.shape[0]
     cap = n * fractions.shape[0]
     frame = np.empty(cap, dtype=np.int64)
