@@ -289,6 +289,28 @@ def _face_spheres(tris):
 
 
 @njit(**_JIT)
+def _hull(tris, normals, offsets):
+    """What a hull query reads, derived once per call: (tris, normals, its columns nx, ny,
+    nz, offsets, the faces' bounding spheres)."""
+    nx, ny, nz = _columns3(normals)
+    return tris, normals, nx, ny, nz, offsets, _face_spheres(tris)
+
+
+@njit(**_JIT)
+def _closest_from(p, hull, face, plane, cp, closest, normal):
+    """(signed distance, face) of p (3,) to the hull (`_hull`), its closest point and
+    normal written into closest and normal: face `face` alone where p's closest point lies
+    on it (`_on_face`; face < 0: no such face), else the full search (`_hull_closest`)."""
+    tris, normals, nx, ny, nz, offsets, spheres = hull
+    if face >= 0:
+        r = _on_face(p, tris, nx, ny, nz, offsets, face, cp, closest, normal)
+        if r >= 0.0:
+            return r, face
+    return _hull_closest(p, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, closest,
+                         normal)  # fmt: skip
+
+
+@njit(**_JIT)
 def _columns3(a):
     """The three columns of a (N, 3) as contiguous arrays."""
     n = a.shape[0]
@@ -313,19 +335,12 @@ def hull_closest_points(q, tris, normals, offsets):
     normal = np.empty((n, 3))
     cp = np.empty(3)
     plane = np.empty(f)
-    nx, ny, nz = _columns3(normals)
-    spheres = _face_spheres(tris)
+    hull = _hull(tris, normals, offsets)
     face = -1
     for i in range(n):
-        # the face of the point before first: where this point's closest point is on it
-        # too, no other face need be looked at (`_on_face`)
-        r = -1.0
-        if face >= 0:
-            r = _on_face(q[i], tris, nx, ny, nz, offsets, face, cp, closest[i], normal[i])
-        if r < 0.0:
-            r, face = _hull_closest(q[i], tris, normals, nx, ny, nz, offsets, spheres, plane,
-                                    cp, closest[i], normal[i])  # fmt: skip
-        dist[i] = r
+        # from the face of the point before: where this point's closest point is on it
+        # too, no other face need be looked at
+        dist[i], face = _closest_from(q[i], hull, face, plane, cp, closest[i], normal[i])
     return closest, dist, normal
 
 
@@ -375,8 +390,8 @@ def hull_near_samples(
     n_o = np.empty(3)
     p_w = np.empty(3)
     p_o = np.empty(3)
-    nx, ny, nz = _columns3(normals)
-    spheres = _face_spheres(tris)
+    hull = _hull(tris, normals, offsets)
+    nx, ny, nz = hull[2], hull[3], hull[4]
     sx, sy, sz = _columns3(sel_normals)
     count = 0
     last_face = np.empty(a_w.shape[1], dtype=np.int64)
@@ -406,9 +421,7 @@ def hull_near_samples(
                 # (the plane that did so in the frame before is tried first).
                 if _beyond(sx, sy, sz, sel_offsets, p_o, radius[g], reach, last_out, g):
                     continue
-                sd, last_face[g] = _hull_closest(
-                    p_o, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, closest, n_o
-                )
+                sd, last_face[g] = _closest_from(p_o, hull, -1, plane, cp, closest, n_o)
             sd -= radius[g]
             if sd >= reach:
                 continue
@@ -435,62 +448,43 @@ def segment_hull_distance(a, d, pos, rot, tris, normals, offsets, steps):
     Each evaluation starts from the face of the one before (`_on_face`)."""
     n, f = a.shape[0], tris.shape[0]
     out = np.empty(n)
-    plane = np.empty(f)
-    cp = np.empty(3)
-    closest = np.empty(3)
-    normal = np.empty(3)
-    p_o = np.empty(3)
-    nx, ny, nz = _columns3(normals)
-    spheres = _face_spheres(tris)
-    face = np.zeros(1, dtype=np.int64)
+    # scratch: plane distances, a closest point on a face, the closest point, its normal,
+    # the query in the object's frame
+    work = (np.empty(f), np.empty(3), np.empty(3), np.empty(3), np.empty(3))
+    hull = _hull(tris, normals, offsets)
     ratio = 0.5 * (np.sqrt(5.0) - 1.0)
     for i in range(n):
-        face[0] = -1
+        face = -1
         lo, hi = 0.0, 1.0
         x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-        f1 = _segment_point_distance(a, d, pos, rot, i, x1, tris, normals, nx, ny, nz,
-                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
-        f2 = _segment_point_distance(a, d, pos, rot, i, x2, tris, normals, nx, ny, nz,
-                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
+        f1, face = _segment_point_distance(a, d, pos, rot, i, x1, hull, work, face)
+        f2, face = _segment_point_distance(a, d, pos, rot, i, x2, hull, work, face)
         for _ in range(steps):
             if f1 < f2:  # the minimum lies in [lo, x2]
                 hi = x2
                 x2, f2 = x1, f1
                 x1 = hi - ratio * (hi - lo)
-                f1 = _segment_point_distance(a, d, pos, rot, i, x1, tris, normals, nx, ny,
-                                             nz, offsets, spheres, plane, cp, closest, normal, p_o,
-                                             face)  # fmt: skip
+                f1, face = _segment_point_distance(a, d, pos, rot, i, x1, hull, work, face)
             else:
                 lo = x1
                 x1, f1 = x2, f2
                 x2 = lo + ratio * (hi - lo)
-                f2 = _segment_point_distance(a, d, pos, rot, i, x2, tris, normals, nx, ny,
-                                             nz, offsets, spheres, plane, cp, closest, normal, p_o,
-                                             face)  # fmt: skip
-        e0 = _segment_point_distance(a, d, pos, rot, i, 0.0, tris, normals, nx, ny, nz,
-                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
-        e1 = _segment_point_distance(a, d, pos, rot, i, 1.0, tris, normals, nx, ny, nz,
-                                     offsets, spheres, plane, cp, closest, normal, p_o, face)  # fmt: skip
+                f2, face = _segment_point_distance(a, d, pos, rot, i, x2, hull, work, face)
+        e0, face = _segment_point_distance(a, d, pos, rot, i, 0.0, hull, work, face)
+        e1, face = _segment_point_distance(a, d, pos, rot, i, 1.0, hull, work, face)
         out[i] = min(min(f1, f2), min(e0, e1))
     return out
 
 
 @njit(**_JIT)
-def _segment_point_distance(a, d, pos, rot, i, s, tris, normals, nx, ny, nz, offsets,
-                            spheres, plane, cp, closest, normal, p_o, face):  # fmt: skip
-    """Signed hull distance of segment i's point at s (`segment_hull_distance`), from the
-    face face[0] first (updated)."""
+def _segment_point_distance(a, d, pos, rot, i, s, hull, work, face):
+    """(signed hull distance, face) of segment i's point at s (`segment_hull_distance`),
+    from face `face` first (`_closest_from`); work: the scratch arrays."""
+    plane, cp, closest, normal, p_o = work
     for j in range(3):
         p_o[j] = (
             rot[i, 0, j] * (a[i, 0] + s * d[i, 0] - pos[i, 0])
             + rot[i, 1, j] * (a[i, 1] + s * d[i, 1] - pos[i, 1])
             + rot[i, 2, j] * (a[i, 2] + s * d[i, 2] - pos[i, 2])
         )
-    if face[0] >= 0:
-        r = _on_face(p_o, tris, nx, ny, nz, offsets, face[0], cp, closest, normal)
-        if r >= 0.0:
-            return r
-    r, face[0] = _hull_closest(
-        p_o, tris, normals, nx, ny, nz, offsets, spheres, plane, cp, closest, normal
-    )
-    return r
+    return _closest_from(p_o, hull, face, plane, cp, closest, normal)

@@ -20,11 +20,11 @@ from __future__ import annotations
 import importlib.machinery
 import importlib.util
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from hoidata.errors import SolverError
+from hoidata.user_cache import package_folder
 
 _NAME = "scipy.linalg._flapack"
 #: The loaded wrapper module, False where it could not be loaded, None before trying.
@@ -44,10 +44,10 @@ def load_lapack():
 
 
 def _load_flapack():
-    spec = importlib.util.find_spec("scipy")
-    if spec is None or not spec.submodule_search_locations:
+    scipy = package_folder("scipy")
+    if scipy is None:
         return None
-    folder = Path(next(iter(spec.submodule_search_locations))) / "linalg"
+    folder = scipy / "linalg"
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         path = folder / f"_flapack{suffix}"
         if not path.is_file():

@@ -66,11 +66,18 @@ def module_file(module: str) -> bytes:
     return origin.read_bytes() if origin is not None and origin.is_file() else b""
 
 
+def package_folder(package: str) -> Path | None:
+    """An installed package's folder, found without importing it (a subpackage imports
+    its parents); None where there is no such package."""
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    return Path(next(iter(spec.submodule_search_locations)))
+
+
 def package_file(package: str, name: str) -> bytes:
     """The bytes of file `name` in an installed package's folder (its version file, say),
     without importing more than the package; empty where there is none."""
-    spec = importlib.util.find_spec(package)
-    if spec is None or not spec.submodule_search_locations:
-        return b""
-    path = Path(next(iter(spec.submodule_search_locations))) / name
-    return path.read_bytes() if path.is_file() else b""
+    folder = package_folder(package)
+    path = None if folder is None else folder / name
+    return path.read_bytes() if path is not None and path.is_file() else b""
