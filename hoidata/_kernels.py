@@ -488,3 +488,80 @@ def _segment_point_distance(a, d, pos, rot, i, s, hull, work, face):
             + rot[i, 2, j] * (a[i, 2] + s * d[i, 2] - pos[i, 2])
         )
     return _closest_from(p_o, hull, face, plane, cp, closest, normal)
+
+
+@njit(**_JIT)
+def _cross2(o0, o1, a0, a1, b0, b1):
+    """z of (a - o) x (b - o)."""
+    return (a0 - o0) * (b1 - o1) - (a1 - o1) * (b0 - o0)
+
+
+@njit(**_JIT)
+def _segment_distance2(q0, q1, a0, a1, b0, b1):
+    """Distance of the point q to the segment a-b, in the plane."""
+    d0, d1 = b0 - a0, b1 - a1
+    length2 = d0 * d0 + d1 * d1
+    s = 0.0
+    if length2 > 0.0:
+        s = min(max(((q0 - a0) * d0 + (q1 - a1) * d1) / length2, 0.0), 1.0)
+    e0, e1 = a0 + s * d0 - q0, a1 + s * d1 - q1
+    return np.sqrt(e0 * e0 + e1 * e1)
+
+
+@njit(**_JIT)
+def planar_hull_distance(points, on, query):
+    """(T,) distance of the query points (T, 2) outside the convex hull of the points
+    (T, P, 2) where `on` (T, P) is nonzero, 0 inside or on it, NaN where none is: per
+    frame the hull by Andrew's monotone chain (counter-clockwise; collinear points
+    dropped, so that a segment or a point is a hull of two or one), then 0 when the query
+    lies on the inner side of every edge, else its least distance to an edge."""
+    t_count, p_count = points.shape[0], points.shape[1]
+    out = np.empty(t_count)
+    xs, ys = np.empty(p_count), np.empty(p_count)
+    hx, hy = np.empty(2 * p_count + 1), np.empty(2 * p_count + 1)
+    for t in range(t_count):
+        m = 0
+        for p in range(p_count):  # the frame's points, insertion-sorted by (x, y)
+            if on[t, p] == 0:
+                continue
+            x, y = points[t, p, 0], points[t, p, 1]
+            k = m
+            while k > 0 and (xs[k - 1] > x or (xs[k - 1] == x and ys[k - 1] > y)):
+                xs[k], ys[k] = xs[k - 1], ys[k - 1]
+                k -= 1
+            xs[k], ys[k] = x, y
+            m += 1
+        if m == 0:
+            out[t] = np.nan
+            continue
+        h = 0
+        for p in range(m):  # lower chain
+            while h >= 2 and _cross2(hx[h - 2], hy[h - 2], hx[h - 1], hy[h - 1], xs[p], ys[p]) <= 0:
+                h -= 1
+            hx[h], hy[h] = xs[p], ys[p]
+            h += 1
+        lower = h + 1
+        for p in range(m - 2, -1, -1):  # upper chain
+            while (
+                h >= lower
+                and _cross2(hx[h - 2], hy[h - 2], hx[h - 1], hy[h - 1], xs[p], ys[p]) <= 0
+            ):
+                h -= 1
+            hx[h], hy[h] = xs[p], ys[p]
+            h += 1
+        if m > 1:
+            h -= 1  # the first point closes the chain
+        q0, q1 = query[t, 0], query[t, 1]
+        if h == 1:
+            out[t] = np.sqrt((hx[0] - q0) ** 2 + (hy[0] - q1) ** 2)
+            continue
+        inside = h > 2
+        best = np.inf
+        for e in range(h):
+            a0, a1 = hx[e], hy[e]
+            b0, b1 = hx[(e + 1) % h], hy[(e + 1) % h]
+            if _cross2(a0, a1, b0, b1, q0, q1) < 0.0:
+                inside = False
+            best = min(best, _segment_distance2(q0, q1, a0, a1, b0, b1))
+        out[t] = 0.0 if inside else best
+    return out

@@ -11,7 +11,7 @@ _F1, _F2, _F3, _F4 = (
     "float64[:, :, ::1]",
     "float64[:, :, :, ::1]",
 )
-_I1 = "int64[::1]"
+_I1, _I2 = "int64[::1]", "int64[:, ::1]"
 
 KERNELS = KernelSet(
     "hoidata._kernels",
@@ -24,6 +24,7 @@ KERNELS = KernelSet(
         f"({_F3}, {_F3}, {_I1}, {_I1}, {_F1}, {_F2}, {_F3}, {_F1}, {_F2}, {_F1}, {_F3}, "
         f"{_F2}, {_F1}, float64)",
         "segment_hull_distance": f"{_F1}({_F2}, {_F2}, {_F2}, {_F3}, {_F3}, {_F2}, {_F1}, int64)",
+        "planar_hull_distance": f"{_F1}({_F3}, {_I2}, {_F2})",
     },
 )
 """Attribute access gives a kernel: `KERNELS.forward_kinematics(...)`."""

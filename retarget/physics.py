@@ -20,6 +20,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from hoidata.errors import RobotError
 from hoidata.kinematics import mat_log
 from hoidata.rotations import quat_to_mat, wxyz_to_xyzw
 
@@ -98,16 +99,24 @@ def local_polynomial_weights(
     start = np.clip(np.arange(t_count) - half, 0, max(t_count - n, 0))
     index = start[:, None] + np.arange(n)[None, :]
     offset = np.arange(t_count) - start  # where t sits in its window
+    w = _window_weights(n, deg, float(fps))[:, offset]  # (3, T, N)
+    return index, w[0], w[1], w[2]
+
+
+@functools.lru_cache(maxsize=16)
+def _window_weights(n: int, deg: int, fps: float) -> np.ndarray:
+    """(3, n, n) [derivative order, position in the window, sample] weights of a degree
+    `deg` fit over n frames at `fps` (`local_polynomial_weights`; cached, read-only)."""
     dt = 1.0 / fps
-    weights = np.zeros((3, n, n))  # [derivative order, position in window, sample]
+    weights = np.zeros((3, n, n))
     for p in range(n):
         s = (np.arange(n) - p) * dt
         vander = s[:, None] ** np.arange(deg + 1)[None, :]
         coef = np.linalg.pinv(vander)  # (deg+1, n): sample values -> polynomial coefficients
         for d in range(min(3, deg + 1)):
             weights[d, p] = coef[d] * math.factorial(d)
-    w = weights[:, offset]  # (3, T, N)
-    return index, w[0], w[1], w[2]
+    weights.flags.writeable = False
+    return weights
 
 
 def motion_derivatives(qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -155,6 +164,24 @@ def _skew(v: np.ndarray) -> np.ndarray:
     out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
     out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
     out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def _moved_by(model: pin.Model, frames: tuple[str, ...]) -> np.ndarray:
+    """(K, nv) which velocity coordinates move each named frame (its joint and their
+    ancestors), by name; a name the model lacks raises `RobotError`."""
+    out = np.zeros((len(frames), model.nv), dtype=bool)
+    for k, name in enumerate(frames):
+        if not model.existFrame(name):
+            bodies = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+            raise RobotError(
+                f"robot model '{model.name}' has no body '{name}'; bodies: {', '.join(bodies)}"
+            )
+        joint = model.frames[model.getFrameId(name)].parentJoint
+        while joint > 0:
+            j = model.joints[joint]
+            out[k, j.idx_v : j.idx_v + j.nv] = True
+            joint = model.parents[joint]
     return out
 
 
@@ -216,18 +243,17 @@ def inverse_dynamics(
     v_all, a_all = motion_derivatives(qpos, fps)
     t_count = q_pin.shape[0]
     nv = model.nv
-    fids = [model.getFrameId(n) for n in (*foot_frames, *hand_frames)]
+    frames = (*foot_frames, *hand_frames)
+    moved = _moved_by(model, frames)  # (K, nv)
     tau = np.empty((t_count, nv))
-    jac = np.empty((t_count, len(fids), 6, nv))
-    origin = np.empty((t_count, len(fids), 3))
-    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    jac_world = np.empty((t_count, 6, nv))
     for t in range(t_count):  # pinocchio per frame; everything else vectorized below
         tau[t] = pin.rnea(model, data, q_pin[t], v_all[t], a_all[t])
-        pin.computeJointJacobians(model, data, q_pin[t])
-        pin.updateFramePlacements(model, data)
-        for k, fid in enumerate(fids):
-            jac[t, k] = pin.getFrameJacobian(model, data, fid, lwa)
-            origin[t, k] = data.oMf[fid].translation
+        jac_world[t] = pin.computeJointJacobians(model, data, q_pin[t])
+    # Each frame's Jacobian is the world Jacobian's columns of the joints that move it
+    # (pinocchio's WORLD convention: the velocity of the point at the world origin).
+    jac = np.where(moved[None, :, None, :], jac_world[:, None], 0.0)  # (T, K, 6, nv)
+    origin = np.zeros((t_count, len(frames), 3))
     n_feet = len(foot_frames)
     if hand_force_w is not None:
         jh = _point_jacobian(jac[:, n_feet:], origin[:, n_feet:], hand_points_w)
@@ -319,24 +345,18 @@ def wrench_supported(
 
 
 # -- support polygon ----------------------------------------------------------------------
-#: Directions over which `distance_outside_hull` takes the support function (its error on a
-#: distance d is at most d (1 - cos(pi / SUPPORT_DIRECTIONS)): 8e-5 d).
-SUPPORT_DIRECTIONS = 256
-
-
 def distance_outside_hull(points: np.ndarray, on: np.ndarray, query: np.ndarray) -> np.ndarray:
     """(T,) distance (>= 0; 0 inside or on it) of (T, 2) query points outside the convex
-    hull of the (T, P, 2) points where `on` (T, P) is set; NaN where none is. Vectorized
-    over frames by the support function: dist = max over unit u of u.query - max_i u.p_i
-    (exact for convex sets as the directions get dense; a point or segment hull works
-    the same)."""
-    angle = np.arange(SUPPORT_DIRECTIONS) * (2.0 * np.pi / SUPPORT_DIRECTIONS)
-    u = np.stack([np.cos(angle), np.sin(angle)], axis=1)  # (D, 2)
-    support = np.where(on[..., None], points @ u.T, -np.inf).max(axis=1)  # (T, D)
-    gap = (query @ u.T - support).max(axis=1)
-    out = np.maximum(gap, 0.0)
-    out[~on.any(axis=1)] = np.nan
-    return out
+    hull of the (T, P, 2) points where `on` (T, P) is set; NaN where none is. Exact: the
+    hull per frame by the monotone chain, then the query's distance to its nearest edge
+    (`hoidata._kernels.planar_hull_distance`); a segment or a point hull works the same."""
+    from hoidata.kernels import KERNELS
+
+    return KERNELS.planar_hull_distance(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(on, dtype=np.int64),
+        np.ascontiguousarray(query, dtype=np.float64),
+    )
 
 
 # -- the report's metrics -----------------------------------------------------------------

@@ -66,7 +66,8 @@ def _same(a, b) -> bool:
 def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
     """Every kernel the pipeline calls on the shared clip (the solver, the targets, the
     object's exact distances, the plane-only object penalty too, and the settle check's
-    capsule distances, which the box at half its size needs): the compiled module's
+    capsule distances, which the box at half its size needs; the report's support
+    polygon): the compiled module's
     result and the arguments it writes into equal numba's JIT's bit for bit, and none of
     the pipeline's calls falls back to the JIT."""
     import dataclasses
@@ -74,6 +75,7 @@ def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
 
     from retarget.config import RetargetConfig, SolverConfig
     from retarget.pipeline import retarget_clip
+    from retarget.quality import compute_quality
 
     for kernels in (HOIDATA_KERNELS, RETARGET_KERNELS):
         _compiled_or_skip(kernels)
@@ -81,9 +83,13 @@ def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
     plane_only = dataclasses.replace(SolverConfig(), exact_object_distance=False)
 
     def run():
-        retarget_clip(omomo_clip, RetargetConfig())
+        result = retarget_clip(omomo_clip, RetargetConfig())
         retarget_clip(omomo_clip, RetargetConfig(batch=plane_only))
         retarget_clip(omomo_clip, RetargetConfig(object_scale=0.5))
+        # the report's kernels (the support polygon's exact hull distance)
+        compute_quality(
+            result.scene, result.motion, human_hand_dist_m=result.targets.human_wrist_dist_m
+        )
 
     calls = _recorded_calls((HOIDATA_KERNELS, RETARGET_KERNELS), run)
     for kernels in (HOIDATA_KERNELS, RETARGET_KERNELS):

@@ -134,14 +134,50 @@ def test_distance_outside_hull():
     on = np.ones((5, 5), dtype=bool)
     query = np.array([[0.5, 0.5], [1.0, 0.5], [2.0, 0.5], [2.0, 2.0], [0.5, -0.3]])
     expected = [0.0, 0.0, 1.0, math.sqrt(2.0), 0.3]
-    np.testing.assert_allclose(distance_outside_hull(points, on, query), expected, atol=1e-4)
+    np.testing.assert_allclose(distance_outside_hull(points, on, query), expected, atol=1e-12)
     # Only two points on: the segment; one: the point; none: undefined.
     on2 = np.zeros((3, 5), dtype=bool)
     on2[0, :2] = True  # (0,0)-(1,0)
     on2[1, 2] = True  # (1,1)
     d = distance_outside_hull(points[:3], on2, np.array([[0.5, 0.2], [1.0, 1.5], [0, 0]]))
-    np.testing.assert_allclose(d[:2], [0.2, 0.5], atol=1e-4)
+    np.testing.assert_allclose(d[:2], [0.2, 0.5], atol=1e-12)
     assert math.isnan(d[2])
+    # Repeated and collinear points: a point, a segment; a query on an edge is inside.
+    line = np.array([[[0, 0], [0, 0], [0, 0]], [[0, 0], [1, 1], [2, 2]], [[0, 0], [1, 0], [0, 1]]])
+    d = distance_outside_hull(
+        line.astype(float),
+        np.ones((3, 3), dtype=bool),
+        np.array([[3.0, 4.0], [3.0, 3.0], [0.5, 0.5]]),
+    )
+    np.testing.assert_allclose(d, [5.0, math.sqrt(2.0), 0.0], atol=1e-12)
+
+
+def test_distance_outside_hull_against_scipy_hulls():
+    """Random point sets (some points off) against scipy's hull: zero inside it, the
+    distance to its nearest edge outside."""
+    from scipy.spatial import ConvexHull, Delaunay
+
+    rng = np.random.default_rng(3)
+    t_count, p_count = 400, 10
+    points = rng.normal(size=(t_count, p_count, 2)) * rng.uniform(0.05, 0.3, (t_count, 1, 1))
+    on = rng.random((t_count, p_count)) < 0.7
+    on[:, :3] = True  # at least three points, in general position
+    query = rng.normal(size=(t_count, 2)) * 0.3
+    got = distance_outside_hull(points, on, query)
+    inside = 0
+    for t in range(t_count):
+        pts = points[t, on[t]]
+        hull = ConvexHull(pts)
+        if Delaunay(pts).find_simplex(query[t]) >= 0:
+            expected = 0.0
+            inside += 1
+        else:
+            a, b = pts[hull.simplices[:, 0]], pts[hull.simplices[:, 1]]
+            ab = b - a
+            s = np.clip(np.sum((query[t] - a) * ab, axis=1) / np.sum(ab * ab, axis=1), 0, 1)
+            expected = np.linalg.norm(a + s[:, None] * ab - query[t], axis=1).min()
+        assert got[t] == pytest.approx(expected, abs=1e-12), t
+    assert 40 < inside < t_count - 40  # both sides tried
 
 
 def _wrench_at(point: np.ndarray, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
