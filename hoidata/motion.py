@@ -278,18 +278,14 @@ NPZ_COMPRESS_LEVEL = 1
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray], level: int = NPZ_COMPRESS_LEVEL):
     """An `.npz` of `arrays` in `np.savez_compressed`'s layout (one `<name>.npy` member per
-    array, read by `np.load` and `read_npz`). Floating-point arrays are stored as they are:
-    deflate shrinks a motion's poses and mesh vertices by 7-15 % only, for most of the
-    writing time. The rest (integer mesh faces, names, settings) is deflated at `level`."""
-    import zipfile
+    array, read by `np.load` and `read_npz`; `hoidata.npz`). Floating-point arrays are
+    stored as they are: deflate shrinks a motion's poses and mesh vertices by 7-15 % only,
+    for most of the writing time. The rest (integer mesh faces, names, settings) is
+    deflated at `level`, a large member that was deflated before (the same object's faces
+    in the batch's next motion) from `hoidata.npz`'s store of deflated payloads."""
+    from hoidata.npz import write_npz as write
 
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as z:
-        for name, value in arrays.items():
-            value = np.asanyarray(value)
-            # the member's method: z.open(name, "w") takes the archive's current one
-            z.compression = zipfile.ZIP_STORED if value.dtype.kind in "fc" else zipfile.ZIP_DEFLATED
-            with z.open(f"{name}.npy", "w", force_zip64=True) as fh:
-                np.lib.format.write_array(fh, value, allow_pickle=False)
+    write(path, arrays, deflate_level=level, deflate=lambda v: v.dtype.kind not in "fc")
 
 
 NPZ_MAGIC = b"PK\x03\x04"

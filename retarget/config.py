@@ -29,7 +29,7 @@ class SolverConfig:
     `max_iterations` makes the clip solved on every frame from the start after all
     (`iterations`, as with 1). Clips of fewer than three coarse frames are solved on
     every frame. 1: every frame from the start."""
-    coarse_iterations: int = 14
+    coarse_iterations: int = 11
     """Iterations of the coarse pass (at least; coarse_stride > 1)."""
     fine_iterations: int = 4
     """Iterations on every frame after the coarse pass (at least; coarse_stride > 1), the

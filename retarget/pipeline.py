@@ -131,6 +131,7 @@ def solve_batch(
         progress=progress,
         terrain=targets.terrain,
         hand_contact=_hand_contact(scene, targets),
+        support_geoms=_leg_geoms(scene, frame_map),
     )
     record = {
         "coarse_iterations": int(solver.coarse_iterations_run),
@@ -160,6 +161,23 @@ def _hand_contact(scene, targets) -> tuple:
             continue
         out.append((geoms, targets.human_wrist_dist_m[:, k] <= HUMAN_HAND_CONTACT_M))
     return tuple(out)
+
+
+def _leg_geoms(scene, frame_map: RobotFrameMap) -> np.ndarray:
+    """Indices in the solver's `CollisionGeometry` (which lists `scene.robot_geom_ids` in
+    order) of the legs' collision geoms: those of the feet (`RobotFrameMap.foot_body`) and
+    of the bodies between them and the root (ankles, knees, hips), which the terrain pass
+    lifts out of the terrain as the floor pass does out of the floor."""
+    model = scene.model
+    legs = set()
+    for side in SIDES:
+        body = mujoco.mj_name2id(
+            model, mujoco.mjtObj.mjOBJ_BODY, frame_map.foot_body.format(side=side)
+        )
+        while body > 0 and model.body_parentid[body] > 0:  # up to the root (its parent: the world)
+            legs.add(int(body))
+            body = int(model.body_parentid[body])
+    return np.flatnonzero(np.isin(model.geom_bodyid[scene.robot_geom_ids], sorted(legs)))
 
 
 def _initial_batch_qpos(

@@ -221,6 +221,7 @@ class BatchSolver:
         progress=None,
         terrain=None,
         hand_contact: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
+        support_geoms: np.ndarray | None = None,
     ) -> np.ndarray:
         """(T, nq) joint positions for the clip, from q_init (T, nq): `iterations` on
         every frame, then the settle check past them (`_unsettled`). Coarse to fine in
@@ -233,8 +234,13 @@ class BatchSolver:
         (`fell_back`). `terrain` (a `hoidata.terrain.Terrain`) adds its penalty
         (`retarget.terrain_penalty`). `hand_contact`: per hand, (its geoms' indices in
         `geometry`, (T,) the frames in which it must touch the object), for the settle
-        check."""
+        check. `support_geoms`: indices in `geometry` of the legs' geoms, which the
+        settle check's terrain depth leaves out (the terrain pass after the solve lifts
+        them out of it, as the floor pass does out of the floor)."""
         cfg = self.cfg
+        self._support = np.zeros(len(self.geometry.radius), dtype=bool)
+        if support_geoms is not None:
+            self._support[np.asarray(support_geoms, dtype=int)] = True
         t_count = len(q_init)
         stride = max(int(cfg.coarse_stride), 1)
         frames = coarse_frames(t_count, stride)
@@ -410,8 +416,10 @@ class BatchSolver:
         a hand's contact frames (`hand_contact`) in which none of its capsules comes
         within `settle_contact_m` of the object, beyond `settle_contact_miss` (by the
         capsules' axis samples, and by a capsule's own distance where its samples lie
-        just beyond). Empty when settled. The floor is left out: the floor pass after the
-        solve lifts the motion out of it."""
+        just beyond), or the terrain penalty's deepest overlap of a geom other than the
+        legs' beyond `settle_depth_m` (`retarget.terrain_penalty.terrain_rows`). Empty
+        when settled. The floor and the legs in the terrain are left out: the floor and
+        terrain passes after the solve lift the motion out of them."""
         cfg = self.cfg
         rows = self._object_samples  # None: not measured (the plane-only penalty)
         depths = dict(depths)
@@ -419,7 +427,7 @@ class BatchSolver:
             depths["object"] = self._capsule_depth(rows)
         out = {
             k: float(depths[k])
-            for k in ("object", "self")
+            for k in ("object", "self", "terrain")
             if depths.get(k) is not None and depths[k] > cfg.settle_depth_m
         }
         for k, (geoms, frames) in enumerate(hand_contact):
@@ -530,7 +538,7 @@ class BatchSolver:
             from retarget.terrain_penalty import terrain_rows
 
             rows = _Rows()
-            terrain_rows(self, a_w, b_w, rows, self._terrain)
+            depths["terrain"] = terrain_rows(self, a_w, b_w, rows, self._terrain)
             rows.accumulate(hess, grad, kin, chain, chain_len, scale=ramp)
         if planes is not None:
             if cfg.exact_object_distance:
@@ -677,18 +685,34 @@ def coarse_frames(t_count: int, stride: int) -> np.ndarray:
 def interpolate_frames(q_coarse: np.ndarray, frames: np.ndarray, t_count: int) -> np.ndarray:
     """(T, nq) joint positions on every frame from (F, nq) on `frames` (increasing, the
     first 0 and the last T - 1) of a floating base and hinge or slide joints (the G1's
-    qpos: root position, root quaternion, joint angles): linear in the root position and
-    the joint angles, the root quaternion (wxyz, columns 3:7) linear in its 4 components
-    on one hemisphere, renormalized (between frames a step or two apart it is as good as
-    the slerp)."""
+    qpos: root position, root quaternion, joint angles): a cubic Hermite spline through the
+    coarse frames (Catmull-Rom: at each coarse frame the slope of the line through its two
+    neighbours, at the ends the slope of the end interval; the frames' own spacing, so the
+    shorter last interval too), every coordinate on its own, the root quaternion (wxyz,
+    columns 3:7) in its 4 components on one hemisphere, renormalized. Its velocity is
+    continuous at the coarse frames, where a linear interpolation's jumps: the fine pass
+    starts nearer the smooth solution (docs/retargeting.md, "Coarse to fine")."""
     q_coarse = np.array(q_coarse, dtype=np.float64, copy=True)
     quat = q_coarse[:, 3:7]
     flip = np.sum(quat[1:] * quat[:-1], axis=-1) < 0
     quat *= np.cumprod(np.r_[1.0, np.where(flip, -1.0, 1.0)])[:, None]
-    t = np.arange(t_count)
-    out = np.empty((t_count, q_coarse.shape[1]))
-    for j in range(q_coarse.shape[1]):
-        out[:, j] = np.interp(t, frames, q_coarse[:, j])
+    x = np.asarray(frames, dtype=np.float64)
+    slope = np.empty_like(q_coarse)  # per coarse frame, per frame
+    slope[1:-1] = (q_coarse[2:] - q_coarse[:-2]) / (x[2:] - x[:-2])[:, None]
+    slope[0] = (q_coarse[1] - q_coarse[0]) / (x[1] - x[0])
+    slope[-1] = (q_coarse[-1] - q_coarse[-2]) / (x[-1] - x[-2])
+    t = np.arange(t_count, dtype=np.float64)
+    k = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)  # interval of t
+    h = (x[k + 1] - x[k])[:, None]
+    s = (t[:, None] - x[k][:, None]) / h
+    s2, s3 = s * s, s * s * s
+    out = (
+        (2 * s3 - 3 * s2 + 1) * q_coarse[k]
+        + (s3 - 2 * s2 + s) * h * slope[k]
+        + (3 * s2 - 2 * s3) * q_coarse[k + 1]
+        + (s3 - s2) * h * slope[k + 1]
+    )
+    out[frames] = q_coarse  # (exactly)
     out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=-1, keepdims=True)
     return out
 

@@ -32,14 +32,17 @@ def _piece_spheres(terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
     return np.array(centers).reshape(-1, 3), np.array(radii)
 
 
-def terrain_rows(solver, a_w: np.ndarray, b_w: np.ndarray, rows, terrain: Terrain) -> None:
+def terrain_rows(solver, a_w: np.ndarray, b_w: np.ndarray, rows, terrain: Terrain) -> float:
     """Add the terrain penalty's rows for capsules (T, G) with axis ends a_w, b_w to
-    `rows` (`retarget.solver._Rows`)."""
+    `rows` (`retarget.solver._Rows`); returns the deepest overlap of a capsule sample with
+    a piece (metres, >= 0) among the geoms other than the legs' (`solver._support`), for
+    the settle check."""
     cfg, g = solver.cfg, solver.geometry
     reach = TERRAIN_MARGIN_M + cfg.penalty_band_m
     centers, radii = _piece_spheres(terrain)
     half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
     mid = 0.5 * (a_w + b_w)
+    deepest = 0.0
     for piece, c, rad in zip(terrain.pieces, centers, radii, strict=True):
         near_t, near_g = np.nonzero(
             np.linalg.norm(mid - c, axis=-1) < rad + half + g.radius + reach
@@ -55,6 +58,9 @@ def terrain_rows(solver, a_w: np.ndarray, b_w: np.ndarray, rows, terrain: Terrai
             _, sdist, n_w = piece.shape.closest_points(p_w[sel])
             frame, geom = near_t[sel], near_g[sel]
             gap = sdist - g.radius[geom]
+            free = ~solver._support[geom]
+            if free.any():
+                deepest = max(deepest, -float(gap[free].min()))
             keep = gap < reach
             if not keep.any():
                 continue
@@ -70,6 +76,7 @@ def terrain_rows(solver, a_w: np.ndarray, b_w: np.ndarray, rows, terrain: Terrai
                 frame[keep][act], g.body[geom[keep][act]], p_w[sel][keep][act], n_w[keep][act],
                 err[act], w,
             )  # fmt: skip
+    return deepest
 
 
 def terrain_pass(tree, geometry, qpos: np.ndarray, terrain: Terrain) -> np.ndarray:

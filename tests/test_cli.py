@@ -86,7 +86,7 @@ def test_batch_with_a_bad_clip(tmp_path, capsys):
     # what the solver did, in the manifest: coarse to fine, settled
     manifest = json.loads((out / "sub3_largebox_003.manifest.json").read_text())
     assert manifest["solver"] == {
-        "coarse_iterations": 14,
+        "coarse_iterations": 11,
         "iterations": 4,
         "fell_back": False,
         "unsettled": {},

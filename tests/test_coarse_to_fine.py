@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hoidata.errors import ConfigError
-from hoidata.rotations import quat_angle_between, quat_from_axis_angle, quat_mul, quat_slerp
+from hoidata.rotations import quat_angle_between, quat_from_axis_angle, quat_mul
 from retarget.config import SolverConfig
 from retarget.solver import coarse_frames, interpolate_frames
 
@@ -42,7 +42,10 @@ def _random_q(rng, count):
 
 @settings(max_examples=50, deadline=None)
 @given(st.integers(5, 120), st.integers(2, 4), st.integers(0, 2**31 - 1))
-def test_interpolation_keeps_the_coarse_frames_and_is_linear_between(t_count, stride, seed):
+def test_interpolation_keeps_the_coarse_frames_and_is_a_cubic_between(t_count, stride, seed):
+    """On the coarse frames the coarse solution; between them a Catmull-Rom spline: exact
+    for lines everywhere, and for parabolas on every interval whose ends have evenly spaced
+    neighbours (the centred slopes are then the true ones); unit root quaternions."""
     rng = np.random.default_rng(seed)
     frames = coarse_frames(t_count, stride)
     q_coarse = _random_q(rng, len(frames))
@@ -53,14 +56,33 @@ def test_interpolation_keeps_the_coarse_frames_and_is_linear_between(t_count, st
     np.testing.assert_allclose(q[frames][:, 7:], q_coarse[:, 7:], atol=1e-12)
     assert np.all(quat_angle_between(q[frames][:, 3:7], q_coarse[:, 3:7]) < 1e-6)
     np.testing.assert_allclose(np.linalg.norm(q[:, 3:7], axis=-1), 1.0, atol=1e-12)
-    # between them: linear in positions and angles, the quaternion near the slerp
-    for a, b in zip(frames[:-1], frames[1:], strict=True):
-        for t in range(a + 1, b):
-            s = (t - a) / (b - a)
-            np.testing.assert_allclose(q[t, 7:], (1 - s) * q[a, 7:] + s * q[b, 7:], atol=1e-12)
-            slerp = quat_slerp(q[a, 3:7], q[b, 3:7], np.array(s))
-            # (normalized lerp: within 0.005 rad of the slerp for turns of <= 0.9 rad)
-            assert quat_angle_between(q[t, 3:7], slerp) < 5e-3
+    t = np.arange(t_count, dtype=np.float64)
+    a, b, c = rng.normal(size=(3, 5))
+    line = a + np.outer(t, b)  # (T, 5) joint angles along lines
+    q_line = q_coarse.copy()
+    q_line[:, 7:] = line[frames]
+    np.testing.assert_allclose(interpolate_frames(q_line, frames, t_count)[:, 7:], line,
+                               atol=1e-9)  # fmt: skip
+    parabola = line + np.outer((t / t_count) ** 2, c)
+    q_par = q_coarse.copy()
+    q_par[:, 7:] = parabola[frames]
+    got = interpolate_frames(q_par, frames, t_count)[:, 7:]
+    gaps = np.diff(frames)
+    for i in range(1, len(frames) - 2):
+        if gaps[i - 1] == gaps[i] == gaps[i + 1]:
+            span = slice(frames[i], frames[i + 1] + 1)
+            np.testing.assert_allclose(got[span], parabola[span], atol=1e-9)
+
+
+def test_interpolation_of_a_steady_turn_stays_on_it():
+    """A root turning at a steady rate about a fixed axis (0.3 rad a coarse step): the
+    frames between the coarse ones stay within 1e-3 rad of the turn."""
+    frames = coarse_frames(41, 2)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    q_true = np.zeros((41, 7))
+    q_true[:, 3:7] = quat_from_axis_angle(np.tile(axis, (41, 1)), 0.15 * np.arange(41))
+    q = interpolate_frames(q_true[frames], frames, 41)
+    assert quat_angle_between(q[:, 3:7], q_true[:, 3:7]).max() < 1e-3
 
 
 def test_interpolation_takes_the_short_way_round():

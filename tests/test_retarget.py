@@ -493,7 +493,7 @@ def test_capsule_depth_finds_every_overlap_the_samples_miss(omomo_clip):
 def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
     """Each pass of the batched solver goes on past its iterations while a penalty
     overlaps more than `settle_depth_m` or a hand misses the object in its contact
-    frames, up to `max_iterations`: the shared clip is settled at 14 coarse and 4 fine
+    frames, up to `max_iterations`: the shared clip is settled at 11 coarse and 4 fine
     iterations; with an overlap or a contact distance no solution can meet, the coarse
     pass runs all the iterations it may, naming what is unsettled, and the clip is then
     solved on every frame from the start (`fell_back`), again up to `max_iterations`;
@@ -524,10 +524,10 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
     monkeypatch.setattr(solver_module.BatchSolver, "solve", solve)
     base = RetargetConfig()
     batch = base.batch
-    assert (batch.coarse_stride, batch.coarse_iterations, batch.fine_iterations) == (2, 14, 4)
+    assert (batch.coarse_stride, batch.coarse_iterations, batch.fine_iterations) == (2, 11, 4)
     assert (batch.iterations, batch.max_iterations) == (20, 40)
     retarget_clip(omomo_clip, base)
-    assert runs[-1] == (14, 4, False, {})
+    assert runs[-1] == (11, 4, False, {})
     strict = dataclasses.replace(batch, max_iterations=23, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=strict))
     coarse, count, fell_back, failures = runs[-1]
@@ -539,7 +539,7 @@ def test_the_solver_settles_what_the_report_checks(omomo_clip, monkeypatch):
     assert failures == {"hand0_off": 1.0, "hand1_off": 1.0}
     short = dataclasses.replace(batch, max_iterations=3, settle_depth_m=-1.0)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=short))
-    assert runs[-1] == (14, 4, False, None)  # never fewer than the iterations; no check
+    assert runs[-1] == (11, 4, False, None)  # never fewer than the iterations; no check
     # every frame from the start
     flat = dataclasses.replace(batch, coarse_stride=1)
     retarget_clip(omomo_clip, dataclasses.replace(base, batch=flat))
@@ -563,7 +563,7 @@ def _first_frames(clip, count: int):
 def test_coarse_to_fine_meets_the_targets(omomo_clip, monkeypatch):
     """The default, coarse to fine, on the shared clip and its mirror image: every target
     of the report, both hands' contact kept, slip within the suite's 2 cm/s, settled
-    after 14 coarse and 4 fine iterations; and every frame from the start
+    after 11 coarse and 4 fine iterations; and every frame from the start
     (`coarse_stride` 1) on the shared clip too. Clips too short for three coarse frames
     (3 frames) are solved on every frame; 4 frames give a coarse pass of frames 0, 2, 3."""
     import dataclasses
@@ -593,8 +593,8 @@ def test_coarse_to_fine_meets_the_targets(omomo_clip, monkeypatch):
         assert all(check_targets(report).values()), (clip.name, check_targets(report))
         assert min(report.contact_kept_left, report.contact_kept_right) >= 0.98
         assert report.stance_slip_mps <= 0.02
-        assert seen[-1][1] == (14 if c is cfg else 0)
-    for count, coarse in ((3, 0), (4, 14)):
+        assert seen[-1][1] == (11 if c is cfg else 0)
+    for count, coarse in ((3, 0), (4, 11)):
         result = retarget_clip(_first_frames(omomo_clip, count), cfg)
         assert result.motion.num_frames == count and np.isfinite(result.motion.qpos).all()
         assert seen[-1][:2] == (count, coarse)
