@@ -128,6 +128,32 @@ def test_derivatives_of_a_mujoco_trajectory(g1):
         np.testing.assert_allclose(a[k], a_ref, atol=1e-4)
 
 
+def test_frame_jacobians_from_the_world_jacobian(g1):
+    """What `inverse_dynamics` takes as each frame's Jacobian (the columns of the world
+    Jacobian of `computeJointJacobians` for the joints that move the frame, shifted from
+    the world origin to the frame) is pinocchio's own LOCAL_WORLD_ALIGNED frame Jacobian."""
+    from retarget.physics import _moved_by, _point_jacobian
+
+    model, info, pmodel = g1
+    pdata = pmodel.createData()
+    names = ("left_ankle_roll_link", "right_ankle_roll_link", "right_wrist_yaw_link")
+    moved = _moved_by(pmodel, names)
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q, _, _ = random_state(model, info, rng)
+        q_pin = to_pinocchio_q(q)
+        world = pin.computeJointJacobians(pmodel, pdata, q_pin).copy()
+        pin.updateFramePlacements(pmodel, pdata)
+        for k, name in enumerate(names):
+            fid = pmodel.getFrameId(name)
+            want = pin.getFrameJacobian(pmodel, pdata, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            origin = pdata.oMf[fid].translation
+            got = _point_jacobian(np.where(moved[k], world, 0.0), np.zeros(3), origin)
+            np.testing.assert_allclose(got, want, atol=1e-12)
+    with pytest.raises(RobotError, match="no body 'left_hand_palm'"):
+        _moved_by(pmodel, ("left_hand_palm",))
+
+
 def test_distance_outside_hull():
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], dtype=float)
     points = np.stack([square] * 5)
