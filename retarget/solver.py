@@ -190,6 +190,10 @@ class BatchSolver:
     """What the last pass's last settle check found unsettled (`_unsettled`); {}:
     settled; None: not checked."""
 
+    _support: np.ndarray | None = None
+    """(G,) which geoms the settle check's terrain depth leaves out (`solve`'s
+    `support_geoms`); None: none."""
+
     compiled_object_rows: bool = True
     """The exact object penalty's candidate search in one compiled kernel
     (`hoidata._kernels.hull_near_samples`); False: the NumPy reference it is tested
@@ -238,8 +242,9 @@ class BatchSolver:
         settle check's terrain depth leaves out (the terrain pass after the solve lifts
         them out of it, as the floor pass does out of the floor)."""
         cfg = self.cfg
-        self._support = np.zeros(len(self.geometry.radius), dtype=bool)
+        self._support = None
         if support_geoms is not None:
+            self._support = np.zeros(len(self.geometry.radius), dtype=bool)
             self._support[np.asarray(support_geoms, dtype=int)] = True
         t_count = len(q_init)
         stride = max(int(cfg.coarse_stride), 1)

@@ -58,8 +58,8 @@ def terrain_rows(solver, a_w: np.ndarray, b_w: np.ndarray, rows, terrain: Terrai
             _, sdist, n_w = piece.shape.closest_points(p_w[sel])
             frame, geom = near_t[sel], near_g[sel]
             gap = sdist - g.radius[geom]
-            free = ~solver._support[geom]
-            if free.any():
+            free = slice(None) if solver._support is None else ~solver._support[geom]
+            if gap[free].size:
                 deepest = max(deepest, -float(gap[free].min()))
             keep = gap < reach
             if not keep.any():
