@@ -21,6 +21,7 @@ import io
 import struct
 import zlib
 from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -69,11 +70,15 @@ def _deflate(data: bytes, level: int) -> bytes:
 
 
 def write_npz(
-    path: str | Path, arrays: dict[str, np.ndarray], *, deflate_level: int, deflate=None
+    path: str | Path,
+    arrays: dict[str, np.ndarray],
+    *,
+    deflate_level: int,
+    deflate: Callable[[np.ndarray], bool] | None = None,
 ) -> None:
     """Write `arrays` as an `.npz` at `path` (a plain write: callers that need it atomic
     write a temporary file and rename it). `deflate(value) -> bool` says which members are
-    deflated at zlib level `deflate_level`; the others are stored."""
+    deflated at zlib level `deflate_level` (None: all); the others are stored."""
     central: list[bytes] = []
     offset = 0
     with open(path, "wb") as fh:
