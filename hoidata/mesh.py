@@ -88,15 +88,15 @@ def _read_triangle_obj(text: str) -> tuple[np.ndarray, np.ndarray] | None:
         ln.strip() and not ln.startswith(("v ", "f ", "vn ", "vt ", "#")) for ln in lines
     ):
         return None
-    v_tokens = " ".join(v_lines).split()
-    f_tokens = re.sub(r"/\S*", "", " ".join(f_lines)).split()
-    if len(v_tokens) != 3 * len(v_lines) or len(f_tokens) != 3 * len(f_lines):
-        return None
-    try:
-        v = np.array(v_tokens, dtype=np.float64).reshape(-1, 3)
-        f = np.array(f_tokens, dtype=np.int64).reshape(-1, 3) - 1
+    try:  # (np.fromstring's text mode raises on a token it cannot read)
+        v = np.fromstring(" ".join(v_lines), dtype=np.float64, sep=" ")
+        f = np.fromstring(re.sub(r"/\S*", "", " ".join(f_lines)), dtype=np.int64, sep=" ")
     except ValueError:
         return None
+    if v.size != 3 * len(v_lines) or f.size != 3 * len(f_lines):
+        return None
+    v = v.reshape(-1, 3)
+    f = f.reshape(-1, 3) - 1
     if len(f) and (f.min() < 0 or f.max() >= len(v)):
         return None
     return v, f.astype(np.int32)

@@ -8,6 +8,7 @@ heights are attached here, so every reader returns a clip ready to retarget.
 from __future__ import annotations
 
 import dataclasses
+import weakref
 from pathlib import Path
 
 from hoidata.clip import HOIClip, find_upward
@@ -155,11 +156,20 @@ def attach_meshes(clip: HOIClip, options: ClipOptions) -> HOIClip:
 MAX_OBJECT_EXTENT_M = 10.0
 
 
+#: Meshes whose size passed `_check_object_size`: id -> a weak reference to the vertices
+#: (`load_mesh` returns the same read-only array for every clip of a file).
+_SIZE_CHECKED: dict[int, weakref.ref] = {}
+
+
 def _check_object_size(vertices, mesh_path: Path) -> None:
     """An object mesh must have a volume (MuJoCo collides it by its convex hull) and a
-    size in metres."""
+    size in metres. Checked once per vertex array (a batch's clips of one object share
+    it)."""
     import numpy as np
 
+    seen = _SIZE_CHECKED.get(id(vertices))
+    if seen is not None and seen() is vertices:
+        return
     extent = np.ptp(vertices, axis=0)
     if extent.max() > MAX_OBJECT_EXTENT_M:
         raise MeshError(
@@ -175,6 +185,13 @@ def _check_object_size(vertices, mesh_path: Path) -> None:
             "as it collides by its convex hull",
             path=mesh_path,
         )
+    if getattr(getattr(vertices, "flags", None), "writeable", True):
+        return  # (only read-only arrays, as `load_mesh` returns, cannot change after it)
+    ref = weakref.ref(vertices)
+    if len(_SIZE_CHECKED) >= 64:
+        for key in [k for k, r in _SIZE_CHECKED.items() if r() is None]:
+            del _SIZE_CHECKED[key]
+    _SIZE_CHECKED[id(vertices)] = ref
 
 
 def load_clip(path: str | Path, options: ClipOptions | None = None) -> HOIClip:

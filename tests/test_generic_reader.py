@@ -501,3 +501,28 @@ def test_real_omomo_clip_through_the_docs_spec(tmp_path: Path) -> None:
     np.testing.assert_allclose(dots, 1.0, atol=1e-9)
     assert clip.objects[0].has_mesh and clip.subject == "sub3" and clip.subject_height_m == 1.94
     assert dict(clip.roles) == dict(ref.roles)
+
+
+def test_a_mesh_changed_on_disk_is_checked_again(tmp_path: Path) -> None:
+    """The size check runs once per mesh as read (`load_mesh`'s cache: path, size and
+    time): the same file loads again without it, and a file rewritten flat is refused."""
+    from hoidata.errors import MeshError
+
+    write_spec(tmp_path, spec_dict(object={"name": "box"}))
+    np.savez(
+        tmp_path / "take.npz",
+        joint_pos=joints_w(),
+        object_pos=np.tile([0.5, 0.0, 0.5], (T, 1)),
+        object_quat=np.tile([1.0, 0.0, 0.0, 0.0], (T, 1)),
+    )
+    mesh = tmp_path / "box.obj"
+    mesh.write_text(BOX_OBJ)
+    first = load_clip(tmp_path / "take.npz").objects[0].mesh_vertices
+    assert load_clip(tmp_path / "take.npz").objects[0].mesh_vertices is first
+    flat = [
+        f"v {line.split()[1]} {line.split()[2]} 0.000" if line.startswith("v ") else line
+        for line in BOX_OBJ.splitlines()
+    ]
+    mesh.write_text("\n".join(flat) + "\n# rewritten\n")
+    with pytest.raises(MeshError, match="flat"):
+        load_clip(tmp_path / "take.npz")

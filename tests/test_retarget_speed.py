@@ -214,16 +214,20 @@ def test_bulk_obj_reader_agrees_with_the_line_reader(monkeypatch):
     from hoidata import mesh
 
     text = OMOMO_MESH.read_text()
-    bulk = mesh._read_triangle_obj(text)
+    bulk_read = mesh._read_triangle_obj
+    bulk = bulk_read(text)
     assert bulk is not None
     monkeypatch.setattr(mesh, "_read_triangle_obj", lambda text: None)
     lines = mesh._read_simple_obj(OMOMO_MESH)
     for a, b in zip(bulk, lines, strict=True):
         assert a.dtype == b.dtype
         np.testing.assert_array_equal(a, b)
-    assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 4\n") is None
-    assert mesh._read_triangle_obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n") is None
-    assert mesh._read_triangle_obj("o part\nv 0 0 0\n") is None
+    assert bulk_read("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 4\n") is None
+    assert bulk_read("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n") is None
+    assert bulk_read("o part\nv 0 0 0\n") is None
+    # tokens the bulk parse cannot read leave the file to the line reader
+    assert bulk_read("v 0 0 x\nv 1 0 0\nv 0 1 0\nf 1 2 3\n") is None
+    assert bulk_read("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2.5 3\n") is None
 
 
 def test_compiled_object_rows_match_numpy(omomo_clip, monkeypatch):
