@@ -505,7 +505,8 @@ def test_real_omomo_clip_through_the_docs_spec(tmp_path: Path) -> None:
 
 def test_a_mesh_changed_on_disk_is_checked_again(tmp_path: Path) -> None:
     """The size check runs once per mesh as read (`load_mesh`'s cache: path, size and
-    time): the same file loads again without it, and a file rewritten flat is refused."""
+    time): the same file gives the same read-only vertex array again, and the file
+    rewritten flat is read anew and refused."""
     from hoidata.errors import MeshError
 
     write_spec(tmp_path, spec_dict(object={"name": "box"}))
