@@ -94,22 +94,10 @@ def write_npz(
             big = size >= ZIP64_LIMIT or packed >= ZIP64_LIMIT
             local_extra = struct.pack("<HHQQ", 0x0001, 16, size, packed) if big else b""
             version = 45 if big or offset >= ZIP64_LIMIT else 20
-            fh.write(
-                struct.pack(
-                    "<IHHHHHIIIHH",
-                    0x04034B50,
-                    version,
-                    flags,
-                    method,
-                    _DOS_TIME,
-                    _DOS_DATE,
-                    crc,
-                    _FULL32 if big else packed,
-                    _FULL32 if big else size,
-                    len(member),
-                    len(local_extra),
-                )
-            )
+            # the fields the local header and the central directory's entry share
+            shared = (version, flags, method, _DOS_TIME, _DOS_DATE, crc,
+                      _FULL32 if big else packed, _FULL32 if big else size, len(member))  # fmt: skip
+            fh.write(struct.pack("<IHHHHHIIIHH", 0x04034B50, *shared, len(local_extra)))
             fh.write(member)
             fh.write(local_extra)
             fh.write(payload)
@@ -125,19 +113,11 @@ def write_npz(
                     "<IHHHHHHIIIHHHHHII",
                     0x02014B50,
                     (3 << 8) | version,  # made by: unix
-                    version,
-                    flags,
-                    method,
-                    _DOS_TIME,
-                    _DOS_DATE,
-                    crc,
-                    _FULL32 if big else packed,
-                    _FULL32 if big else size,
-                    len(member),
+                    *shared,
                     len(extra),
-                    0,
-                    0,
-                    0,
+                    0,  # comment length
+                    0,  # disk
+                    0,  # internal attributes
                     _UNIX_0600,
                     _FULL32 if far else offset,
                 )

@@ -253,16 +253,16 @@ def inverse_dynamics(
     # Each frame's Jacobian is the world Jacobian's columns of the joints that move it
     # (pinocchio's WORLD convention: the velocity of the point at the world origin).
     jac = np.where(moved[None, :, None, :], jac_world[:, None], 0.0)  # (T, K, 6, nv)
-    origin = np.zeros((t_count, len(frames), 3))
+    origin = np.zeros(3)  # (where those Jacobians are taken)
     n_feet = len(foot_frames)
     if hand_force_w is not None:
-        jh = _point_jacobian(jac[:, n_feet:], origin[:, n_feet:], hand_points_w)
+        jh = _point_jacobian(jac[:, n_feet:], origin, hand_points_w)
         tau -= np.einsum("thrv,thr->tv", jh[:, :, :3], hand_force_w)
     on = np.asarray(foot_points_on, dtype=bool)
     foot_on = on.any(axis=2)  # (T, F)
     count = np.maximum(on.sum(axis=2, keepdims=True), 1)
     centre = np.sum(np.where(on[..., None], foot_points_w, 0.0), axis=2) / count  # (T, F, 3)
-    jf = _point_jacobian(jac[:, :n_feet], origin[:, :n_feet], centre)  # (T, F, 6, nv)
+    jf = _point_jacobian(jac[:, :n_feet], origin, centre)  # (T, F, 6, nv)
     blocks = np.swapaxes(jf[..., :6], -1, -2)  # (T, F, 6 base rows, 6 wrench)
     w_inv = np.diag([1.0, 1.0, 1.0] + [MOMENT_SCALE_M**2] * 3)
     bw = blocks @ w_inv * foot_on[:, :, None, None]

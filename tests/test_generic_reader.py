@@ -418,6 +418,17 @@ def test_load_clip_finds_the_spec_beside_the_file(tmp_path: Path) -> None:
     assert clip.objects[0].has_mesh and clip.objects[0].mesh_vertices.shape == (8, 3)
 
 
+def _write_box_take(folder: Path) -> None:
+    """A generic take (take.npz and its spec) carrying an object 'box' at rest."""
+    write_spec(folder, spec_dict(object={"name": "box"}))
+    np.savez(
+        folder / "take.npz",
+        joint_pos=joints_w(),
+        object_pos=np.tile([0.5, 0.0, 0.5], (T, 1)),
+        object_quat=np.tile([1.0, 0.0, 0.0, 0.0], (T, 1)),
+    )
+
+
 @pytest.mark.parametrize(
     ("scale", "flatten", "message"),
     [(100.0, False, "20 m across"), (1000.0, False, "rescale the mesh"), (1.0, True, "flat")],
@@ -429,13 +440,7 @@ def test_object_mesh_in_other_units_or_flat_is_a_clear_error(
     flat one (once an 'unexpected ValueError' from MuJoCo) is a MeshError naming it."""
     from hoidata.errors import MeshError
 
-    write_spec(tmp_path, spec_dict(object={"name": "box"}))
-    np.savez(
-        tmp_path / "take.npz",
-        joint_pos=joints_w(),
-        object_pos=np.tile([0.5, 0.0, 0.5], (T, 1)),
-        object_quat=np.tile([1.0, 0.0, 0.0, 0.0], (T, 1)),
-    )
+    _write_box_take(tmp_path)
     lines = []
     for line in BOX_OBJ.splitlines():
         if line.startswith("v "):
@@ -509,13 +514,7 @@ def test_a_mesh_changed_on_disk_is_checked_again(tmp_path: Path) -> None:
     rewritten flat is read anew and refused."""
     from hoidata.errors import MeshError
 
-    write_spec(tmp_path, spec_dict(object={"name": "box"}))
-    np.savez(
-        tmp_path / "take.npz",
-        joint_pos=joints_w(),
-        object_pos=np.tile([0.5, 0.0, 0.5], (T, 1)),
-        object_quat=np.tile([1.0, 0.0, 0.0, 0.0], (T, 1)),
-    )
+    _write_box_take(tmp_path)
     mesh = tmp_path / "box.obj"
     mesh.write_text(BOX_OBJ)
     first = load_clip(tmp_path / "take.npz").objects[0].mesh_vertices
