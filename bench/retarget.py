@@ -26,7 +26,8 @@ N variants of the first clip are written as OMOMO `.pt` files with their meshes 
 height_dict.pkl, and each of these runs from process start to exit, wall and CPU
 seconds: `vaic retarget DIR --workers 1` (before and after the others, the best kept),
 the same on every frame from the start (`--config.batch.coarse-stride 1`, without the
-default coarse-to-fine pass),
+default coarse-to-fine pass), with the kernels under numba's JIT (`VAIC_KERNELS=jit`) and
+with LAPACK's banded solve (`VAIC_BANDED=lapack`, `hoidata.cband`),
 `vaic retarget DIR --workers K` for each further K (on K cores where the machine has
 them), and two converged per-frame mink scripts over the same files, on one core: the
 GMR-style keypoint baseline (`retarget_baseline`, 50 iterations, 1e-6; the speed-up's
@@ -815,6 +816,9 @@ EVERY_FRAME_ARGS = ("--config.batch.coarse-stride", "1")
 #: The kernels under numba's JIT instead of compiled ahead of time (`hoidata.aot`), as
 #: before session 10: a row of its own.
 JIT_ENV = ("VAIC_KERNELS", "jit")
+#: LAPACK's banded solve instead of the compiled one (`hoidata.cband`), as before session
+#: 13: a row of its own.
+LAPACK_ENV = ("VAIC_BANDED", "lapack")
 
 
 def bench_whole_process(
@@ -851,22 +855,24 @@ def bench_whole_process(
     runs: dict[str, list[tuple[float, float]]] = {}
     every = ("every1", ours_cmd(1, every_frame=True), 1)  # every frame from the start
     jit = ("jit1", ours_cmd(1), 1)  # the kernels under numba's JIT, not compiled ahead
-    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), every, jit]
+    lapack = ("lapack1", ours_cmd(1), 1)  # LAPACK's banded solve, not the compiled one
+    order: list[tuple[str, list[str], int]] = [("ours1", ours_cmd(1), 1), every, jit, lapack]
     rest = [(f"ours{n}", ours_cmd(n), n) for n in workers if n > 1]
     for k, kind in enumerate(baselines):
         order.append((kind, base_cmd(kind), 1))
         if k < len(rest):
             order.append(rest[k])
     order += rest[len(baselines) :]
-    order += [("ours1", ours_cmd(1), 1), every, jit]
+    order += [("ours1", ours_cmd(1), 1), every, jit, lapack]
     order += rest  # a second run of each --workers N too: one run can hit a busy moment
     for label, command, cores in order:
         if one_core is not None and cores > 1:
             os.sched_setaffinity(0, all_cores)  # the child inherits it
         try:
             env = _unpinned_env() if cores > 1 else None
-            if label == "jit1":
-                env = {**os.environ, JIT_ENV[0]: JIT_ENV[1]}
+            if label in ("jit1", "lapack1"):
+                name, value = JIT_ENV if label == "jit1" else LAPACK_ENV
+                env = {**os.environ, name: value}
             runs.setdefault(label, []).append(_timed(command, env))
         finally:
             if one_core is not None:
@@ -880,6 +886,10 @@ def bench_whole_process(
     wall, cpu = min(runs["jit1"])
     rows.append({"process": f"{JIT_ENV[0]}={JIT_ENV[1]} vaic retarget --workers 1", "workers": 1,
                  "cores": 1, "wall_s": wall, "cpu_s": cpu, "runs": runs["jit1"]})  # fmt: skip
+    wall, cpu = min(runs["lapack1"])
+    rows.append({"process": f"{LAPACK_ENV[0]}={LAPACK_ENV[1]} vaic retarget --workers 1",
+                 "workers": 1, "cores": 1, "wall_s": wall, "cpu_s": cpu,
+                 "runs": runs["lapack1"]})  # fmt: skip
     wall, cpu = min(runs["every1"])
     rows.append({"process": f"vaic retarget --workers 1 {' '.join(EVERY_FRAME_ARGS)}", "workers": 1,
                  "cores": 1, "wall_s": wall, "cpu_s": cpu, "runs": runs["every1"]})  # fmt: skip

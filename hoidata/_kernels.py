@@ -362,28 +362,61 @@ def _beyond(nx, ny, nz, offsets, p, radius, reach, last, g):
 
 @njit(**_JIT)
 def hull_near_samples(
-    a_w, b_w, near_t, near_g, radius, obj_pos, obj_rot, fractions, sel_normals, sel_offsets,
-    tris, normals, offsets, reach,
+    a_w, b_w, radius, half, center_o, radius_o, obj_pos, obj_rot, fractions, sel_normals,
+    sel_offsets, tris, normals, offsets, reach,
 ):  # fmt: skip
-    """Samples of capsule axes (ends a_w, b_w (T, G, 3) in the world) within `reach` of
-    the surface of a convex object moving with obj_pos (T, 3), obj_rot (T, 3, 3).
+    """Samples of capsule axes (ends a_w, b_w (T, G, 3) in the world, radii (G,), half
+    lengths half (G,)) within `reach` of the surface of a convex object moving with
+    obj_pos (T, 3), obj_rot (T, 3, 3), its bounding sphere center_o (3,) (object frame),
+    radius_o.
 
-    For each fraction along the axis (outer loop) and each candidate (frame near_t[i],
-    geom near_g[i]) in order: the sample's exact distance to the hull minus the radius
-    keeps it when under `reach`. The distance comes from the face its geom's sample lay on
-    in the candidate before, where the sample's closest point is still on that face
-    (`_on_face`), else from the plane bound (the largest distance to the planes
-    sel_normals, sel_offsets, a lower bound of the true distance: a sample it puts at
-    `reach` or beyond is left out) and the full search (`_hull_closest`). Returns (count,
-    frame, geom, point_w (N, 3), clearance (N,), normal_w (N, 3)), the first `count` rows
-    filled."""
-    n = near_t.shape[0]
+    The candidates, by frame then geom: the capsules whose bounding sphere (about the
+    axis's midpoint, half + radius) comes within `reach` of the object's. For each
+    fraction along the axis (outer loop) and each candidate in order: the sample's exact
+    distance to the hull minus the radius keeps it when under `reach`. The distance comes
+    from the face its geom's sample lay on in the candidate before, where the sample's
+    closest point is still on that face (`_on_face`), else from the plane bound (the
+    largest distance to the planes sel_normals, sel_offsets, a lower bound of the true
+    distance: a sample it puts at `reach` or beyond is left out) and the full search
+    (`_hull_closest`). Returns (count, frame, geom, point_w (N, 3), clearance (N,),
+    normal_w (N, 3), index (N,) of the fraction, slope (N,): normal_w . (b - a)), the first
+    `count` rows filled."""
+    t_count, g_count = a_w.shape[0], a_w.shape[1]
+    near_t = np.empty(t_count * g_count, dtype=np.int64)
+    near_g = np.empty(t_count * g_count, dtype=np.int64)
+    n = 0
+    for t in range(t_count):
+        cx = obj_pos[t, 0] + (
+            obj_rot[t, 0, 0] * center_o[0]
+            + obj_rot[t, 0, 1] * center_o[1]
+            + obj_rot[t, 0, 2] * center_o[2]
+        )
+        cy = obj_pos[t, 1] + (
+            obj_rot[t, 1, 0] * center_o[0]
+            + obj_rot[t, 1, 1] * center_o[1]
+            + obj_rot[t, 1, 2] * center_o[2]
+        )
+        cz = obj_pos[t, 2] + (
+            obj_rot[t, 2, 0] * center_o[0]
+            + obj_rot[t, 2, 1] * center_o[1]
+            + obj_rot[t, 2, 2] * center_o[2]
+        )
+        for g in range(g_count):
+            dx = 0.5 * (a_w[t, g, 0] + b_w[t, g, 0]) - cx
+            dy = 0.5 * (a_w[t, g, 1] + b_w[t, g, 1]) - cy
+            dz = 0.5 * (a_w[t, g, 2] + b_w[t, g, 2]) - cz
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < radius_o + half[g] + radius[g] + reach:
+                near_t[n] = t
+                near_g[n] = g
+                n += 1
     cap = n * fractions.shape[0]
     frame = np.empty(cap, dtype=np.int64)
     geom = np.empty(cap, dtype=np.int64)
     point_w = np.empty((cap, 3))
     clearance = np.empty(cap)
     normal_w = np.empty((cap, 3))
+    index = np.empty(cap, dtype=np.int64)
+    slope = np.empty(cap)
     plane = np.empty(tris.shape[0])
     cp = np.empty(3)
     closest = np.empty(3)
@@ -428,6 +461,8 @@ def hull_near_samples(
             frame[count] = t
             geom[count] = g
             clearance[count] = sd
+            index[count] = fi
+            s_dot = 0.0
             for j in range(3):
                 point_w[count, j] = p_w[j]
                 normal_w[count, j] = (
@@ -435,8 +470,10 @@ def hull_near_samples(
                     + obj_rot[t, j, 1] * n_o[1]
                     + obj_rot[t, j, 2] * n_o[2]
                 )
+                s_dot += normal_w[count, j] * (b_w[t, g, j] - a_w[t, g, j])
+            slope[count] = s_dot
             count += 1
-    return count, frame, geom, point_w, clearance, normal_w
+    return count, frame, geom, point_w, clearance, normal_w, index, slope
 
 
 @njit(**_JIT)

@@ -78,7 +78,7 @@ def kernel_mode() -> str:
     return mode
 
 
-def _cpu_identity() -> bytes:
+def cpu_identity() -> bytes:
     """The CPU the build is for (compiled for the host's instruction set): its model and
     feature flags on Linux, platform.processor() elsewhere."""
     try:
@@ -126,7 +126,7 @@ class KernelSet:
         h.update(
             repr(sorted((k, v) for k, v in os.environ.items() if k.startswith("NUMBA_"))).encode()
         )
-        h.update(sys.version.encode() + platform.machine().encode() + _cpu_identity())
+        h.update(sys.version.encode() + platform.machine().encode() + cpu_identity())
         return h.hexdigest()[:24]
 
     def path(self) -> Path:

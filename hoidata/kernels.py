@@ -20,9 +20,9 @@ KERNELS = KernelSet(
         f"({_F2}, {_I1}, {_F2}, {_F3}, {_I1}, {_F2}, {_F2}, {_F1})",
         "integrate": f"{_F2}({_F2}, {_F2})",
         "hull_closest_points": f"Tuple(({_F2}, {_F1}, {_F2}))({_F2}, {_F3}, {_F2}, {_F1})",
-        "hull_near_samples": f"Tuple((int64, {_I1}, {_I1}, {_F2}, {_F1}, {_F2}))"
-        f"({_F3}, {_F3}, {_I1}, {_I1}, {_F1}, {_F2}, {_F3}, {_F1}, {_F2}, {_F1}, {_F3}, "
-        f"{_F2}, {_F1}, float64)",
+        "hull_near_samples": f"Tuple((int64, {_I1}, {_I1}, {_F2}, {_F1}, {_F2}, {_I1}, {_F1}))"
+        f"({_F3}, {_F3}, {_F1}, {_F1}, {_F1}, float64, {_F2}, {_F3}, {_F1}, {_F2}, {_F1}, "
+        f"{_F3}, {_F2}, {_F1}, float64)",
         "segment_hull_distance": f"{_F1}({_F2}, {_F2}, {_F2}, {_F3}, {_F3}, {_F2}, {_F1}, int64)",
         "planar_hull_distance": f"{_F1}({_F3}, {_I2}, {_F2})",
     },

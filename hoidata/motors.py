@@ -79,6 +79,14 @@ def joint_effort_limits(model: mujoco.MjModel, joint_names: Sequence[str]) -> np
     the joint), else the G1 motor table by the joint's name. RobotError naming the joint
     when neither knows it."""
     out = np.empty(len(joint_names))
+    # each force-limited joint actuator's limit at its joint: forcerange * gear
+    on_joint = (model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT) & (
+        model.actuator_forcelimited != 0
+    )
+    act_joint = model.actuator_trnid[:, 0]
+    act_limit = np.max(np.abs(model.actuator_forcerange), axis=1) * np.abs(
+        model.actuator_gear[:, 0]
+    )
     for k, name in enumerate(joint_names):
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
         if j < 0:
@@ -87,21 +95,9 @@ def joint_effort_limits(model: mujoco.MjModel, joint_names: Sequence[str]) -> np
         if model.jnt_actfrclimited[j]:
             limit = float(np.max(np.abs(model.jnt_actfrcrange[j])))
         else:
-            acts = [
-                a
-                for a in range(model.nu)
-                if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
-                and model.actuator_trnid[a, 0] == j
-                and model.actuator_forcelimited[a]
-            ]
-            if acts:
-                limit = max(
-                    float(
-                        np.max(np.abs(model.actuator_forcerange[a]))
-                        * abs(model.actuator_gear[a, 0])
-                    )
-                    for a in acts
-                )
+            mine = on_joint & (act_joint == j)
+            if mine.any():
+                limit = float(act_limit[mine].max())
         if not np.isfinite(limit):
             known = g1_motor(name)
             if known is None:

@@ -16,6 +16,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from hoidata import cband
 from hoidata.banded import solve_spd_banded
 from hoidata.filters import gaussian_filter1d_nearest
 from hoidata.geometry import ConvexShape
@@ -597,9 +598,8 @@ class BatchSolver:
         object than the margin. Planes pick the candidates cheaply (a plane distance never
         exceeds the true distance); the exact closest points on the hull then give a
         distance and normal that are continuous across edges and corners. Returns the
-        samples within reach: (frame, geom, clearance in metres, index in _AXIS_SAMPLES
-        (a sphere's three samples, all at its centre, may all get index 0), the
-        clearance's derivative along the axis: normal . (b - a), per unit of the axis
+        samples within reach: (frame, geom, clearance in metres, index in _AXIS_SAMPLES,
+        the clearance's derivative along the axis: normal . (b - a), per unit of the axis
         parameter)."""
         g = self.geometry
         samples = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0),
@@ -607,23 +607,17 @@ class BatchSolver:
         normals, offsets, center_o, radius_o = planes
         margin = self.cfg.object_margin_m
         reach = margin + self.cfg.penalty_band_m
-        mid_w = 0.5 * (a_w + b_w)
-        center_w = obj_pos + np.einsum("tij,j->ti", obj_rot, center_o)
         half = 0.5 * np.linalg.norm(self.geometry.b_local - self.geometry.a_local, axis=-1)
-        near_t, near_g = np.nonzero(
-            np.linalg.norm(mid_w - center_w[:, None], axis=-1) < radius_o + half + g.radius + reach
-        )
-        if len(near_t) == 0:
-            return samples
         if self.cfg.exact_object_distance and self.compiled_object_rows:
             from hoidata.kernels import KERNELS
 
-            count, frame, geom, point_w, sdist, n_w = KERNELS.hull_near_samples(
+            found = KERNELS.hull_near_samples(
                 np.ascontiguousarray(a_w),
                 np.ascontiguousarray(b_w),
-                near_t.astype(np.int64),
-                near_g.astype(np.int64),
                 np.ascontiguousarray(g.radius, dtype=np.float64),
+                np.ascontiguousarray(half, dtype=np.float64),
+                np.ascontiguousarray(center_o, dtype=np.float64),
+                float(radius_o),
                 np.ascontiguousarray(obj_pos, dtype=np.float64),
                 np.ascontiguousarray(obj_rot, dtype=np.float64),
                 np.array(_AXIS_SAMPLES),
@@ -634,21 +628,24 @@ class BatchSolver:
                 shape._offsets_c,
                 float(reach),
             )
-            frame, geom, point_w, sdist, n_w = (
-                frame[:count], geom[:count], point_w[:count], sdist[:count], n_w[:count]
-            )  # fmt: skip
+            count = found[0]
+            if count == 0:
+                return samples
+            frame, geom, point_w, sdist, n_w, index, slope = (x[:count] for x in found[1:])
             err = np.maximum(0.0, margin - sdist)
             w = self._band_weights(err, self.cfg.object_weight)
             # The rows in the order the NumPy path below adds them (by axis sample, then
             # frame and geom), so that both accumulate the same sums.
             rows.add(frame, g.body[geom], point_w, n_w, err, w)
-            # which axis sample each row is: its point's place along the axis
-            axis = b_w[frame, geom] - a_w[frame, geom]
-            along = np.einsum("ni,ni->n", point_w - a_w[frame, geom], axis)
-            frac = along / np.maximum(np.einsum("ni,ni->n", axis, axis), 1e-300)
-            index = np.abs(frac[:, None] - np.array(_AXIS_SAMPLES)).argmin(axis=1)
-            slope = np.einsum("ni,ni->n", n_w, axis)
             return frame, geom, sdist, index, slope
+        # The candidates: capsules whose bounding sphere comes within reach of the object's.
+        mid_w = 0.5 * (a_w + b_w)
+        center_w = obj_pos + np.einsum("tij,j->ti", obj_rot, center_o)
+        near_t, near_g = np.nonzero(
+            np.linalg.norm(mid_w - center_w[:, None], axis=-1) < radius_o + half + g.radius + reach
+        )
+        if len(near_t) == 0:
+            return samples
         for k_frac, frac in enumerate(_AXIS_SAMPLES):
             p_w = a_w[near_t, near_g] + frac * (b_w[near_t, near_g] - a_w[near_t, near_g])  # (N, 3)
             p_o = np.einsum("nji,nj->ni", obj_rot[near_t], p_w - obj_pos[near_t])
@@ -756,11 +753,16 @@ def _unique_planes(
 class _BandedSystem:
     """(blockdiag(hess) + w kron(D^T D, I)) x = grad - w D^T a for the whole clip, with D
     the second difference in time and a the current accelerations: a symmetric banded
-    system of bandwidth 2 nv, solved by banded Cholesky. Index maps are built once."""
+    system of bandwidth 2 nv, solved by banded Cholesky: the compiled one of
+    `hoidata.cband`, else LAPACK's (`hoidata.banded`). Index maps are built once."""
 
     def __init__(self, t_count: int, nv: int, accel_w: float):
         self.t_count, self.nv, self.accel_w = t_count, nv, accel_w
         self.u = 2 * nv
+        lib = cband.library()
+        self.rows = cband.BandRows(lib, t_count, nv) if lib else None
+        if self.rows is not None:
+            return  # (it assembles the smoothness term itself)
         base = np.zeros((self.u + 1, t_count * nv), dtype=np.float32)
         if t_count >= 3 and accel_w > 0:
             d0, d1, d2 = np.zeros(t_count), np.zeros(t_count - 1), np.zeros(t_count - 2)
@@ -789,6 +791,9 @@ class _BandedSystem:
             dta[2:] += acc
         rhs = (grad - self.accel_w * dta).reshape(-1).astype(np.float32)
         # Single precision: a Gauss-Newton step needs no more, and it halves the time.
+        if self.rows is not None:  # the compiled banded Cholesky (`hoidata.cband`)
+            x = self.rows.solve(hess, diag, self.accel_w, rhs)
+            return x.reshape(t_count, nv).astype(np.float64)
         ab = self.base.copy()
         _k.assemble_band(ab, hess, diag)
         x = solve_spd_banded(ab, rhs)

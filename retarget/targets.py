@@ -263,9 +263,8 @@ def _object_map(
     obj = clip.object
     pos, quat = obj.pos_w, obj.quat_wxyz
     rot = quat_to_mat(quat)
-    verts_w = rot @ shape.triangles.reshape(-1, 3).T  # (T, 3, V)
-    verts_w_z = verts_w[:, 2, :]  # (T, V)
-    lowest = pos[:, 2] + verts_w_z.min(axis=1)
+    verts_o = shape.triangles.reshape(-1, 3)
+    lowest = pos[:, 2] + (rot[:, 2, :] @ verts_o.T).min(axis=1)  # (the z row alone)
     lift = np.maximum(lowest, 0.0)
     speed = np.linalg.norm(np.gradient(pos, axis=0), axis=1) * clip.fps
     handled = (speed > cfg.object_moving_speed_mps) | (lift > cfg.object_lifted_m)
@@ -276,7 +275,8 @@ def _object_map(
         away = pos[:, :2] - pelvis_xy
         away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-9)
         rec_w = rot[:, :2, :] @ recorded_shape.triangles.reshape(-1, 3).T  # (T, 2, V)
-        toward_new = np.max(-np.einsum("td,tdv->tv", away, verts_w[:, :2, :]), axis=1)
+        verts_w = rot[:, :2, :] @ verts_o.T  # (T, 2, V)
+        toward_new = np.max(-np.einsum("td,tdv->tv", away, verts_w), axis=1)
         toward_rec = np.max(-np.einsum("td,tdv->tv", away, rec_w), axis=1)
         offset = offset + (toward_new - toward_rec)[:, None] * away
     held = np.zeros_like(offset)

@@ -63,9 +63,10 @@ def _same(a, b) -> bool:
 
 
 @pytest.mark.slow
-def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
+def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip, monkeypatch):
     """Every kernel the pipeline calls on the shared clip (the solver, the targets, the
-    object's exact distances, the plane-only object penalty too, and the settle check's
+    object's exact distances, the plane-only object penalty too (with LAPACK's banded solve,
+    `hoidata.cband`'s fallback), and the settle check's
     capsule distances, which the box at half its size needs; the report's support
     polygon): the compiled module's
     result and the arguments it writes into equal numba's JIT's bit for bit, and none of
@@ -73,6 +74,7 @@ def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
     import dataclasses
     import importlib
 
+    from hoidata import cband
     from retarget.config import RetargetConfig, SolverConfig
     from retarget.pipeline import retarget_clip
     from retarget.quality import compute_quality
@@ -84,7 +86,9 @@ def test_compiled_kernels_compute_what_the_jit_computes(omomo_clip):
 
     def run():
         result = retarget_clip(omomo_clip, RetargetConfig())
-        retarget_clip(omomo_clip, RetargetConfig(batch=plane_only))
+        with monkeypatch.context() as m:  # LAPACK's banded solve (its band's assembly)
+            m.setattr(cband, "_LIB", False)
+            retarget_clip(omomo_clip, RetargetConfig(batch=plane_only))
         retarget_clip(omomo_clip, RetargetConfig(object_scale=0.5))
         # the report's kernels (the support polygon's exact hull distance)
         compute_quality(
@@ -226,8 +230,8 @@ def test_a_build_is_made_once_per_key_and_loaded(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_retargeting_with_compiled_kernels_never_imports_numba(tmp_path):
-    """`vaic retarget` on the shared clip, kernels compiled: numba is never imported, and
-    the motion is the JIT's, bit for bit."""
+    """`vaic retarget` on the shared clip, kernels compiled: numba is never imported (nor
+    MuJoCo's OpenGL context), and the motion is the JIT's, bit for bit."""
     for kernels in (HOIDATA_KERNELS, RETARGET_KERNELS):
         _compiled_or_skip(kernels)  # built into this environment's cache
     script = textwrap.dedent(
@@ -236,9 +240,10 @@ def test_retargeting_with_compiled_kernels_never_imports_numba(tmp_path):
         from vaic.cli import main
         code = main(["retarget", {str(OMOMO_DIR)!r}, "--out", sys.argv[1], "--no-progress"])
         print("numba" in sys.modules, code)
+        assert "mujoco.glfw" not in sys.modules  # MUJOCO_GL=disable: no OpenGL context
         """
     )
-    env = {k: v for k, v in os.environ.items() if k != "VAIC_KERNELS"}
+    env = {k: v for k, v in os.environ.items() if k not in ("VAIC_KERNELS", "MUJOCO_GL")}
     out = {}
     for mode in ("aot", "jit"):
         env["VAIC_KERNELS"] = mode

@@ -113,11 +113,23 @@ def test_clip_recorded_on_a_platform_moves_as_on_the_floor(omomo_clip, omomo_ret
         got = result.targets.positions[name]
         assert np.abs(got - want - up).max() < 0.006, name
     # ... and so the same motion: legs and waist joint for joint, the root and every body
-    # where it was (the arms' elbows swivel a little: the 6 mm move the box's target)
+    # where it was (the arms' elbows swivel a little: the 6 mm move the box's target). The
+    # root moves by no more than the targets do: 4.2 mm with LAPACK's banded solve, 5.3 mm
+    # with the compiled one (hoidata.cband), which rounds differently.
     assert np.abs(motion.qpos[:, 7:22] - flat.qpos[:, 7:22]).max() < 0.03
-    assert np.abs(motion.qpos[:, :3] - flat.qpos[:, :3] - up).max() < 0.005
+    assert np.abs(motion.qpos[:, :3] - flat.qpos[:, :3] - up).max() < 0.006
     err = np.linalg.norm(motion.body_pos_w - flat.body_pos_w - up, axis=-1)
-    assert err.max() < 0.05
+    # The elbows swivel about the shoulder-wrist line, the batched solver's slow direction,
+    # which rounding moves (docs/retargeting.md, session 8): the left elbow 3.0 cm with
+    # LAPACK's banded solve, 5.1 cm with the compiled one (hoidata.cband); 7 cm allowed.
+    # The other bodies stay within 5 cm, the wrists within 1.5 cm.
+    swivel = [
+        k
+        for k, n in enumerate(motion.body_names)
+        if n.endswith(("elbow_link", "shoulder_yaw_link"))
+    ]
+    assert len(swivel) == 4 and err[:, swivel].max() < 0.07
+    assert np.delete(err, swivel, axis=1).max() < 0.05
     wrists = [motion.body_names.index(f"{side}_wrist_yaw_link") for side in ("left", "right")]
     assert err[:, wrists].max() < 0.015
 

@@ -14,6 +14,7 @@ import dataclasses
 import glob
 import importlib
 import json
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -132,6 +133,9 @@ class InfoCommand:
 
 
 def run_retarget(cmd: RetargetCommand) -> int:
+    # Retargeting renders nothing: with MUJOCO_GL=disable MuJoCo's import skips its OpenGL
+    # context (GLFW's library, about 0.05 s a process). A value the user set is kept.
+    os.environ.setdefault("MUJOCO_GL", "disable")
     from rich.console import Console
 
     from hoidata.atomic import ensure_writable_dir
