@@ -31,11 +31,7 @@ import ctypes
 import hashlib
 import os
 import platform
-import shlex
-import subprocess
 import sys
-import sysconfig
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -76,8 +72,15 @@ def mode() -> str:
 
 
 def compiler() -> list[str]:
-    """The C compiler command: sysconfig's CC (the one Python was built with), else cc."""
-    cc = os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
+    """The C compiler command: $CC, else sysconfig's CC (the one Python was built with),
+    else cc."""
+    import shlex
+
+    cc = os.environ.get("CC")
+    if not cc:
+        import sysconfig  # (a few ms: not needed where the build is loaded by its key)
+
+        cc = sysconfig.get_config_var("CC") or "cc"
     return shlex.split(cc)
 
 
@@ -123,6 +126,8 @@ def _load():
         unwritable = prepare_folder(path.parent)
         if unwritable:
             return False, f"LAPACK (the cache cannot be written: {unwritable})"
+        import subprocess
+
         try:
             _build(path)
         except (OSError, subprocess.SubprocessError) as exc:
@@ -156,6 +161,10 @@ def _load():
 
 def _build(path: Path) -> None:
     """Compile `_band.c` into `path` (a temporary file beside it, renamed into place)."""
+    import shlex
+    import subprocess
+    import tempfile
+
     print(
         f"vaic: compiling the banded solver ({SOURCE.name}) once for this environment into "
         f"{path.parent}",
