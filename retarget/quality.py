@@ -501,22 +501,32 @@ def compute_quality(
     rows = _rows(moving)
     moving_xpos = np.empty((t_frames, len(moving), 3))
     moving_xmat = np.empty((t_frames, len(moving), 9))
-    for t in range(t_frames):
-        data.qpos[:] = motion.qpos[t]
-        if with_object:
-            scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_collision(model, data)
-        moving_xpos[t] = data.geom_xpos[rows]
-        moving_xmat[t] = data.geom_xmat[rows]
-        ncon = data.ncon
-        if ncon:
-            con = data.contact[:ncon]
-            robot_pair = is_robot_geom[con.geom1] & is_robot_geom[con.geom2]
-            if robot_pair.any():
-                self_depth[t] = max(0.0, -float(np.min(con.dist[robot_pair])))
-        site_pos[t] = data.site_xpos[foot_sites]
-        site_mat[t] = data.site_xmat[foot_sites].reshape(-1, 3, 3)
+    # MuJoCo's contacts serve the self pairs alone (pass 2 measures the rest): the other
+    # geoms (floor, object, terrain) leave the collision for pass 1, which then skips the
+    # object's hull against the arms (about half of its time), and are restored after.
+    others = np.flatnonzero(~is_robot_geom)
+    saved = model.geom_contype[others].copy(), model.geom_conaffinity[others].copy()
+    model.geom_contype[others] = 0
+    model.geom_conaffinity[others] = 0
+    try:
+        for t in range(t_frames):
+            data.qpos[:] = motion.qpos[t]
+            if with_object:
+                scene.set_object_pose(data, motion.object_pos_w[t], motion.object_quat_w[t])
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_collision(model, data)
+            moving_xpos[t] = data.geom_xpos[rows]
+            moving_xmat[t] = data.geom_xmat[rows]
+            ncon = data.ncon
+            if ncon:
+                con = data.contact[:ncon]
+                robot_pair = is_robot_geom[con.geom1] & is_robot_geom[con.geom2]
+                if robot_pair.any():
+                    self_depth[t] = max(0.0, -float(np.min(con.dist[robot_pair])))
+            site_pos[t] = data.site_xpos[foot_sites]
+            site_mat[t] = data.site_xmat[foot_sites].reshape(-1, 3, 3)
+    finally:
+        model.geom_contype[others], model.geom_conaffinity[others] = saved
 
     def pose(geom: int) -> tuple[np.ndarray, np.ndarray]:
         """(T, 3), (T, 9): a geom's pose in every frame (one pose for a still geom)."""
