@@ -5,12 +5,13 @@ The solver's normal equations have bandwidth u = 2 nv (70 for the G1) over T nv 
 their single-precision Cholesky was about a third of a clip's solve. LAPACK's ?pbtrf
 (OpenBLAS's is the reference code) runs at about 6.5 GFMA/s on the development machine;
 `_band.c` stores the band by rows in blocks of 8 that share their columns, so that a
-block's update of the next is a dense product, and runs at about 2x that (`bench/banded.py`
-measures both). numba's loop vectorizer did not vectorize the same loops (session 13:
-`docs/retargeting.md`).
+block's update of the next is a dense product, and runs at about 2x that
+(docs/retargeting.md, "The banded Cholesky"; `bench/retarget.py`'s `VAIC_BANDED=lapack`
+row times the whole process with LAPACK's). numba's loop vectorizer did not vectorize the
+same loops (docs/retargeting.md, session 13).
 
-- **Build**: with the C compiler Python was built with (sysconfig's CC, else `cc`),
-  `-O2 -march=native` (this machine's instruction set, as the numba kernels are
+- **Build**: with $CC, else the C compiler Python was built with (sysconfig's CC), else
+  `cc`, `-O2 -march=native` (this machine's instruction set, as the numba kernels are
   compiled: `hoidata.aot`), into the user cache (`cache_root`) through a temporary
   file renamed into place. The key hashes the C source, the compiler and its flags, and
   the CPU. About 0.3 s, once; a message on stderr says so.
@@ -48,8 +49,6 @@ MODES = ("c", "lapack")
 SOURCE = Path(__file__).with_name("_band.c")
 #: -O2: GCC 12 made the factorization about 10 % slower with -O3 (session 13).
 FLAGS = ("-O2", "-march=native", "-std=gnu99", "-fPIC", "-shared")
-#: The block of rows of `_band.c` (its KB).
-BLOCK = 8
 
 _LIB = None  # the loaded library; False where none is used
 _STATUS = "not loaded"
@@ -78,7 +77,7 @@ def compiler() -> list[str]:
 
     cc = os.environ.get("CC")
     if not cc:
-        import sysconfig  # (a few ms: not needed where the build is loaded by its key)
+        import sysconfig
 
         cc = sysconfig.get_config_var("CC") or "cc"
     return shlex.split(cc)
@@ -201,8 +200,8 @@ class BandRows:
 
     def solve(self, hess: np.ndarray, diag: np.ndarray, accel_w: float, rhs: np.ndarray):
         """x (T nv,) float32 with (blockdiag(hess + diag) + accel_w kron(D^T D, I)) x = rhs:
-        hess (T, nv, nv) upper triangles used, diag (T, nv), both C-contiguous float64;
-        rhs (T nv,). A SolverError where the system is not positive definite."""
+        hess (T, nv, nv) upper triangles used, diag (T, nv) (both taken as C-contiguous
+        float64), rhs (T nv,). A SolverError where the system is not positive definite."""
         t_count, nv = self.t_count, self.nv
         if hess.shape != (t_count, nv, nv) or diag.shape != (t_count, nv):
             raise ValueError(
