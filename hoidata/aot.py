@@ -66,16 +66,22 @@ def cache_root() -> Path:
     return user_cache_dir("kernels")
 
 
-def kernel_mode() -> str:
-    """$VAIC_KERNELS ("aot" by default); a ConfigError names the valid values."""
-    mode = os.environ.get(MODE_ENV, "aot").strip().lower() or "aot"
-    if mode not in MODES:
+def env_choice(name: str, choices: tuple[str, ...]) -> str:
+    """Environment variable `name`, one of `choices` (case and spaces ignored; unset or
+    empty: the first); a ConfigError names the valid values."""
+    value = os.environ.get(name, choices[0]).strip().lower() or choices[0]
+    if value not in choices:
         from hoidata.errors import ConfigError
 
         raise ConfigError(
-            f"environment variable {MODE_ENV}={mode!r}: expected one of {', '.join(MODES)}"
+            f"environment variable {name}={value!r}: expected one of {', '.join(choices)}"
         )
-    return mode
+    return value
+
+
+def kernel_mode() -> str:
+    """$VAIC_KERNELS ("aot" by default); a ConfigError names the valid values."""
+    return env_choice(MODE_ENV, MODES)
 
 
 def cpu_identity() -> bytes:

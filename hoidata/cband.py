@@ -12,7 +12,7 @@ same loops (docs/retargeting.md, session 13).
 
 - **Build**: with $CC, else the C compiler Python was built with (sysconfig's CC), else
   `cc`, `-O2 -march=native` (this machine's instruction set, as the numba kernels are
-  compiled: `hoidata.aot`), into the user cache (`cache_root`) through a temporary
+  compiled: `hoidata.aot`), into the kernels' cache folder (`hoidata.aot.cache_root`) through a temporary
   file renamed into place. The key hashes the C source, the compiler and its flags, and
   the CPU. About 0.3 s, once; a message on stderr says so.
 - **Falling back**: where there is no compiler or the build fails (recorded beside the
@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hoidata.aot import cpu_identity
-from hoidata.errors import ConfigError, SolverError
-from hoidata.user_cache import prepare_folder, user_cache_dir, user_cache_unsafe
+from hoidata.aot import cache_root, cpu_identity, env_choice
+from hoidata.errors import SolverError
+from hoidata.user_cache import prepare_folder, user_cache_unsafe
 
 #: Environment variable: "c" (the default) builds and uses `_band.c`; "lapack" uses
 #: LAPACK's ?pbsv (`hoidata.banded`).
@@ -55,19 +55,9 @@ _STATUS = "not loaded"
 _WARNED: set[str] = set()
 
 
-def cache_root() -> Path:
-    """The folder of the compiled library (`hoidata.user_cache`: kernels)."""
-    return user_cache_dir("kernels")
-
-
 def mode() -> str:
     """$VAIC_BANDED ("c" by default); a ConfigError names the valid values."""
-    value = os.environ.get(MODE_ENV, "c").strip().lower() or "c"
-    if value not in MODES:
-        raise ConfigError(
-            f"environment variable {MODE_ENV}={value!r}: expected one of {', '.join(MODES)}"
-        )
-    return value
+    return env_choice(MODE_ENV, MODES)
 
 
 def compiler() -> list[str]:

@@ -550,7 +550,7 @@ class BatchSolver:
             if cfg.exact_object_distance:
                 rows = _Rows()
                 self._object_samples = self._object_rows(
-                    kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot
+                    kin, a_w, b_w, half, rows, shape, planes, obj_pos, obj_rot
                 )
                 rows.accumulate(hess, grad, kin, chain, chain_len, scale=ramp)
             else:
@@ -593,9 +593,9 @@ class BatchSolver:
             )
         return depths
 
-    def _object_rows(self, kin, a_w, b_w, rows, shape, planes, obj_pos, obj_rot) -> tuple:
+    def _object_rows(self, kin, a_w, b_w, half, rows, shape, planes, obj_pos, obj_rot) -> tuple:
         """`exact_object_distance`: penalties on capsule axis samples closer to the
-        object than the margin. Planes pick the candidates cheaply (a plane distance never
+        object than the margin (half: the capsules' half lengths (G,)). Planes pick the candidates cheaply (a plane distance never
         exceeds the true distance); the exact closest points on the hull then give a
         distance and normal that are continuous across edges and corners. Returns the
         samples within reach: (frame, geom, clearance in metres, index in _AXIS_SAMPLES,
@@ -607,7 +607,6 @@ class BatchSolver:
         normals, offsets, center_o, radius_o = planes
         margin = self.cfg.object_margin_m
         reach = margin + self.cfg.penalty_band_m
-        half = 0.5 * np.linalg.norm(self.geometry.b_local - self.geometry.a_local, axis=-1)
         if self.cfg.exact_object_distance and self.compiled_object_rows:
             from hoidata.kernels import KERNELS
 

@@ -617,7 +617,9 @@ def test_object_rows_give_each_sample_its_index_and_slope(omomo_clip):
     out = []
     for compiled in (True, False):
         solver.compiled_object_rows = compiled
-        rows = solver._object_rows(None, a_w, b_w, _Rows(), shape, planes, pos, rot)
+        g = solver.geometry
+        half = 0.5 * np.linalg.norm(g.b_local - g.a_local, axis=-1)
+        rows = solver._object_rows(None, a_w, b_w, half, _Rows(), shape, planes, pos, rot)
         order = np.lexsort((rows[3], rows[1], rows[0]))
         out.append(tuple(part[order] for part in rows))
     (frame, geom, clear, index, slope), other = out
